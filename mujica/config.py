@@ -1,0 +1,129 @@
+"""Validated dataclass configs.
+
+Every config is a dataclass deriving from `Config`. Fields carry their bounds in metadata
+(`param(default, ge=0, ...)`), checked on construction, so a bad value fails at once with the
+field's name. `from_dict` refuses unknown fields; `override("a.b=1")` sets a nested field
+from the command line.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import typing
+from typing import Any
+
+
+class ConfigError(ValueError):
+    """A config field is unknown, of the wrong type or out of range."""
+
+
+def param(default: Any, *, ge=None, gt=None, le=None, lt=None, choices=None, doc: str = "") -> Any:
+    """A config field with bounds, checked when the config is built."""
+    meta = {k: v for k, v in dict(ge=ge, gt=gt, le=le, lt=lt, choices=choices, doc=doc).items() if v is not None}
+    if isinstance(default, (list, dict, set)):
+        raise TypeError("use a tuple or a nested Config for container defaults")
+    if isinstance(default, Config):
+        return dataclasses.field(default_factory=lambda: dataclasses.replace(default), metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def nested(cls: type) -> Any:
+    """A nested config field, default-constructed."""
+    return dataclasses.field(default_factory=cls)
+
+
+def _check_value(name: str, value: Any, hint: Any, meta: dict) -> Any:
+    origin = typing.get_origin(hint) or hint
+    if origin is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if origin is tuple and isinstance(value, list):
+        value = tuple(value)
+    if origin in (int, float, str, bool, tuple) and not isinstance(value, origin) or (
+        origin in (int, float) and isinstance(value, bool)
+    ):
+        raise ConfigError(f"config field '{name}' must be {origin.__name__}, got {value!r}")
+    if origin is tuple:
+        args = typing.get_args(hint)
+        elem = args[0] if args else None
+        if elem is float:
+            value = tuple(float(v) if isinstance(v, int) and not isinstance(v, bool) else v for v in value)
+        if elem in (int, float, str) and not all(isinstance(v, elem) for v in value):
+            raise ConfigError(f"config field '{name}' must hold {elem.__name__} values, got {value!r}")
+        if args and args[-1] is not Ellipsis and len(args) != len(value):
+            raise ConfigError(f"config field '{name}' must have {len(args)} values, got {len(value)}")
+    items = value if isinstance(value, tuple) else (value,)
+    for v in items:
+        if not isinstance(v, (int, float)) or isinstance(v, bool):
+            continue
+        for key, ok, word in (
+            ("ge", lambda v, b: v >= b, ">="),
+            ("gt", lambda v, b: v > b, ">"),
+            ("le", lambda v, b: v <= b, "<="),
+            ("lt", lambda v, b: v < b, "<"),
+        ):
+            if key in meta and not ok(v, meta[key]):
+                raise ConfigError(f"config field '{name}' = {value!r} out of range: must be {word} {meta[key]}")
+    if "choices" in meta and value not in meta["choices"]:
+        raise ConfigError(f"config field '{name}' = {value!r} must be one of {meta['choices']}")
+    return value
+
+
+@dataclasses.dataclass
+class Config:
+    """Base of every mujica config: validated on construction."""
+
+    def __post_init__(self) -> None:
+        hints = typing.get_type_hints(type(self))
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, Config):
+                continue
+            setattr(self, f.name, _check_value(f"{type(self).__name__}.{f.name}", value, hints[f.name], dict(f.metadata)))
+        self.validate()
+
+    def validate(self) -> None:
+        """Cross-field checks; subclasses raise ConfigError naming the field."""
+
+    @classmethod
+    def from_dict(cls, data: dict, prefix: str = "") -> "Config":
+        if not isinstance(data, dict):
+            raise ConfigError(f"config section '{prefix or cls.__name__}' must be a mapping, got {data!r}")
+        hints = typing.get_type_hints(cls)
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ConfigError(
+                f"unknown config field '{prefix}{unknown[0]}' (known in {cls.__name__}: {', '.join(sorted(names))})"
+            )
+        kwargs = {}
+        for key, value in data.items():
+            hint = hints[key]
+            if isinstance(hint, type) and issubclass(hint, Config):
+                value = hint.from_dict(value, f"{prefix}{key}.")
+            kwargs[key] = value
+        return cls(**kwargs)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def override(self, assignment: str) -> "Config":
+        """A copy with one nested field set from 'path.to.field=value' (value as a Python literal)."""
+        if "=" not in assignment:
+            raise ConfigError(f"override '{assignment}' must look like 'section.field=value'")
+        path, text = assignment.split("=", 1)
+        try:
+            value = ast.literal_eval(text)
+        except (ValueError, SyntaxError):
+            value = text  # a bare word is a string
+        data = self.to_dict()
+        node = data
+        keys = path.strip().split(".")
+        for key in keys[:-1]:
+            if not isinstance(node.get(key), dict):
+                raise ConfigError(f"unknown config section '{key}' in override '{assignment}'")
+            node = node[key]
+        if keys[-1] not in node:
+            raise ConfigError(f"unknown config field '{path.strip()}' in override '{assignment}'")
+        node[keys[-1]] = value
+        return type(self).from_dict(data)

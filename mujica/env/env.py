@@ -1,0 +1,220 @@
+"""`MujicaEnv`: the Go2-W task as an rsl_rl `VecEnv`, batched over environments.
+
+One step: clip the action, turn it into PD targets, then for each of the 4 physics substeps compute
+the PD torque, clip it to the DC-motor envelope and step the physics; then read the state once,
+compute rewards, costs and terminations, reset finished environments and build observations.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict
+from rsl_rl.env import VecEnv
+
+from mujica import robot
+from mujica.env import rewards as terms
+from mujica.env import rotations
+from mujica.env.config import EnvConfig
+from mujica.motor import Motor
+from mujica.sim import ResetState, make_simulator
+from mujica.terrain import FlatGround
+
+# The privileged height scan: legged_gym's 17 x 11 grid, 0.1 m spacing, yaw-aligned around the
+# base (x in [-0.8, 0.8], y in [-0.5, 0.5]): 187 points.
+SCAN_X = torch.linspace(-0.8, 0.8, 17)
+SCAN_Y = torch.linspace(-0.5, 0.5, 11)
+SCAN_POINTS = torch.stack(torch.meshgrid(SCAN_X, SCAN_Y, indexing="ij"), -1).reshape(-1, 2)
+NUM_POLICY_OBS = 3 + 3 + 3 + 16 + 16 + 16 + 1  # paper Eq. 2: 58
+NUM_CRITIC_OBS = NUM_POLICY_OBS + 3 + len(robot.SEGMENTS) + 4 + len(SCAN_POINTS)  # Eq. 3: 270
+
+
+class MujicaEnv(VecEnv):
+    def __init__(self, cfg: EnvConfig, device: str = "cpu"):
+        self.cfg = cfg
+        self.device = torch.device(device)
+        self.num_envs = cfg.num_envs
+        self.num_actions = robot.NUM_JOINTS
+        self.sim = make_simulator(cfg.backend, robot.model_path(), cfg.num_envs, num_threads=cfg.num_threads)
+        self.dt = self.sim.dt * cfg.decimation  # policy period, 0.02 s
+        self.max_episode_length = int(round(cfg.episode_length_s / self.dt))
+        self.terrain = FlatGround()
+        self.motor = Motor(cfg.motor, cfg.num_envs)
+        self.generator = torch.Generator().manual_seed(cfg.seed)
+        self.default_joint_pos = torch.tensor(robot.DEFAULT_JOINT_POS)
+        self._obs_mask = torch.ones(robot.NUM_JOINTS)
+        self._obs_mask[list(robot.WHEEL_IDS)] = 0.0  # a wheel's angle is unbounded and says nothing
+        self._trunk = [robot.SEGMENTS.index(s) for s in cfg.terminate_on_contact]
+        self.reward_terms = {n: f for n, f in terms.REWARDS.items() if getattr(cfg.rewards, n) != 0.0}
+        self.cost_names = tuple(terms.COSTS)
+
+        n = self.num_envs
+        self.episode_length_buf = torch.zeros(n, dtype=torch.long)
+        self.commands = torch.zeros(n, 3)
+        self.command_timer = torch.zeros(n)
+        self.actions = torch.zeros(n, self.num_actions)
+        self.last_actions = torch.zeros_like(self.actions)
+        self.at_torque_limit = torch.zeros(n, robot.NUM_JOINTS, dtype=torch.bool)
+        self.terminated = torch.zeros(n, dtype=torch.bool)
+        self.episode_sums = {name: torch.zeros(n) for name in (*self.reward_terms, *self.cost_names)}
+        self.diverged_total = 0
+        self._read_state()
+        self.reset_envs(torch.arange(n))
+        self._obs = self._observations()
+
+    # --- VecEnv ----------------------------------------------------------------------------
+    def get_observations(self) -> TensorDict:
+        return self._obs
+
+    def step(self, actions: torch.Tensor):
+        cfg = self.cfg
+        self.last_actions = self.actions
+        self.actions = actions.to(torch.float32).clamp(-cfg.clip_actions, cfg.clip_actions)
+        self.last_joint_vel = self.joint_vel
+        target = self.motor.targets(self.actions)
+        self.at_torque_limit = torch.zeros_like(self.at_torque_limit)
+        for _ in range(cfg.decimation):
+            out = self.motor(target, self.sim.joint_pos, self.sim.joint_vel, self.sim.motor_gain)
+            self.sim.step(out.applied)
+            self.at_torque_limit |= out.at_limit
+        self.desired_torque = out.desired
+        diverged = self.sim.take_failed()
+        self._read_state()
+        self.episode_length_buf += 1
+
+        self.terminated = self.contact[:, self._trunk].any(1) | diverged
+        time_outs = (self.episode_length_buf >= self.max_episode_length) & ~self.terminated
+        reward = torch.zeros(self.num_envs)
+        for name, fn in self.reward_terms.items():
+            value = fn(self) * getattr(cfg.rewards, name) * self.dt
+            self.episode_sums[name] += value
+            reward += value
+        costs = torch.stack([terms.COSTS[name](self) for name in self.cost_names], 1)
+        for i, name in enumerate(self.cost_names):
+            self.episode_sums[name] += costs[:, i]
+
+        dones = self.terminated | time_outs
+        extras = {"time_outs": time_outs, "costs": costs, "log": self._episode_log(dones, diverged, time_outs)}
+        self.command_timer -= self.dt
+        self._resample_commands((self.command_timer <= 0).nonzero().flatten())
+        self.reset_envs(dones.nonzero().flatten())
+        self._obs = self._observations()
+        return self._obs, reward, dones.long(), extras
+
+    # --- state -----------------------------------------------------------------------------
+    def _read_state(self) -> None:
+        """Everything rewards and observations need, read from the simulator once per step."""
+        sim = self.sim
+        self.joint_pos = sim.joint_pos
+        self.joint_vel = sim.joint_vel
+        self.base_pos = sim.base_pos
+        self.base_quat = sim.base_quat
+        self.base_lin_vel_b = rotations.rotate_inverse(self.base_quat, sim.base_lin_vel_w)
+        self.base_ang_vel_b = sim.base_ang_vel_b
+        gravity = torch.tensor([0.0, 0.0, -1.0]).expand(self.num_envs, 3)
+        self.projected_gravity = rotations.rotate_inverse(self.base_quat, gravity)
+        self.contact = sim.contact
+        self.applied_torque = sim.applied_torque
+        wheels = sim.segment_pos[:, -4:]  # wheel axle centres
+        self.wheel_ground_distance = wheels[..., 2] - self.terrain.height(wheels[..., :2]) - robot.WHEEL_RADIUS
+
+    def reset_envs(self, env_ids: torch.Tensor) -> None:
+        """Start new episodes for env_ids: random yaw, posture near the default, small velocities."""
+        n = len(env_ids)
+        if n == 0:
+            return
+        init = self.cfg.init
+        u = lambda *shape: 2.0 * torch.rand(*shape, generator=self.generator) - 1.0  # noqa: E731
+        joint_pos = self.default_joint_pos.expand(n, -1) + init.joint_pos_noise * u(n, robot.NUM_JOINTS)
+        joint_pos[:, list(robot.WHEEL_IDS)] = 0.0
+        base_pos = torch.zeros(n, 3)
+        base_pos[:, 2] = init.base_height
+        state = ResetState(
+            base_pos=base_pos,
+            base_quat=rotations.from_yaw(torch.pi * u(n)),
+            joint_pos=joint_pos,
+            joint_vel=torch.zeros(n, robot.NUM_JOINTS),
+            base_lin_vel=init.base_vel_noise * u(n, 3),
+            base_ang_vel=init.base_vel_noise * u(n, 3),
+        )
+        self.sim.reset(env_ids, state)
+        self.episode_length_buf[env_ids] = 0
+        self.actions[env_ids] = 0.0
+        self.last_actions[env_ids] = 0.0
+        for buf in self.episode_sums.values():
+            buf[env_ids] = 0.0
+        self._resample_commands(env_ids)
+        self._read_state()
+
+    def _resample_commands(self, env_ids: torch.Tensor) -> None:
+        n = len(env_ids)
+        if n == 0:
+            return
+        c = self.cfg.commands
+        lo = torch.tensor([c.lin_vel_x[0], c.lin_vel_y[0], c.ang_vel_z[0]])
+        hi = torch.tensor([c.lin_vel_x[1], c.lin_vel_y[1], c.ang_vel_z[1]])
+        cmd = lo + (hi - lo) * torch.rand(n, 3, generator=self.generator)
+        cmd[:, :2] *= (cmd[:, :2].norm(dim=1, keepdim=True) >= c.zero_below).float()
+        self.commands[env_ids] = cmd
+        self.command_timer[env_ids] = c.resample_time_s
+
+    # --- observations ----------------------------------------------------------------------
+    def _observations(self) -> TensorDict:
+        o = self.cfg.obs
+        n = self.num_envs
+        exact = {
+            "ang_vel": self.base_ang_vel_b,
+            "gravity": self.projected_gravity,
+            "joint_pos": (self.joint_pos - self.default_joint_pos) * self._obs_mask,
+            "joint_vel": self.joint_vel,
+        }
+        noisy = exact
+        if o.noise:
+            levels = {"ang_vel": o.ang_vel_noise, "gravity": o.gravity_noise,
+                      "joint_pos": o.joint_pos_noise, "joint_vel": o.joint_vel_noise}
+            noisy = {
+                k: v + levels[k] * (2.0 * torch.rand(v.shape, generator=self.generator) - 1.0) for k, v in exact.items()
+            }
+            noisy["joint_pos"] = noisy["joint_pos"] * self._obs_mask
+        cmd_scale = torch.tensor(o.command_scale)
+        zeta = torch.full((n, 1), self.cfg.skill_indicator)
+
+        def policy_obs(x: dict) -> torch.Tensor:
+            return torch.cat([
+                x["ang_vel"] * o.ang_vel_scale, x["gravity"], self.commands * cmd_scale,
+                x["joint_pos"] * o.joint_pos_scale, x["joint_vel"] * o.joint_vel_scale, self.actions, zeta,
+            ], 1)
+
+        scan_xy = self._scan_points()
+        heights = self.base_pos[:, None, 2] - 0.5 - self.terrain.height(scan_xy)
+        critic = torch.cat([
+            policy_obs(exact), self.base_lin_vel_b * o.lin_vel_scale, self.contact.float(),
+            self.wheel_ground_distance * o.wheel_distance_scale, heights.clamp(-1.0, 1.0) * o.height_scale,
+        ], 1)
+        policy = policy_obs(noisy).clamp(-o.clip, o.clip)
+        return TensorDict({"policy": policy, "critic": critic.clamp(-o.clip, o.clip)}, batch_size=[n])
+
+    def _scan_points(self) -> torch.Tensor:
+        """World (x, y) of the 187 scan points, (N, 187, 2), rotated by the base's yaw only."""
+        heading = rotations.yaw(self.base_quat)
+        cos, sin = torch.cos(heading)[:, None], torch.sin(heading)[:, None]
+        px, py = SCAN_POINTS[:, 0], SCAN_POINTS[:, 1]
+        x = self.base_pos[:, None, 0] + cos * px - sin * py
+        y = self.base_pos[:, None, 1] + sin * px + cos * py
+        return torch.stack([x, y], -1)
+
+    # --- logging ---------------------------------------------------------------------------
+    def _episode_log(self, dones: torch.Tensor, diverged: torch.Tensor, time_outs: torch.Tensor) -> dict:
+        """Per-second episode averages of every reward and cost, for the envs that just finished."""
+        num_diverged = int(diverged.sum())
+        self.diverged_total += num_diverged
+        log = {"/sim/diverged_envs": float(num_diverged), "/sim/diverged_total": float(self.diverged_total)}
+        ids = dones.nonzero().flatten()
+        if len(ids) == 0:
+            return log
+        seconds = (self.episode_length_buf[ids].float() * self.dt).clamp(min=self.dt)
+        for name, buf in self.episode_sums.items():
+            kind = "cost" if name in self.cost_names else "reward"
+            log[f"/{kind}/{name}"] = (buf[ids] / seconds).mean()
+        log["/episode/fall_rate"] = self.terminated[ids].float().mean()
+        log["/episode/time_out_rate"] = time_outs[ids].float().mean()
+        return log

@@ -1,0 +1,114 @@
+"""Go2-W motors: the DC-motor torque-speed envelope and the PD law.
+
+Pure tensor functions of batched joint state (N, 16) in SDK order, so the same code serves the
+simulation, the DC-motor constraint of P3O and the deploy safety layer.
+
+The envelope is a DC motor's: below the knee speed the driver's current limit holds the torque at
+its peak; above it the back-EMF eats the voltage headroom and the torque falls linearly to zero at
+the no-load speed. That is the line tau_stall * (1 - qd / w0) with tau_stall = peak * w0 / (w0 - knee),
+clamped to +-peak, for torque in the direction of motion. Braking (torque against the motion,
+the second and fourth quadrants) has the back-EMF helping the drive voltage, so the full peak torque
+is available at any speed. Past the no-load speed even zero torque is out of reach: the motor brakes.
+MuJoCo's <dcmotor> with a current-limited driver has exactly this curve (see tests).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import torch
+
+from mujica import robot
+from mujica.config import Config, param
+
+# Calf peak torque vs calf angle: tau = A cos(theta - theta0), least-squares fit to the low-speed
+# limits read off the paper's Fig. 3 (15, 30, 35, 35, 25 N*m at -2.72, -2.09, -1.78, -1.47,
+# -0.84 rad; GO2W_FACTS.md); RMS residual 0.5 N*m.
+CALF_COS_AMPLITUDE = 34.93
+CALF_COS_CENTER = -1.5945
+CALF_MIN_FACTOR = 0.1  # keeps some torque if the calf is ever pushed past its joint range
+
+
+@dataclasses.dataclass
+class MotorConfig(Config):
+    """PD gains, action scales and the envelope. The paper gives no gains: see each line."""
+
+    kp: float = param(40.0, gt=0, doc="leg stiffness, N*m/rad: HIMLoco-for-Go2W; robot_lab's 25 sags more under load")
+    kd: float = param(1.0, ge=0, doc="leg damping, N*m*s/rad: HIMLoco-for-Go2W, well damped at Kp 40")
+    wheel_kd: float = param(0.5, gt=0, doc="wheel velocity gain: both Go2-W references use 0.5")
+    leg_action_scale: float = param(0.25, gt=0, doc="rad per unit action: legged_gym / robot_lab standard")
+    wheel_action_scale: float = param(10.0, gt=0, doc="rad/s per unit action: HIMLoco; 1 m/s is ~11.6 rad/s")
+    knee_fraction: float = param(0.5, gt=0, lt=1, doc="end of the flat region, fraction of no-load speed (Fig. 3)")
+    envelope: bool = param(True, doc="False: the 'without DC-motor constraint' ablation, constant peak cap only")
+
+
+def calf_factor(calf_pos: torch.Tensor) -> torch.Tensor:
+    """Fraction of the calf's peak torque available at this calf angle (Fig. 3 b)."""
+    peak = robot.PEAK_TORQUE[robot.CALF_IDS[0]]
+    factor = CALF_COS_AMPLITUDE * torch.cos(calf_pos - CALF_COS_CENTER) / peak
+    return factor.clamp(CALF_MIN_FACTOR, 1.0)
+
+
+def torque_limits(
+    q: torch.Tensor, qd: torch.Tensor, knee_fraction: float = 0.5, envelope: bool = True
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Torque bounds (tau_min, tau_max), each (N, 16) in SDK order, at joint state (q, qd).
+
+    With envelope=False only the constant peak torque remains (the ablation's generous cap).
+    """
+    peak = torch.tensor(robot.PEAK_TORQUE, dtype=qd.dtype, device=qd.device).expand_as(qd)
+    if not envelope:
+        return -peak, peak
+    calf = list(robot.CALF_IDS)
+    peak = peak.clone()
+    peak[:, calf] = peak[:, calf] * calf_factor(q[:, calf])
+    w0 = torch.tensor(robot.NO_LOAD_SPEED, dtype=qd.dtype, device=qd.device)
+    stall = peak / (1.0 - knee_fraction)  # = peak * w0 / (w0 - knee)
+    tau_max = torch.minimum(torch.maximum(stall * (1.0 - qd / w0), -peak), peak)
+    tau_min = torch.minimum(torch.maximum(stall * (-1.0 - qd / w0), -peak), peak)
+    return tau_min, tau_max
+
+
+class MotorOutput(NamedTuple):
+    desired: torch.Tensor  # PD torque before the envelope, (N, 16)
+    applied: torch.Tensor  # torque sent to the simulator, (N, 16)
+    at_limit: torch.Tensor  # bool (N, 16): desired torque at or beyond the DC-motor envelope
+
+
+class Motor:
+    """Actions -> joint torques for N robots: PD per substep, then the envelope."""
+
+    def __init__(self, cfg: MotorConfig, num_envs: int, device: torch.device | str = "cpu"):
+        self.cfg = cfg
+        legs = robot.NUM_LEG_JOINTS
+        self.default_pos = torch.tensor(robot.DEFAULT_JOINT_POS, device=device)
+        self.is_leg = torch.arange(robot.NUM_JOINTS, device=device) < legs
+        self.kp = torch.where(self.is_leg, cfg.kp, 0.0)
+        # legs: damping on velocity; wheels: the velocity loop's gain
+        self.kd = torch.where(self.is_leg, cfg.kd, cfg.wheel_kd)
+        self.scale = torch.where(self.is_leg, cfg.leg_action_scale, cfg.wheel_action_scale)
+
+    def targets(self, action: torch.Tensor) -> torch.Tensor:
+        """Position targets for the legs (rad), velocity targets for the wheels (rad/s)."""
+        return torch.where(self.is_leg, self.default_pos + self.scale * action, self.scale * action)
+
+    def desired_torque(self, target: torch.Tensor, q: torch.Tensor, qd: torch.Tensor, gain: torch.Tensor) -> torch.Tensor:
+        """legs: m*Kp*(q* - q) - m*Kd*qd; wheels: m*Kd_w*(qd* - qd). Negative feedback (the paper's
+        Eq. 4 prints the signs the other way round)."""
+        pos_err = torch.where(self.is_leg, target - q, 0.0)
+        vel_err = torch.where(self.is_leg, -qd, target - qd)
+        return gain * (self.kp * pos_err + self.kd * vel_err)
+
+    def __call__(self, target: torch.Tensor, q: torch.Tensor, qd: torch.Tensor, gain: torch.Tensor) -> MotorOutput:
+        desired = self.desired_torque(target, q, qd, gain)
+        env_min, env_max = torque_limits(q, qd, self.cfg.knee_fraction, envelope=True)
+        at_limit = (desired >= env_max) | (desired <= env_min)
+        if self.cfg.envelope:
+            lo, hi = env_min, env_max
+        else:
+            lo, hi = torque_limits(q, qd, envelope=False)
+        applied = torch.minimum(torch.maximum(desired, lo), hi)
+        return MotorOutput(desired, applied, at_limit)
+
+

@@ -1,0 +1,78 @@
+"""The `Simulator` protocol: batched Go2-W physics as torch tensors.
+
+Every quantity is (num_envs, ...) float32 on `device`, joints in SDK order, quaternions (w, x, y, z),
+segments in `robot.SEGMENTS` order. Joint and base state is current after `step`; contact and body
+position fields come from the collision pass of the last substep, i.e. 5 ms behind (as MuJoCo's
+derived fields after mj_step).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import torch
+
+
+@dataclass
+class ResetState:
+    """The state a reset puts environments in; each tensor has one row per reset environment."""
+
+    base_pos: torch.Tensor  # (n, 3) world
+    base_quat: torch.Tensor  # (n, 4) wxyz
+    joint_pos: torch.Tensor  # (n, 16)
+    joint_vel: torch.Tensor  # (n, 16)
+    base_lin_vel: torch.Tensor  # (n, 3) world
+    base_ang_vel: torch.Tensor  # (n, 3) body
+
+
+class Simulator(Protocol):
+    num_envs: int
+    device: torch.device
+    dt: float  # physics timestep, s
+    motor_gain: torch.Tensor  # (N, 16) motor gain multiplier, read by the motor model
+    diverged_total: int  # environments reset because their simulation failed, since creation
+
+    # state
+    @property
+    def joint_pos(self) -> torch.Tensor: ...
+    @property
+    def joint_vel(self) -> torch.Tensor: ...
+    @property
+    def base_pos(self) -> torch.Tensor: ...
+    @property
+    def base_quat(self) -> torch.Tensor: ...
+    @property
+    def base_lin_vel_w(self) -> torch.Tensor: ...
+    @property
+    def base_ang_vel_b(self) -> torch.Tensor: ...
+    @property
+    def segment_pos(self) -> torch.Tensor: ...  # (N, 18, 3) body origins, world
+    @property
+    def contact_force(self) -> torch.Tensor: ...  # (N, 18) net contact force magnitude, N
+    @property
+    def contact(self) -> torch.Tensor: ...  # (N, 18) bool
+    @property
+    def applied_torque(self) -> torch.Tensor: ...  # (N, 16) last torque sent
+
+    def step(self, torque: torch.Tensor) -> None:
+        """Apply joint torques (N, 16) and advance one physics substep."""
+
+    def take_failed(self) -> torch.Tensor:
+        """Bool (N,): environments whose simulation failed or went non-finite since the last call.
+        The caller must reset them; the flags are cleared."""
+
+    def reset(self, env_ids: torch.Tensor, state: ResetState) -> None:
+        """Put the environments env_ids in `state`, with zero controls and fresh solver state."""
+
+    def set_params(
+        self,
+        env_ids: torch.Tensor,
+        friction: torch.Tensor | None = None,
+        base_mass_offset: torch.Tensor | None = None,
+        base_com_offset: torch.Tensor | None = None,
+        motor_gain: torch.Tensor | None = None,
+    ) -> None:
+        """Per-environment model parameters for domain randomization, relative to the nominal model:
+        friction (n,) sliding coefficient of every contact, base mass offset (n,) kg, base COM offset
+        (n, 3) m, motor gain multiplier (n, 16)."""

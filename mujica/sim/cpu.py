@@ -1,0 +1,179 @@
+"""CPU backend: `mujoco.batch.Batch`, one MuJoCo simulation per environment on a thread pool.
+
+State rows are float64 numpy arrays; torch views share their memory, so reading joint state or
+writing torques is a copy of (N, 16) values and nothing else: no Python loop over environments.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+
+import mujoco
+import numpy as np
+import torch
+from mujoco import batch as mjbatch
+
+from mujica import robot
+from mujica.sim.base import ResetState
+
+# MuJoCo resets a simulation by itself on these warnings: we treat them as failures too.
+_DIVERGENCE_WARNINGS = (
+    int(mujoco.mjtWarning.mjWARN_BADQPOS),
+    int(mujoco.mjtWarning.mjWARN_BADQVEL),
+    int(mujoco.mjtWarning.mjWARN_BADQACC),
+)
+MAX_JOINT_SPEED = 1e3  # rad/s; beyond this a state is treated as diverged
+
+
+def _view(array: np.ndarray) -> torch.Tensor:
+    """A torch tensor sharing memory with a (possibly read-only) batch array."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # read-only outputs: we never write them
+        return torch.from_numpy(array)
+
+
+class BatchSimulator:
+    """`Simulator` on mujoco.batch.Batch."""
+
+    def __init__(self, model_path: str, num_envs: int, num_threads: int = 0, model: mujoco.MjModel | None = None):
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.model = model if model is not None else mujoco.MjModel.from_xml_path(model_path)
+        m = self.model
+        self.num_envs = num_envs
+        self.device = torch.device("cpu")
+        self.dt = float(m.opt.timestep)
+        self.batch = mjbatch.Batch(m, num_envs, num_threads or os.cpu_count() or 1)
+        self.diverged_total = 0
+
+        jids = [m.joint(name).id for name in robot.JOINTS]
+        self._qadr = torch.tensor([int(m.jnt_qposadr[j]) for j in jids])
+        self._dadr = torch.tensor([int(m.jnt_dofadr[j]) for j in jids])
+        actuators = [m.actuator(name).id for name in (j.removesuffix("_joint") for j in robot.JOINTS)]
+        if actuators != list(range(robot.NUM_JOINTS)):
+            raise ValueError("the MJCF's actuators must be listed in SDK joint order")
+        self._segment_bodies = torch.tensor([m.body(name).id for name in robot.SEGMENTS])
+        sensor_adr = [int(m.sensor_adr[m.sensor(f"contact_{name}").id]) for name in robot.SEGMENTS]
+        # each contact sensor: found, then the net force (3)
+        self._found_idx = torch.tensor(sensor_adr)
+        self._force_idx = torch.tensor([[a + 1, a + 2, a + 3] for a in sensor_adr])
+        self._base_body = m.body("base").id
+
+        b = self.batch
+        self._qpos = _view(b.bind("qpos"))
+        self._qvel = _view(b.bind("qvel"))
+        self._ctrl = _view(b.bind("ctrl"))
+        self._xpos = _view(b.bind("xpos"))
+        self._sensordata = _view(b.bind("sensordata"))
+        self._warnings = b.warning
+        self._warning_count = self._warnings[:, _DIVERGENCE_WARNINGS, 1].sum(axis=1).copy()
+        self._failed = torch.zeros(num_envs, dtype=torch.bool)
+        self._torque = torch.zeros(num_envs, robot.NUM_JOINTS)
+
+        # nominal model values, and per-environment copies for randomization
+        self._friction = _view(b.expand("geom_friction"))
+        self._body_mass = _view(b.expand("body_mass"))
+        self._body_ipos = _view(b.expand("body_ipos"))
+        self._nominal_friction = torch.from_numpy(m.geom_friction.copy())
+        self._nominal_base_mass = float(m.body_mass[self._base_body])
+        self._nominal_base_ipos = torch.from_numpy(m.body_ipos[self._base_body].copy())
+        self.motor_gain = torch.ones(num_envs, robot.NUM_JOINTS)
+
+        b.reset()  # keyframe-free defaults; the environment resets every robot before use
+
+    # --- state -------------------------------------------------------------------------------
+    @property
+    def joint_pos(self) -> torch.Tensor:
+        return self._qpos[:, self._qadr].float()
+
+    @property
+    def joint_vel(self) -> torch.Tensor:
+        return self._qvel[:, self._dadr].float()
+
+    @property
+    def base_pos(self) -> torch.Tensor:
+        return self._qpos[:, 0:3].float()
+
+    @property
+    def base_quat(self) -> torch.Tensor:
+        return self._qpos[:, 3:7].float()
+
+    @property
+    def base_lin_vel_w(self) -> torch.Tensor:
+        return self._qvel[:, 0:3].float()  # free joint: linear velocity in the world frame
+
+    @property
+    def base_ang_vel_b(self) -> torch.Tensor:
+        return self._qvel[:, 3:6].float()  # free joint: angular velocity in the body frame
+
+    @property
+    def segment_pos(self) -> torch.Tensor:
+        return self._xpos[:, self._segment_bodies].float()
+
+    @property
+    def contact(self) -> torch.Tensor:
+        return self._sensordata[:, self._found_idx] > 0
+
+    @property
+    def contact_force(self) -> torch.Tensor:
+        return torch.linalg.vector_norm(self._sensordata[:, self._force_idx], dim=-1).float()
+
+    @property
+    def applied_torque(self) -> torch.Tensor:
+        return self._torque
+
+    # --- stepping ----------------------------------------------------------------------------
+    def step(self, torque: torch.Tensor) -> None:
+        self._torque = torque
+        self._ctrl.copy_(torque)
+        try:
+            self.batch.step()
+        except mjbatch.SimulationError as err:  # those simulations kept their previous state
+            self._failed[torch.from_numpy(np.asarray(err.ids, dtype=np.int64))] = True
+
+    def take_failed(self) -> torch.Tensor:
+        count = self._warnings[:, _DIVERGENCE_WARNINGS, 1].sum(axis=1)
+        failed = self._failed | torch.from_numpy(count > self._warning_count)
+        self._warning_count = count.copy()
+        qpos, qvel = self._qpos, self._qvel
+        failed |= ~torch.isfinite(qpos).all(1) | ~torch.isfinite(qvel).all(1)
+        failed |= (qvel.abs() > MAX_JOINT_SPEED).any(1)
+        self._failed = torch.zeros_like(self._failed)
+        self.diverged_total += int(failed.sum())
+        return failed
+
+    def reset(self, env_ids: torch.Tensor, state: ResetState) -> None:
+        if len(env_ids) == 0:
+            return
+        ids = env_ids.cpu().numpy()
+        self.batch.reset(ids, stage=mujoco.mjtStage.mjSTAGE_NONE)  # clears warm start, ctrl, forces
+        rows = env_ids.cpu().long()
+        qpos = self._qpos[rows]
+        qpos[:, 0:3] = state.base_pos.double()
+        qpos[:, 3:7] = state.base_quat.double()
+        qpos[:, self._qadr] = state.joint_pos.double()
+        qvel = torch.zeros(len(rows), self.model.nv, dtype=torch.float64)
+        qvel[:, 0:3] = state.base_lin_vel.double()
+        qvel[:, 3:6] = state.base_ang_vel.double()
+        qvel[:, self._dadr] = state.joint_vel.double()
+        self._qpos[rows] = qpos
+        self._qvel[rows] = qvel
+        self._torque[rows] = 0.0
+        self.batch.forward(ids)  # derived fields (contacts, body positions) at the new state
+
+    def set_params(self, env_ids, friction=None, base_mass_offset=None, base_com_offset=None, motor_gain=None) -> None:
+        rows = env_ids.cpu().long()
+        if friction is not None:
+            # every geom gets the same sliding coefficient, so MuJoCo's max() rule gives exactly it
+            values = self._nominal_friction.expand(len(rows), -1, -1).clone()
+            values[:, :, 0] = friction.double()[:, None]
+            self._friction[rows] = values
+        if base_mass_offset is not None:
+            self._body_mass[rows, self._base_body] = self._nominal_base_mass + base_mass_offset.double()
+        if base_com_offset is not None:
+            self._body_ipos[rows, self._base_body] = self._nominal_base_ipos + base_com_offset.double()
+        if motor_gain is not None:
+            self.motor_gain[rows] = motor_gain.float()
+        if base_mass_offset is not None or base_com_offset is not None:
+            self.batch.set_const(env_ids.cpu().numpy())  # derived inertia constants follow the new mass
