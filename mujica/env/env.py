@@ -204,17 +204,19 @@ class MujicaEnv(VecEnv):
 
     # --- logging ---------------------------------------------------------------------------
     def _episode_log(self, dones: torch.Tensor, diverged: torch.Tensor, time_outs: torch.Tensor) -> dict:
-        """Per-second episode averages of every reward and cost, for the envs that just finished."""
+        """Episode averages of every reward (per second) and cost (per step), for the envs that just finished."""
         num_diverged = int(diverged.sum())
         self.diverged_total += num_diverged
         log = {"/sim/diverged_envs": float(num_diverged), "/sim/diverged_total": float(self.diverged_total)}
         ids = dones.nonzero().flatten()
         if len(ids) == 0:
             return log
-        seconds = (self.episode_length_buf[ids].float() * self.dt).clamp(min=self.dt)
+        steps = self.episode_length_buf[ids].float().clamp(min=1.0)
         for name, buf in self.episode_sums.items():
-            kind = "cost" if name in self.cost_names else "reward"
-            log[f"/{kind}/{name}"] = (buf[ids] / seconds).mean()
+            if name in self.cost_names:  # mean cost per step
+                log[f"/cost/{name}"] = (buf[ids] / steps).mean()
+            else:  # reward per second of episode
+                log[f"/reward/{name}"] = (buf[ids] / (steps * self.dt)).mean()
         log["/episode/fall_rate"] = self.terminated[ids].float().mean()
         log["/episode/time_out_rate"] = time_outs[ids].float().mean()
         return log

@@ -1,0 +1,68 @@
+"""The `mujica` command: train | bench."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from mujica.config import ConfigError
+
+
+def _train(args) -> None:
+    from mujica.train import TrainConfig, preset, train
+
+    cfg = preset(args.preset)
+    if args.config:
+        with open(args.config) as f:
+            cfg = TrainConfig.from_dict(json.load(f))
+    overrides = list(args.set)
+    if args.num_envs is not None:
+        overrides.append(f"env.num_envs={args.num_envs}")
+    if args.iterations is not None:
+        overrides.append(f"iterations={args.iterations}")
+    for item in overrides:
+        cfg = cfg.override(item)
+    train(cfg, resume=args.resume)
+
+
+def _bench(args) -> None:
+    from mujica import bench
+
+    if args.what == "env":
+        result = bench.bench_env(args.num_envs, seconds=args.seconds)
+    else:
+        result = bench.bench_learn(minutes=args.minutes, num_envs=args.num_envs, eval_seconds=args.eval_seconds)
+    print(json.dumps(result))
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="mujica", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("train", help="train the stage-1 policy")
+    p.add_argument("--preset", default="cpu", help="cpu (default) or paper")
+    p.add_argument("--config", help="a JSON TrainConfig (as written to a run's config.json)")
+    p.add_argument("--num-envs", type=int)
+    p.add_argument("--iterations", type=int)
+    p.add_argument("--resume", help="a run directory or checkpoint to continue")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="e.g. env.rewards.action_rate=-0.02")
+    p.set_defaults(func=_train)
+
+    p = sub.add_parser("bench", help="measure the environment or a learning run")
+    p.add_argument("what", choices=("env", "learn"))
+    p.add_argument("--num-envs", type=int, default=1024)
+    p.add_argument("--seconds", type=float, default=10.0, help="env: time for each of the two measurements")
+    p.add_argument("--minutes", type=float, default=30.0, help="learn: training budget")
+    p.add_argument("--eval-seconds", type=float, default=20.0, help="learn: evaluation episode length")
+    p.set_defaults(func=_bench)
+
+    args = parser.parse_args(argv)
+    try:
+        args.func(args)
+    except ConfigError as err:
+        sys.exit(f"mujica: config error: {err}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,133 @@
+"""MujicaEnv: observation layout, rewards, costs, terminations, time-outs, determinism."""
+
+import math
+
+import pytest
+import torch
+
+from mujica import robot
+from mujica.env import EnvConfig, MujicaEnv
+from mujica.env import rewards as terms
+from mujica.env.env import NUM_CRITIC_OBS, NUM_POLICY_OBS
+from mujica.sim import ResetState
+
+
+def test_observation_layout(small_cfg):
+    env = MujicaEnv(small_cfg.override("skill_indicator=0.5"))
+    actions = 0.3 * torch.ones(env.num_envs, 16)
+    obs, _, _, _ = env.step(actions)
+    policy, critic = obs["policy"], obs["critic"]
+    assert policy.shape == (8, NUM_POLICY_OBS) == (8, 58)
+    assert critic.shape == (8, NUM_CRITIC_OBS) == (8, 58 + 3 + 18 + 4 + 187)
+    o = small_cfg.obs
+    assert torch.allclose(policy[:, 0:3], env.base_ang_vel_b * o.ang_vel_scale)
+    assert torch.allclose(policy[:, 3:6], env.projected_gravity)
+    assert torch.allclose(policy[:, 6:9], env.commands * torch.tensor(o.command_scale))
+    joint_pos = policy[:, 9:25]
+    legs = robot.NUM_LEG_JOINTS
+    assert torch.allclose(joint_pos[:, :legs], env.joint_pos[:, :legs] - env.default_joint_pos[:legs])
+    assert torch.all(joint_pos[:, legs:] == 0)  # wheel angles are masked
+    assert torch.allclose(policy[:, 25:41], env.joint_vel * o.joint_vel_scale)
+    assert torch.allclose(policy[:, 41:57], actions)  # last action
+    assert torch.all(policy[:, 57] == 0.5)  # skill indicator
+    assert torch.allclose(critic[:, :58], policy)  # noise off: the critic's copy is the same
+    assert torch.allclose(critic[:, 58:61], env.base_lin_vel_b * o.lin_vel_scale)
+    assert torch.equal(critic[:, 61:79], env.contact.float())
+    assert torch.allclose(critic[:, 79:83], env.wheel_ground_distance * o.wheel_distance_scale)
+    heights = critic[:, 83:]
+    assert heights.shape[1] == 187
+    expected = ((env.base_pos[:, 2:3] - 0.5).clamp(-1, 1) * o.height_scale).expand(-1, 187)
+    assert torch.allclose(heights, expected, atol=1e-6)  # flat ground: every point at z = 0
+
+
+def test_noise_reaches_policy_but_not_critic():
+    env = MujicaEnv(EnvConfig(num_envs=8, num_threads=1))
+    obs = env.get_observations()
+    gravity_noise = obs["policy"][:, 3:6] - env.projected_gravity
+    assert 0 < float(gravity_noise.abs().max()) <= env.cfg.obs.gravity_noise + 1e-6
+    assert torch.allclose(obs["critic"][:, 3:6], env.projected_gravity)
+
+
+def test_determinism_under_seed(small_cfg):
+    runs = []
+    for _ in range(2):
+        env = MujicaEnv(small_cfg.override("seed=3"))
+        gen = torch.Generator().manual_seed(1)
+        for _ in range(10):
+            obs, rew, _, _ = env.step(torch.randn(8, 16, generator=gen))
+        runs.append((obs["critic"].clone(), rew.clone()))
+    assert torch.equal(runs[0][0], runs[1][0]) and torch.equal(runs[0][1], runs[1][1])
+    other = MujicaEnv(small_cfg.override("seed=4"))
+    assert not torch.equal(other.get_observations()["critic"], runs[0][0])
+
+
+def test_time_outs_reported(small_cfg):
+    env = MujicaEnv(small_cfg.override("episode_length_s=0.1"))  # 5 policy steps
+    for i in range(5):
+        _, _, dones, extras = env.step(torch.zeros(8, 16))
+    assert torch.all(dones == 1) and torch.all(extras["time_outs"])
+    assert torch.all(env.episode_length_buf == 0)  # reset for the next episode
+
+
+def test_base_contact_terminates_and_resets(small_cfg):
+    env = MujicaEnv(small_cfg)
+    upside_down = ResetState(
+        base_pos=torch.tensor([[0.0, 0.0, 0.06]]), base_quat=torch.tensor([[0.0, 1.0, 0.0, 0.0]]),
+        joint_pos=torch.tensor([robot.DEFAULT_JOINT_POS]), joint_vel=torch.zeros(1, 16),
+        base_lin_vel=torch.zeros(1, 3), base_ang_vel=torch.zeros(1, 3))
+    env.sim.reset(torch.tensor([2]), upside_down)
+    _, rew, dones, extras = env.step(torch.zeros(8, 16))
+    assert dones.tolist() == [0, 0, 1, 0, 0, 0, 0, 0]
+    assert not bool(extras["time_outs"][2])
+    assert float(extras["log"]["/episode/fall_rate"]) == 1.0
+    assert float(env.base_pos[2, 2]) > 0.3  # already respawned standing
+    assert rew[2] < rew[0]  # the termination penalty
+
+
+def test_diverged_env_reset_and_counted(small_cfg):
+    env = MujicaEnv(small_cfg)
+    env.sim._qvel[5, 10] = float("nan")
+    obs, _, dones, extras = env.step(torch.zeros(8, 16))
+    assert dones.tolist() == [0, 0, 0, 0, 0, 1, 0, 0]
+    assert extras["log"]["/sim/diverged_envs"] == 1.0 and env.diverged_total == 1
+    assert torch.isfinite(obs["critic"]).all()
+    env.step(torch.zeros(8, 16))  # and training goes on
+
+
+def test_tracking_rewards_on_constructed_state(small_cfg):
+    env = MujicaEnv(small_cfg)
+    env.commands[:] = torch.tensor([0.5, -0.2, 0.3])
+    env.base_lin_vel_b = torch.tensor([[0.5, -0.2, 0.0]]).repeat(8, 1)
+    env.base_ang_vel_b = torch.tensor([[0.0, 0.0, 0.3]]).repeat(8, 1)
+    assert torch.allclose(terms.track_lin_vel(env), torch.ones(8))
+    assert torch.allclose(terms.track_ang_vel(env), torch.ones(8))
+    env.base_lin_vel_b[:, 0] = 0.0  # 0.5 m/s short
+    sigma = small_cfg.rewards.tracking_sigma
+    assert torch.allclose(terms.track_lin_vel(env), torch.full((8,), math.exp(-0.25 / sigma**2)))
+
+
+def test_costs_on_constructed_state(small_cfg):
+    env = MujicaEnv(small_cfg)
+    env.at_torque_limit = torch.zeros(8, 16, dtype=torch.bool)
+    env.at_torque_limit[1, [0, 5, 12]] = True
+    assert terms.dc_motor(env).tolist() == [0, 3, 0, 0, 0, 0, 0, 0]
+    env.contact = torch.zeros(8, 18, dtype=torch.bool)
+    env.contact[3, robot.SEGMENT_GROUPS["thigh"][0]] = True
+    env.contact[3, robot.SEGMENT_GROUPS["calf"][2]] = True
+    env.contact[3, robot.SEGMENT_GROUPS["wheel"]] = True  # wheels on the ground cost nothing
+    env.contact[4, 0] = True  # nor does the base (it terminates instead)
+    assert terms.collision(env).tolist() == [0, 0, 0, 2, 0, 0, 0, 0]
+    _, _, _, extras = env.step(torch.zeros(8, 16))
+    assert extras["costs"].shape == (8, 2)
+
+
+def test_commands_resampled_within_ranges(small_cfg):
+    cfg = small_cfg.override("commands.resample_time_s=0.1")
+    env = MujicaEnv(cfg)
+    seen = []
+    for _ in range(20):
+        env.step(torch.zeros(8, 16))
+        seen.append(env.commands.clone())
+    seen = torch.stack(seen)
+    assert len(torch.unique(seen[:, 0, 2])) > 2  # changes within the episode
+    assert seen[..., 0].abs().max() <= 1.0 and seen[..., 2].abs().max() <= 1.0

@@ -1,0 +1,128 @@
+"""The DC-motor envelope, checked against MuJoCo's own <dcmotor>, and the PD law."""
+
+import mujoco
+import pytest
+import torch
+
+from mujica import robot
+from mujica.motor import Motor, MotorConfig, calf_factor, torque_limits
+
+
+def limits_at(speed: float, joint: int, q: float = 0.0, **kw):
+    q_all = torch.zeros(1, 16)
+    q_all[0, joint] = q
+    qd = torch.zeros(1, 16)
+    qd[0, joint] = speed
+    lo, hi = torque_limits(q_all, qd, **kw)
+    return float(lo[0, joint]), float(hi[0, joint])
+
+
+def test_shape_and_order():
+    lo, hi = torque_limits(torch.zeros(5, 16), torch.zeros(5, 16))
+    assert lo.shape == hi.shape == (5, 16)
+    assert hi[0, robot.HIP_IDS[0]] == pytest.approx(23.7)
+    assert hi[0, robot.WHEEL_IDS[0]] == pytest.approx(23.7)
+
+
+@pytest.mark.parametrize("joint", [0, 1, 12])
+def test_flat_then_linear(joint):
+    assert limits_at(0.0, joint)[1] == pytest.approx(23.7)
+    assert limits_at(15.05, joint)[1] == pytest.approx(23.7, abs=1e-3)  # knee at half no-load speed
+    assert limits_at(22.575, joint)[1] == pytest.approx(23.7 / 2, rel=1e-4)  # halfway down the slope
+    assert limits_at(30.1, joint)[1] == pytest.approx(0.0, abs=1e-4)  # no-load speed
+    assert limits_at(-22.575, joint)[0] == pytest.approx(-23.7 / 2, rel=1e-4)  # mirrored for -qd
+
+
+@pytest.mark.parametrize("speed", [5.0, 20.0, 29.0])
+def test_braking_has_full_torque(speed):
+    lo, hi = limits_at(speed, 1)
+    assert lo == pytest.approx(-23.7)  # torque against the motion
+    lo, hi = limits_at(-speed, 1)
+    assert hi == pytest.approx(23.7)
+
+
+def test_knee_point_is_a_parameter():
+    assert limits_at(20.0, 0, knee_fraction=0.7)[1] == pytest.approx(23.7)
+    assert limits_at(20.0, 0, knee_fraction=0.5)[1] < 23.7
+
+
+def test_calf_scaled_by_angle_as_in_fig3():
+    calf = robot.CALF_IDS[0]
+    for angle, chart in [(-2.72, 15.0), (-2.09, 30.0), (-1.78, 35.0), (-0.84, 25.0)]:
+        assert limits_at(0.0, calf, q=angle)[1] == pytest.approx(chart, abs=1.5)
+    # the whole curve is scaled: at 13 rad/s the chart reads 25 N*m at -1.47 rad
+    assert limits_at(13.0, calf, q=-1.47)[1] == pytest.approx(25.0, abs=1.5)
+    assert limits_at(20.07, calf, q=-1.47)[1] == pytest.approx(0.0, abs=1e-3)
+    assert float(calf_factor(torch.tensor(-1.59))) == pytest.approx(34.93 / 35.55, abs=1e-3)
+
+
+def test_envelope_off_keeps_constant_cap():
+    lo, hi = limits_at(29.0, 1, envelope=False)
+    assert (lo, hi) == pytest.approx((-23.7, 23.7))
+    assert limits_at(29.0, 2, q=-2.7, envelope=False)[1] == pytest.approx(35.55)
+
+
+def dcmotor_force(peak: float, no_load: float, knee: float, speed: float, command: float) -> float:
+    """Torque delivered by MuJoCo's <dcmotor> with a current-limited driver (peak torque) whose
+    stall torque puts the back-EMF line through (knee * no_load, peak)."""
+    stall = peak / (1.0 - knee)
+    volts = 48.0
+    xml = f"""<mujoco><worldbody><body><joint name="j" axis="0 1 0"/><geom size="0.1" mass="1"/></body></worldbody>
+    <actuator><dcmotor joint="j" input="ff" nominal="{volts} {stall} {no_load}" saturation="{peak} 0 0"
+     controller="0 0 0 0 0 {volts}"/></actuator></mujoco>"""
+    model = mujoco.MjModel.from_xml_string(xml)
+    data = mujoco.MjData(model)
+    data.qvel[0] = speed
+    data.ctrl[0] = command
+    mujoco.mj_forward(model, data)
+    return float(data.actuator_force[0])
+
+
+@pytest.mark.parametrize("joint", [robot.HIP_IDS[0], robot.THIGH_IDS[1], robot.WHEEL_IDS[2]])
+@pytest.mark.parametrize("knee", [0.5, 0.3])
+def test_matches_mujoco_dcmotor_at_every_speed(joint, knee):
+    peak, no_load = robot.PEAK_TORQUE[joint], robot.NO_LOAD_SPEED[joint]
+    for speed in torch.linspace(-45.0, 45.0, 61).tolist():
+        lo, hi = limits_at(speed, joint, knee_fraction=knee)
+        assert hi == pytest.approx(dcmotor_force(peak, no_load, knee, speed, 1e4), abs=1e-3), speed
+        assert lo == pytest.approx(dcmotor_force(peak, no_load, knee, speed, -1e4), abs=1e-3), speed
+
+
+def test_pd_signs_and_gain():
+    motor = Motor(MotorConfig(kp=40.0, kd=1.0, wheel_kd=0.5), 1)
+    target = motor.targets(torch.zeros(1, 16))
+    q = target.clone()
+    q[0, 1] += 0.1  # thigh past its target: pulled back
+    qd = torch.zeros(1, 16)
+    qd[0, 2] = 2.0  # calf moving: damped
+    qd[0, 12] = -3.0  # wheel slower than its target of 0: driven forward
+    gain = torch.ones(1, 16)
+    tau = motor.desired_torque(target, q, qd, gain)
+    assert float(tau[0, 1]) == pytest.approx(-4.0)
+    assert float(tau[0, 2]) == pytest.approx(-2.0)
+    assert float(tau[0, 12]) == pytest.approx(1.5)
+    assert torch.allclose(motor.desired_torque(target, q, qd, 1.2 * gain), 1.2 * tau)
+    wheel_target = motor.targets(torch.full((1, 16), 0.5))
+    assert float(wheel_target[0, 12]) == pytest.approx(5.0)  # wheel action scale 10 rad/s
+    assert float(wheel_target[0, 0]) == pytest.approx(0.125)  # hip: default 0 + 0.25 * 0.5
+
+
+def test_applied_is_clipped_and_limit_flagged():
+    motor = Motor(MotorConfig(), 1)
+    target = motor.targets(torch.zeros(1, 16))
+    q = target.clone()
+    q[0, 0] += 1.0  # 40 N*m desired on the hip, beyond its 23.7 peak
+    qd = torch.zeros(1, 16)
+    qd[0, 3] = 25.0  # FL hip spinning fast: its limit in that direction has fallen to ~8 N*m
+    out = motor(target, q, qd, torch.ones(1, 16))
+    assert float(out.desired[0, 0]) == pytest.approx(-40.0)
+    assert float(out.applied[0, 0]) == pytest.approx(-23.7)
+    assert bool(out.at_limit[0, 0]) and not bool(out.at_limit[0, 1])
+    off = Motor(MotorConfig(envelope=False), 1)
+    qd2 = torch.zeros(1, 16)
+    qd2[0, 1] = 28.0
+    q2 = target.clone()
+    q2[0, 1] -= 1.0  # wants 40 - 28 = +12 N*m at 28 rad/s: over the envelope (~3 N*m), under the cap
+    out = off(target, q2, qd2, torch.ones(1, 16))
+    assert float(out.applied[0, 1]) == pytest.approx(float(out.desired[0, 1]))
+    assert bool(out.at_limit[0, 1])  # still counted against the envelope (paper's ablation metric)

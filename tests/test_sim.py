@@ -1,0 +1,107 @@
+"""The mujoco.batch simulator: resets, per-environment parameters, divergence handling."""
+
+import math
+
+import pytest
+import torch
+
+from mujica import robot
+from mujica.motor import Motor, MotorConfig
+from mujica.sim import ResetState, make_simulator
+
+
+def standing_state(n: int, height: float = 0.42) -> ResetState:
+    return ResetState(
+        base_pos=torch.tensor([[0.0, 0.0, height]]).repeat(n, 1),
+        base_quat=torch.tensor([[1.0, 0.0, 0.0, 0.0]]).repeat(n, 1),
+        joint_pos=torch.tensor([robot.DEFAULT_JOINT_POS]).repeat(n, 1),
+        joint_vel=torch.zeros(n, 16),
+        base_lin_vel=torch.zeros(n, 3),
+        base_ang_vel=torch.zeros(n, 3),
+    )
+
+
+def hold(sim, substeps: int) -> None:
+    """Hold the default pose with a stiff PD (the robot stands on its wheels)."""
+    motor = Motor(MotorConfig(kp=80.0, kd=2.0), sim.num_envs)
+    target = motor.targets(torch.zeros(sim.num_envs, 16))
+    for _ in range(substeps):
+        sim.step(motor(target, sim.joint_pos, sim.joint_vel, sim.motor_gain).applied)
+
+
+@pytest.fixture
+def sim():
+    s = make_simulator("cpu", robot.model_path(), 4, num_threads=1)
+    s.reset(torch.arange(4), standing_state(4))
+    return s
+
+
+def test_unknown_backend_is_refused():
+    with pytest.raises(ValueError, match="unknown simulator backend 'gpu'"):
+        make_simulator("gpu", robot.model_path(), 1)
+
+
+def test_reset_writes_only_the_selected_envs(sim):
+    for _ in range(20):
+        sim.step(torch.zeros(4, 16))
+    before = sim.base_pos.clone()
+    state = standing_state(2, height=0.6)
+    state.base_pos[:, 0] = torch.tensor([1.0, -2.0])
+    yaw = 0.7
+    state.base_quat[:] = torch.tensor([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+    state.joint_pos[0, 1] = 1.1
+    state.joint_vel[1, 12] = 3.0
+    state.base_lin_vel[0] = torch.tensor([0.5, 0.0, 0.0])
+    state.base_ang_vel[1] = torch.tensor([0.0, 0.0, 0.4])
+    sim.reset(torch.tensor([1, 3]), state)
+    assert torch.allclose(sim.base_pos[[1, 3]], state.base_pos)
+    assert torch.allclose(sim.base_quat[[1, 3]], state.base_quat)
+    assert torch.allclose(sim.joint_pos[[1, 3]], state.joint_pos)
+    assert torch.allclose(sim.joint_vel[[1, 3]], state.joint_vel)
+    assert torch.allclose(sim.base_lin_vel_w[[1, 3]], state.base_lin_vel)
+    assert torch.allclose(sim.base_ang_vel_b[[1, 3]], state.base_ang_vel)
+    assert torch.equal(sim.base_pos[[0, 2]], before[[0, 2]])
+    # derived fields follow the reset at once: wheel positions hang below the new base
+    wheels = sim.segment_pos[[1, 3], -4:]
+    assert torch.all(wheels[..., 2] < 0.6) and torch.all(wheels[..., 2] > 0.6 - 0.45)
+    assert not bool(sim.contact[[1, 3]].any())  # 0.6 m up: nothing touches
+
+
+def test_segment_positions_and_contacts(sim):
+    hold(sim, 200)
+    wheel_z = sim.segment_pos[:, -4:, 2]
+    assert torch.allclose(wheel_z, torch.full_like(wheel_z, robot.WHEEL_RADIUS), atol=0.01)
+    assert bool(sim.contact[:, -4:].all())
+    # the four wheels carry the robot's weight
+    assert float(sim.contact_force[0, -4:].sum()) == pytest.approx(19.5 * 9.81, rel=0.2)
+
+
+def test_diverging_env_is_reported_alone(sim):
+    sim._qvel[2, 8] = float("nan")  # poison one simulation
+    for _ in range(4):
+        sim.step(torch.zeros(4, 16))
+    failed = sim.take_failed()
+    assert failed.tolist() == [False, False, True, False]
+    assert sim.diverged_total == 1
+    assert not bool(sim.take_failed().any())  # flags are cleared once taken
+
+
+def test_per_env_params(sim):
+    sim.set_params(
+        torch.tensor([1]),
+        friction=torch.tensor([0.3]),
+        base_mass_offset=torch.tensor([2.0]),
+        base_com_offset=torch.tensor([[0.01, 0.0, 0.0]]),
+        motor_gain=torch.full((1, 16), 0.9),
+    )
+    base = sim.model.body("base").id
+    assert sim._body_mass[1, base] == pytest.approx(6.921 + 2.0)
+    assert sim._body_mass[0, base] == pytest.approx(6.921)
+    assert sim._body_ipos[1, base, 0] == pytest.approx(0.021112 + 0.01)
+    ground, wheel = sim.model.geom("ground").id, sim.model.geom("FR_wheel").id
+    assert torch.allclose(sim._friction[1, :, 0], torch.tensor(0.3, dtype=torch.float64))
+    assert sim._friction[0, ground, 0] == pytest.approx(0.8) and sim._friction[0, wheel, 0] == pytest.approx(0.8)
+    assert torch.allclose(sim.motor_gain[1], torch.full((16,), 0.9))
+    # the heavier robot presses harder on the ground
+    hold(sim, 200)
+    assert float(sim.contact_force[1, -4:].sum()) > float(sim.contact_force[0, -4:].sum()) + 10.0
