@@ -13,7 +13,7 @@ from rsl_rl.env import VecEnv
 
 from mujica import robot
 from mujica.env import rewards as terms
-from mujica.env import rotations
+from mujica import rotations
 from mujica.env.config import EnvConfig
 from mujica.motor import Motor
 from mujica.sim import ResetState, make_simulator
@@ -108,7 +108,7 @@ class MujicaEnv(VecEnv):
         self.joint_vel = sim.joint_vel
         self.base_pos = sim.base_pos
         self.base_quat = sim.base_quat
-        self.base_lin_vel_b = rotations.rotate_inverse(self.base_quat, sim.base_lin_vel_w)
+        self.base_lin_vel_b = sim.base_lin_vel_b
         self.base_ang_vel_b = sim.base_ang_vel_b
         gravity = torch.tensor([0.0, 0.0, -1.0]).expand(self.num_envs, 3)
         self.projected_gravity = rotations.rotate_inverse(self.base_quat, gravity)

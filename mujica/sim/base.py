@@ -47,6 +47,10 @@ class Simulator(Protocol):
     @property
     def base_ang_vel_b(self) -> torch.Tensor: ...
     @property
+    def base_lin_vel_b(self) -> torch.Tensor: ...
+    @property
+    def base_ang_vel_w(self) -> torch.Tensor: ...
+    @property
     def segment_pos(self) -> torch.Tensor: ...  # (N, 18, 3) body origins, world
     @property
     def contact_force(self) -> torch.Tensor: ...  # (N, 18) net contact force magnitude, N

@@ -15,6 +15,7 @@ import torch
 from mujoco import batch as mjbatch
 
 from mujica import robot
+from mujica import rotations
 from mujica.sim.base import ResetState
 
 # MuJoCo resets a simulation by itself on these warnings: we treat them as failures too.
@@ -106,6 +107,14 @@ class BatchSimulator:
     @property
     def base_ang_vel_b(self) -> torch.Tensor:
         return self._qvel[:, 3:6].float()  # free joint: angular velocity in the body frame
+
+    @property
+    def base_lin_vel_b(self) -> torch.Tensor:
+        return rotations.rotate_inverse(self.base_quat, self.base_lin_vel_w)
+
+    @property
+    def base_ang_vel_w(self) -> torch.Tensor:
+        return rotations.rotate(self.base_quat, self.base_ang_vel_b)
 
     @property
     def segment_pos(self) -> torch.Tensor:
