@@ -73,12 +73,17 @@ def evaluate(policy, cfg: EnvConfig, seconds: float = 20.0, settle_s: float = 1.
     }
 
 
-def bench_learn(minutes: float = 30.0, num_envs: int = 1024, eval_seconds: float = 20.0, log_root: str = "runs") -> dict:
+def bench_learn(
+    minutes: float = 30.0, num_envs: int = 1024, eval_seconds: float = 20.0, log_root: str = "runs",
+    overrides: tuple[str, ...] = (),
+) -> dict:
     """Train flat-ground omnidirectional moving from scratch (cpu preset) for `minutes`, then evaluate."""
     from mujica.train import preset, train_for
 
     cfg = preset("cpu").override(f"env.num_envs={num_envs}").override(f"log_root={log_root!r}")
     cfg = cfg.override("run_name='bench_learn'").override("iterations=1000000")
+    for item in overrides:
+        cfg = cfg.override(item)
     start = time.perf_counter()
     runner = train_for(cfg, seconds=minutes * 60.0)
     trained_s = time.perf_counter() - start

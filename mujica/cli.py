@@ -32,7 +32,9 @@ def _bench(args) -> None:
     if args.what == "env":
         result = bench.bench_env(args.num_envs, seconds=args.seconds)
     else:
-        result = bench.bench_learn(minutes=args.minutes, num_envs=args.num_envs, eval_seconds=args.eval_seconds)
+        result = bench.bench_learn(
+            minutes=args.minutes, num_envs=args.num_envs, eval_seconds=args.eval_seconds, overrides=tuple(args.set)
+        )
     print(json.dumps(result))
 
 
@@ -55,6 +57,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--seconds", type=float, default=10.0, help="env: time for each of the two measurements")
     p.add_argument("--minutes", type=float, default=30.0, help="learn: training budget")
     p.add_argument("--eval-seconds", type=float, default=20.0, help="learn: evaluation episode length")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="learn: config overrides")
     p.set_defaults(func=_bench)
 
     args = parser.parse_args(argv)

@@ -131,3 +131,29 @@ def test_commands_resampled_within_ranges(small_cfg):
     seen = torch.stack(seen)
     assert len(torch.unique(seen[:, 0, 2])) > 2  # changes within the episode
     assert seen[..., 0].abs().max() <= 1.0 and seen[..., 2].abs().max() <= 1.0
+
+
+def test_commands_capped_at_max_speed(small_cfg):
+    env = MujicaEnv(small_cfg.override("num_envs=256").override("commands.max_lin_speed=0.8"))
+    speed = env.commands[:, :2].norm(dim=1)
+    assert float(speed.max()) <= 0.8 + 1e-6
+    assert float(speed.max()) > 0.7  # capped, not shrunk everywhere
+    assert bool((speed == 0).any())  # small commands become stand-still
+
+
+def test_wheel_air_time_rewards_touch_down(small_cfg):
+    env = MujicaEnv(small_cfg.override("rewards.wheel_air_time=1.0"))
+    env.commands[:] = torch.tensor([0.5, 0.0, 0.0])
+    env.wheel_air_time[:] = 0.0
+    env.wheel_air_time[0, 1] = 0.7  # FL wheel has been up 0.7 s
+    env.contact = torch.zeros(8, 18, dtype=torch.bool)
+    env.contact[:, -4:] = True  # and now all wheels touch down
+    env._track_air_time()
+    reward = terms.wheel_air_time(env)
+    assert float(reward[0]) == pytest.approx(0.7 + env.dt - 0.5)
+    assert torch.all(reward[1:] == 0)
+    assert torch.all(env.wheel_air_time == 0)
+    env.commands[0] = 0.0  # standing still: no reward for stepping
+    env.wheel_air_time[0, 1] = 0.7
+    env._track_air_time()
+    assert float(terms.wheel_air_time(env)[0]) == 0.0

@@ -16,6 +16,7 @@ class CommandConfig(Config):
     lin_vel_x: tuple[float, float] = param((-1.0, 1.0), doc="m/s; the paper evaluates moving at 1 m/s")
     lin_vel_y: tuple[float, float] = param((-1.0, 1.0), doc="m/s; omnidirectional, same range as x")
     ang_vel_z: tuple[float, float] = param((-1.0, 1.0), doc="rad/s; legged_gym's default range")
+    max_lin_speed: float = param(1.0, gt=0, doc="m/s: |(vx, vy)| is capped here, so 'up to 1 m/s' in any direction")
     resample_time_s: float = param(10.0, gt=0, doc="legged_gym: twice per 20 s episode")
     zero_below: float = param(0.2, ge=0, doc="|v_xy| below this becomes 0 (legged_gym): stand-still examples")
 
@@ -61,6 +62,8 @@ class RewardConfig(Config):
     joint_acc: float = param(-2.5e-7, le=0, doc="legged_gym, legs only: smooth joints")
     action_rate: float = param(-0.01, le=0, doc="legged_gym: smooth actions")
     leg_pose: float = param(-0.05, le=0, doc="small pull to the default pose: roll, do not splay")
+    wheel_air_time: float = param(0.0, ge=0, doc="legged_gym's feet_air_time on the wheels: rewards steps")
+    air_time_target: float = param(0.5, gt=0, doc="s; steps longer than this are rewarded (legged_gym)")
     termination: float = param(-50.0, le=0, doc="-1 per fall after dt scaling: no dying early to end penalties")
 
 

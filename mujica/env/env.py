@@ -55,6 +55,9 @@ class MujicaEnv(VecEnv):
         self.last_actions = torch.zeros_like(self.actions)
         self.at_torque_limit = torch.zeros(n, robot.NUM_JOINTS, dtype=torch.bool)
         self.terminated = torch.zeros(n, dtype=torch.bool)
+        self.wheel_air_time = torch.zeros(n, 4)
+        self.last_wheel_air_time = torch.zeros(n, 4)
+        self.wheel_first_contact = torch.zeros(n, 4, dtype=torch.bool)
         self.episode_sums = {name: torch.zeros(n) for name in (*self.reward_terms, *self.cost_names)}
         self.diverged_total = 0
         self._read_state()
@@ -80,6 +83,7 @@ class MujicaEnv(VecEnv):
         diverged = self.sim.take_failed()
         self._read_state()
         self.episode_length_buf += 1
+        self._track_air_time()
 
         self.terminated = self.contact[:, self._trunk].any(1) | diverged
         time_outs = (self.episode_length_buf >= self.max_episode_length) & ~self.terminated
@@ -117,6 +121,13 @@ class MujicaEnv(VecEnv):
         wheels = sim.segment_pos[:, -4:]  # wheel axle centres
         self.wheel_ground_distance = wheels[..., 2] - self.terrain.height(wheels[..., :2]) - robot.WHEEL_RADIUS
 
+    def _track_air_time(self) -> None:
+        """Seconds each wheel has been off the ground; which wheels touched down this step."""
+        touching = self.contact[:, -4:]
+        self.wheel_first_contact = touching & (self.wheel_air_time > 0)
+        self.last_wheel_air_time = self.wheel_air_time + self.dt
+        self.wheel_air_time = torch.where(touching, 0.0, self.last_wheel_air_time)
+
     def reset_envs(self, env_ids: torch.Tensor) -> None:
         """Start new episodes for env_ids: random yaw, posture near the default, small velocities."""
         n = len(env_ids)
@@ -140,6 +151,7 @@ class MujicaEnv(VecEnv):
         self.episode_length_buf[env_ids] = 0
         self.actions[env_ids] = 0.0
         self.last_actions[env_ids] = 0.0
+        self.wheel_air_time[env_ids] = 0.0
         for buf in self.episode_sums.values():
             buf[env_ids] = 0.0
         self._resample_commands(env_ids)
@@ -153,7 +165,8 @@ class MujicaEnv(VecEnv):
         lo = torch.tensor([c.lin_vel_x[0], c.lin_vel_y[0], c.ang_vel_z[0]])
         hi = torch.tensor([c.lin_vel_x[1], c.lin_vel_y[1], c.ang_vel_z[1]])
         cmd = lo + (hi - lo) * torch.rand(n, 3, generator=self.generator)
-        cmd[:, :2] *= (cmd[:, :2].norm(dim=1, keepdim=True) >= c.zero_below).float()
+        speed = cmd[:, :2].norm(dim=1, keepdim=True)
+        cmd[:, :2] *= (speed >= c.zero_below).float() * (c.max_lin_speed / speed.clamp(min=c.max_lin_speed))
         self.commands[env_ids] = cmd
         self.command_timer[env_ids] = c.resample_time_s
 

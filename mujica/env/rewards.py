@@ -59,6 +59,13 @@ def leg_pose(env: "MujicaEnv") -> torch.Tensor:
     return (env.joint_pos[:, :legs] - env.default_joint_pos[:legs]).square().sum(1)
 
 
+def wheel_air_time(env: "MujicaEnv") -> torch.Tensor:
+    """legged_gym's feet_air_time: at each touch-down, the flight time beyond the target; only
+    while the robot is asked to move."""
+    flight = (env.last_wheel_air_time - env.cfg.rewards.air_time_target) * env.wheel_first_contact
+    return flight.sum(1) * (env.commands[:, :2].norm(dim=1) > 0.1)
+
+
 def termination(env: "MujicaEnv") -> torch.Tensor:
     return env.terminated.float()
 
@@ -67,7 +74,7 @@ REWARDS = {
     f.__name__: f
     for f in (
         track_lin_vel, track_ang_vel, lin_vel_z, ang_vel_xy, flat_orientation,
-        joint_torques, joint_acc, action_rate, leg_pose, termination,
+        joint_torques, joint_acc, action_rate, leg_pose, wheel_air_time, termination,
     )
 }
 
