@@ -61,8 +61,9 @@ class RewardConfig(Config):
     joint_torques: float = param(-1e-4, le=0, doc="Isaac Lab Go2: energy, between anymal's 1e-5 and 2e-4")
     joint_acc: float = param(-2.5e-7, le=0, doc="legged_gym, legs only: smooth joints")
     action_rate: float = param(-0.01, le=0, doc="legged_gym: smooth actions")
-    leg_pose: float = param(-0.05, le=0, doc="small pull to the default pose: roll, do not splay")
-    wheel_air_time: float = param(0.0, ge=0, doc="legged_gym's feet_air_time on the wheels: rewards steps")
+    leg_pose: float = param(0.0, le=0, doc="off: even a small pull to the default pose slowed lateral stepping")
+    wheel_air_time: float = param(1.0, ge=0, doc="legged_gym's feet_air_time on the wheels: without it lateral "
+                                  "commands were not learned in 10 min (error 0.35 vs 0.09 m/s)")
     air_time_target: float = param(0.5, gt=0, doc="s; steps longer than this are rewarded (legged_gym)")
     termination: float = param(-50.0, le=0, doc="-1 per fall after dt scaling: no dying early to end penalties")
 
