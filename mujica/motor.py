@@ -50,6 +50,12 @@ def calf_factor(calf_pos: torch.Tensor) -> torch.Tensor:
     return factor.clamp(CALF_MIN_FACTOR, 1.0)
 
 
+_PEAK = torch.tensor(robot.PEAK_TORQUE)
+_NO_LOAD = torch.tensor(robot.NO_LOAD_SPEED)
+_IS_CALF = torch.zeros(robot.NUM_JOINTS, dtype=torch.bool)
+_IS_CALF[list(robot.CALF_IDS)] = True
+
+
 def torque_limits(
     q: torch.Tensor, qd: torch.Tensor, knee_fraction: float = 0.5, envelope: bool = True
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -57,16 +63,14 @@ def torque_limits(
 
     With envelope=False only the constant peak torque remains (the ablation's generous cap).
     """
-    peak = torch.tensor(robot.PEAK_TORQUE, dtype=qd.dtype, device=qd.device).expand_as(qd)
+    peak = _PEAK.to(qd.device, qd.dtype)
     if not envelope:
-        return -peak, peak
-    calf = list(robot.CALF_IDS)
-    peak = peak.clone()
-    peak[:, calf] = peak[:, calf] * calf_factor(q[:, calf])
-    w0 = torch.tensor(robot.NO_LOAD_SPEED, dtype=qd.dtype, device=qd.device)
+        return (-peak).expand_as(qd), peak.expand_as(qd)
+    peak = torch.where(_IS_CALF.to(qd.device), peak * calf_factor(q), peak)
     stall = peak / (1.0 - knee_fraction)  # = peak * w0 / (w0 - knee)
-    tau_max = torch.minimum(torch.maximum(stall * (1.0 - qd / w0), -peak), peak)
-    tau_min = torch.minimum(torch.maximum(stall * (-1.0 - qd / w0), -peak), peak)
+    speed = qd / _NO_LOAD.to(qd.device, qd.dtype)
+    tau_max = torch.minimum(torch.maximum(stall * (1.0 - speed), -peak), peak)
+    tau_min = torch.minimum(torch.maximum(stall * (-1.0 - speed), -peak), peak)
     return tau_min, tau_max
 
 

@@ -67,6 +67,13 @@ def test_reset_writes_only_the_selected_envs(sim):
     assert not bool(sim.contact[[1, 3]].any())  # 0.6 m up: nothing touches
 
 
+def test_joint_state_matches_properties(sim):
+    hold(sim, 10)
+    q, qd = sim.joint_state()
+    assert torch.equal(q, sim.joint_pos) and torch.equal(qd, sim.joint_vel)
+    assert not torch.equal(q[:, :3], torch.zeros(4, 3))
+
+
 def test_segment_positions_and_contacts(sim):
     hold(sim, 200)
     wheel_z = sim.segment_pos[:, -4:, 2]

@@ -76,7 +76,7 @@ class MujicaEnv(VecEnv):
         target = self.motor.targets(self.actions)
         self.at_torque_limit = torch.zeros_like(self.at_torque_limit)
         for _ in range(cfg.decimation):
-            out = self.motor(target, self.sim.joint_pos, self.sim.joint_vel, self.sim.motor_gain)
+            out = self.motor(target, *self.sim.joint_state(), self.sim.motor_gain)
             self.sim.step(out.applied)
             self.at_torque_limit |= out.at_limit
         self.desired_torque = out.desired

@@ -59,6 +59,9 @@ class Simulator(Protocol):
     @property
     def applied_torque(self) -> torch.Tensor: ...  # (N, 16) last torque sent
 
+    def joint_state(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(joint_pos, joint_vel) together, for the per-substep motor model."""
+
     def step(self, torque: torch.Tensor) -> None:
         """Apply joint torques (N, 16) and advance one physics substep."""
 

@@ -62,6 +62,12 @@ class BatchSimulator:
         self._base_body = m.body("base").id
 
         b = self.batch
+        # state rows hold the components in mjtState order: time, qpos, qvel, ...
+        qpos_offset = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_TIME)
+        qvel_offset = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_TIME | mujoco.mjtState.mjSTATE_QPOS)
+        # joint positions and velocities gathered from the state rows in one indexing op
+        self._state = _view(b.state)
+        self._joint_state_idx = torch.cat([self._qadr + qpos_offset, self._dadr + qvel_offset])
         self._qpos = _view(b.bind("qpos"))
         self._qvel = _view(b.bind("qvel"))
         self._ctrl = _view(b.bind("ctrl"))
@@ -91,6 +97,11 @@ class BatchSimulator:
     @property
     def joint_vel(self) -> torch.Tensor:
         return self._qvel[:, self._dadr].float()
+
+    def joint_state(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(joint_pos, joint_vel) at once: what the motor model reads every substep."""
+        both = self._state[:, self._joint_state_idx].float()
+        return both[:, : robot.NUM_JOINTS], both[:, robot.NUM_JOINTS :]
 
     @property
     def base_pos(self) -> torch.Tensor:
