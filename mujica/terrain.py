@@ -1,12 +1,59 @@
-"""Ground height as a batched function of world (x, y).
+"""Terrain: height maps of the paper's curriculum terrains, and batched height queries.
 
-Only flat ground for now; the terrain grid of stairs, slopes, discrete obstacles, rough ground and
-pits answers the same `height(xy)` query.
+The grid (paper, Sec. V-A): square tiles, one column per curriculum level l = 1..20 and one row per
+(skill, terrain) pair, surrounded by a flat border. Every tile has a flat spawn area at its centre.
+Heights are a single float32 map of `horizontal_scale` cells; `HeightMap.height(xy)` answers batched
+queries in torch (the privileged height scan, wheel-ground distances), and the same map becomes the
+physics' height field.
+
+Level formulas (paper, Sec. V-A), l in [1, 20]:
+  stairs    step width 0.3 m, step height 0.05 + 0.18 l/20 m, up (pyramid) or down (pit of steps)
+  slope     grade 0.5 l/20 (up to 50 %), up or down
+  discrete  30 rectangular bumps 1-2 m wide, height 0.05 + 0.17 l/20 m
+  rough     heights uniform in [0, a], a from 0.04 m at l = 1 to 0.12 m at l = 20 (the paper gives the
+            [0.04, 0.12] m range only; we spread it over the levels so the curriculum has a slope)
+  pit       2 m x 4 m, depth 0.05 + l/20 m (up to 1.05 m); the robot starts inside
 """
 
 from __future__ import annotations
 
+import dataclasses
+
+import numpy as np
 import torch
+
+from mujica.config import Config, ConfigError, param
+
+ORDINARY_TERRAINS = ("stairs_up", "stairs_down", "slope_up", "slope_down", "discrete", "rough")
+NUM_TRAIN_LEVELS = 20
+STEP_WIDTH = 0.3
+NUM_BUMPS = 30
+PIT_SIZE = (2.0, 4.0)  # length (x) x width (y), m
+
+
+def stairs_step_height(level: float) -> float:
+    return 0.05 + 0.18 * level / NUM_TRAIN_LEVELS
+
+
+def slope_grade(level: float) -> float:
+    return 0.5 * level / NUM_TRAIN_LEVELS
+
+
+def bump_height(level: float) -> float:
+    return 0.05 + 0.17 * level / NUM_TRAIN_LEVELS
+
+
+def rough_amplitude(level: float) -> float:
+    return 0.04 + 0.08 * (level - 1) / (NUM_TRAIN_LEVELS - 1)
+
+
+def pit_depth(level: float) -> float:
+    return 0.05 + level / NUM_TRAIN_LEVELS
+
+
+def eval_levels(num: int = 10) -> list[int]:
+    """The evaluation's levels: 10 levels with the gaps between them doubled (training levels 2, 4, ..., 20)."""
+    return [2 * (k + 1) for k in range(num)]
 
 
 class FlatGround:
@@ -15,3 +62,115 @@ class FlatGround:
     def height(self, xy: torch.Tensor) -> torch.Tensor:
         """Ground height (...,) under points xy (..., 2)."""
         return torch.zeros(xy.shape[:-1], dtype=xy.dtype, device=xy.device)
+
+
+@dataclasses.dataclass
+class TerrainConfig(Config):
+    """The terrain grid. The paper fixes 33 rows x 20 levels; it does not say how rows split among
+    skills and terrains: moving gets 16 rows (3 each on stairs up/down, discrete and rough, which are
+    the hardest to walk; 2 each on the slopes), recovery 8 (getting up hardly depends on the terrain
+    type, so fewer robots suffice), climbing 9 pit rows (its own terrain, and the hardest skill)."""
+
+    tile_size: float = param(8.0, gt=0, doc="m; legged_gym's tiles")
+    num_levels: int = param(20, ge=1, doc="paper: 20 curriculum levels (columns)")
+    move_rows: tuple[int, ...] = param((3, 3, 2, 2, 3, 3), doc="rows per ORDINARY_TERRAINS type, moving")
+    recover_rows: tuple[int, ...] = param((1, 1, 1, 1, 2, 2), doc="rows per ORDINARY_TERRAINS type, recovery")
+    climb_rows: int = param(9, ge=0, doc="pit rows, climbing")
+    horizontal_scale: float = param(0.05, gt=0, doc="m per cell: a 0.3 m stair tread is 6 cells")
+    border: float = param(4.0, ge=0, doc="m of flat ground around the grid")
+    spawn_size: float = param(2.0, gt=0, doc="m; the flat square at each tile's centre")
+    seed: int = param(0, ge=0)
+
+    def validate(self) -> None:
+        for name in ("move_rows", "recover_rows"):
+            rows = getattr(self, name)
+            if len(rows) != len(ORDINARY_TERRAINS) or any(r < 0 for r in rows):
+                raise ConfigError(
+                    f"config field 'TerrainConfig.{name}' needs {len(ORDINARY_TERRAINS)} counts >= 0 "
+                    f"(one per {', '.join(ORDINARY_TERRAINS)}), got {rows}"
+                )
+        if self.num_rows == 0:
+            raise ConfigError("config field 'TerrainConfig.move_rows/recover_rows/climb_rows': the grid has no rows")
+        if self.spawn_size >= self.tile_size:
+            raise ConfigError("config field 'TerrainConfig.spawn_size' must be smaller than tile_size")
+
+    @property
+    def num_rows(self) -> int:
+        return sum(self.move_rows) + sum(self.recover_rows) + self.climb_rows
+
+    def row_layout(self) -> list[tuple[str, str]]:
+        """(skill, terrain) of every row, top to bottom."""
+        rows = []
+        for skill, counts in (("move", self.move_rows), ("recover", self.recover_rows)):
+            for terrain, count in zip(ORDINARY_TERRAINS, counts):
+                rows += [(skill, terrain)] * count
+        return rows + [("climb", "pit")] * self.climb_rows
+
+
+def tile_heights(terrain: str, level: float, cfg: TerrainConfig, rng: np.random.Generator) -> np.ndarray:
+    """Height map (n, n) of one tile, n = tile_size / horizontal_scale; x along axis 0, y along axis 1."""
+    n = int(round(cfg.tile_size / cfg.horizontal_scale))
+    h = cfg.horizontal_scale
+    centre = (np.arange(n) + 0.5) * h - cfg.tile_size / 2  # cell centres relative to the tile centre
+    x, y = np.meshgrid(centre, centre, indexing="ij")
+    spawn = cfg.spawn_size / 2
+    ring = np.maximum(np.abs(x), np.abs(y))  # square "radius": pyramids and spawn area
+    heights = np.zeros((n, n), dtype=np.float64)
+    if terrain in ("stairs_up", "stairs_down"):
+        steps = np.floor(np.maximum(ring - spawn, 0.0) / STEP_WIDTH + 1e-9)
+        steps = np.where(ring <= spawn, 0.0, steps + 1.0)
+        top = steps.max()
+        rise = stairs_step_height(level)
+        # up: the spawn platform is the top of a pyramid of steps; down: the bottom of a stepped pit
+        heights = (top - steps) * rise if terrain == "stairs_up" else -(top - steps) * rise
+    elif terrain in ("slope_up", "slope_down"):
+        grade = slope_grade(level)
+        fall = np.maximum(ring - spawn, 0.0) * grade
+        peak = (cfg.tile_size / 2 - spawn) * grade
+        heights = peak - fall if terrain == "slope_up" else fall - peak
+    elif terrain == "discrete":
+        top = bump_height(level)
+        for _ in range(NUM_BUMPS):
+            size = rng.uniform(1.0, 2.0, size=2)
+            cx, cy = rng.uniform(-cfg.tile_size / 2, cfg.tile_size / 2, size=2)
+            inside = (np.abs(x - cx) <= size[0] / 2) & (np.abs(y - cy) <= size[1] / 2)
+            heights[inside] = top
+        heights[ring <= spawn] = 0.0
+    elif terrain == "rough":
+        heights = rng.uniform(0.0, rough_amplitude(level), size=(n, n))
+        heights[ring <= spawn] = 0.0
+    elif terrain == "pit":
+        inside = (np.abs(x) <= PIT_SIZE[0] / 2) & (np.abs(y) <= PIT_SIZE[1] / 2)
+        heights[inside] = -pit_depth(level)
+    elif terrain != "flat":
+        raise ValueError(f"unknown terrain '{terrain}' (known: {', '.join(ORDINARY_TERRAINS)}, pit, flat)")
+    return heights.astype(np.float32)
+
+
+class HeightMap:
+    """A height map on a regular grid, queried in batches: heights bilinearly interpolated between
+    cell centres (as the physics' height field triangulates between its samples)."""
+
+    def __init__(self, heights: np.ndarray, horizontal_scale: float, origin: tuple[float, float] = (0.0, 0.0)):
+        self.heights = torch.from_numpy(np.ascontiguousarray(heights, dtype=np.float32))
+        self.scale = float(horizontal_scale)
+        self.origin = torch.tensor(origin, dtype=torch.float32)  # world (x, y) of cell (0, 0)'s centre
+
+    @property
+    def size(self) -> tuple[float, float]:
+        """Extent (m) in x and y."""
+        return self.heights.shape[0] * self.scale, self.heights.shape[1] * self.scale
+
+    def height(self, xy: torch.Tensor) -> torch.Tensor:
+        """Heights (...,) under world points xy (..., 2); points off the map take the edge's height."""
+        grid = (xy.to(torch.float32) - self.origin.to(xy.device)) / self.scale
+        rows, cols = self.heights.shape
+        gx = grid[..., 0].clamp(0.0, rows - 1.0)
+        gy = grid[..., 1].clamp(0.0, cols - 1.0)
+        x0 = gx.floor().long().clamp(max=rows - 2)
+        y0 = gy.floor().long().clamp(max=cols - 2)
+        fx, fy = gx - x0, gy - y0
+        h = self.heights.to(xy.device)
+        h00, h10 = h[x0, y0], h[x0 + 1, y0]
+        h01, h11 = h[x0, y0 + 1], h[x0 + 1, y0 + 1]
+        return ((h00 * (1 - fx) + h10 * fx) * (1 - fy) + (h01 * (1 - fx) + h11 * fx) * fy).to(xy.dtype)

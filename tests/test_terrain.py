@@ -1,0 +1,109 @@
+"""Terrain geometry against the paper's level formulas, and batched height queries."""
+
+import numpy as np
+import pytest
+import torch
+
+from mujica import terrain as T
+from mujica.config import ConfigError
+
+
+@pytest.fixture
+def cfg():
+    return T.TerrainConfig()
+
+
+def rng():
+    return np.random.default_rng(0)
+
+
+def centre_line(heights):
+    """Heights along x through the tile centre."""
+    return heights[:, heights.shape[1] // 2]
+
+
+@pytest.mark.parametrize("level", [1, 10, 20])
+@pytest.mark.parametrize("kind", ["stairs_up", "stairs_down"])
+def test_stairs(cfg, kind, level):
+    h = T.tile_heights(kind, level, cfg, rng())
+    profile = centre_line(h)
+    rises = np.diff(profile)
+    rises = rises[np.abs(rises) > 1e-6]
+    assert np.allclose(np.abs(rises), T.stairs_step_height(level), atol=1e-5)  # every riser the same
+    # every tread 0.3 m (6 cells) wide, away from the spawn platform
+    edges = np.flatnonzero(np.abs(np.diff(profile)) > 1e-6)
+    treads = np.diff(edges) * cfg.horizontal_scale
+    assert np.allclose(treads[treads < 1.0], T.STEP_WIDTH, atol=1e-6)
+    centre = h[h.shape[0] // 2, h.shape[1] // 2]
+    assert (centre > 0) if kind == "stairs_up" else (centre < 0)
+    assert h[0, 0] == pytest.approx(0.0, abs=1e-6)  # tiles meet at z = 0
+
+
+@pytest.mark.parametrize("level", [1, 20])
+def test_slopes(cfg, level):
+    for kind, sign in (("slope_up", 1), ("slope_down", -1)):
+        profile = centre_line(T.tile_heights(kind, level, cfg, rng()))
+        grade = np.abs(np.diff(profile[:40])) / cfg.horizontal_scale  # outside the spawn area
+        assert np.allclose(grade, T.slope_grade(level), atol=1e-4)
+        assert sign * profile[len(profile) // 2] > 0
+    assert T.slope_grade(20) == pytest.approx(0.5)  # 50 %
+
+
+def test_discrete_bumps(cfg):
+    for level in (1, 20):
+        h = T.tile_heights("discrete", level, cfg, rng())
+        values = np.unique(h)
+        assert len(values) == 2 and values[0] == 0.0 and values[1] == pytest.approx(T.bump_height(level))
+        assert (h > 0).mean() > 0.2  # 30 bumps of 1-2 m cover a good part of a 64 m^2 tile
+    assert T.bump_height(20) == pytest.approx(0.22)
+
+
+def test_rough_scales_with_level(cfg):
+    low = T.tile_heights("rough", 1, cfg, rng())
+    high = T.tile_heights("rough", 20, cfg, rng())
+    assert low.max() <= 0.04 + 1e-6 and high.max() <= 0.12 + 1e-6
+    assert high.max() > 0.11 and low.std() < high.std()
+
+
+@pytest.mark.parametrize("level", [1, 10, 20])
+def test_pit(cfg, level):
+    h = T.tile_heights("pit", level, cfg, rng())
+    deep = h < -1e-6
+    assert np.allclose(h[deep], -T.pit_depth(level))
+    xs, ys = np.nonzero(deep)
+    assert (xs.max() - xs.min() + 1) * cfg.horizontal_scale == pytest.approx(2.0)
+    assert (ys.max() - ys.min() + 1) * cfg.horizontal_scale == pytest.approx(4.0)
+    assert deep[h.shape[0] // 2, h.shape[1] // 2]  # a robot spawned at the centre is inside
+    assert T.pit_depth(20) == pytest.approx(1.05)
+
+
+def test_spawn_area_flat(cfg):
+    n = int(cfg.tile_size / cfg.horizontal_scale)
+    half = int(cfg.spawn_size / 2 / cfg.horizontal_scale)
+    for kind in T.ORDINARY_TERRAINS:
+        h = T.tile_heights(kind, 15, cfg, rng())
+        spawn = h[n // 2 - half + 1 : n // 2 + half - 1, n // 2 - half + 1 : n // 2 + half - 1]
+        assert np.ptp(spawn) == pytest.approx(0.0, abs=1e-6), kind
+
+
+def test_row_layout_and_validation(cfg):
+    layout = cfg.row_layout()
+    assert len(layout) == cfg.num_rows == 33
+    assert sum(skill == "climb" for skill, _ in layout) == 9
+    assert all(t == "pit" for s, t in layout if s == "climb")
+    with pytest.raises(ConfigError, match="TerrainConfig.move_rows"):
+        T.TerrainConfig(move_rows=(1, 2))
+
+
+def test_eval_levels_double_the_gaps():
+    assert T.eval_levels() == [2, 4, 6, 8, 10, 12, 14, 16, 18, 20]
+
+
+def test_height_queries_batched():
+    heights = np.arange(12, dtype=np.float32).reshape(3, 4)
+    hm = T.HeightMap(heights, horizontal_scale=0.5, origin=(1.0, 2.0))
+    xy = torch.tensor([[[1.0, 2.0], [1.5, 2.0], [1.25, 2.25]], [[2.0, 3.5], [-5.0, 2.0], [9.0, 9.0]]])
+    got = hm.height(xy)
+    assert got.shape == (2, 3)
+    assert got[0].tolist() == pytest.approx([0.0, 4.0, 2.5])  # cell centres, then bilinear
+    assert got[1].tolist() == pytest.approx([11.0, 0.0, 11.0])  # off the map: the edge
