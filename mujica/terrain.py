@@ -174,3 +174,34 @@ class HeightMap:
         h00, h10 = h[x0, y0], h[x0 + 1, y0]
         h01, h11 = h[x0, y0 + 1], h[x0 + 1, y0 + 1]
         return ((h00 * (1 - fx) + h10 * fx) * (1 - fy) + (h01 * (1 - fx) + h11 * fx) * fy).to(xy.dtype)
+
+
+class TerrainGrid:
+    """The whole grid: tile (row, level) has its centre at `tile_origin(row, level)`; levels run
+    along x (a robot that improves moves to the next column), rows along y."""
+
+    def __init__(self, cfg: TerrainConfig, levels: list[float] | None = None):
+        self.cfg = cfg
+        self.rows = cfg.row_layout()
+        self.levels = list(levels) if levels is not None else [float(l + 1) for l in range(cfg.num_levels)]
+        n = int(round(cfg.tile_size / cfg.horizontal_scale))
+        border = int(round(cfg.border / cfg.horizontal_scale))
+        rng = np.random.default_rng(cfg.seed)
+        heights = np.zeros((2 * border + n * len(self.levels), 2 * border + n * len(self.rows)), dtype=np.float32)
+        for r, (_, kind) in enumerate(self.rows):
+            for c, level in enumerate(self.levels):
+                x0, y0 = border + c * n, border + r * n
+                heights[x0 : x0 + n, y0 : y0 + n] = tile_heights(kind, level, cfg, rng)
+        self.tile_cells = n
+        self.border_cells = border
+        self.map = HeightMap(heights, cfg.horizontal_scale, origin=(0.5 * cfg.horizontal_scale,) * 2)
+
+    def tile_origin(self, row: torch.Tensor, column: torch.Tensor) -> torch.Tensor:
+        """World (x, y) of the centres of tiles (row, column), (n, 2)."""
+        cfg = self.cfg
+        x = cfg.border + (column.float() + 0.5) * cfg.tile_size
+        y = cfg.border + (row.float() + 0.5) * cfg.tile_size
+        return torch.stack([x, y], -1)
+
+    def height(self, xy: torch.Tensor) -> torch.Tensor:
+        return self.map.height(xy)
