@@ -1,0 +1,73 @@
+"""Terrain curriculum (paper, Sec. V-A, after Rudin et al. 2022): every robot has a row (its skill and
+terrain) and a level (its column); at the end of each episode it moves up, down or stays.
+
+Moving and climbing go up when the robot tracked its command for long enough and far enough:
+it covered at least `promote_distance` of the tile size (legged_gym: half a tile, i.e. it left the
+tile's centre and crossed into rougher ground) and survived at least `promote_time` of the episode.
+They go down when the distance covered was below `demote_ratio` of what the command asked for.
+Recovery goes up when the episode ended within `recover_tolerance` of the standing posture, and down
+otherwise. Past the top level a robot goes to a random level, as Isaac Lab does, so the hardest
+tiles stay populated without everything piling up there.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+
+from mujica.config import Config, param
+
+
+@dataclasses.dataclass
+class CurriculumConfig(Config):
+    enabled: bool = param(True)
+    max_init_level: int = param(5, ge=1, doc="legged_gym: robots start on the five easiest levels")
+    promote_distance: float = param(0.5, gt=0, doc="fraction of the tile size covered (legged_gym: half)")
+    promote_time: float = param(0.8, gt=0, le=1, doc="fraction of the episode survived")
+    demote_ratio: float = param(0.5, gt=0, le=1, doc="legged_gym: below half the commanded distance")
+    recover_tolerance: float = param(0.5, gt=0, doc="rad, norm of the joint error to the standing pose")
+
+
+class Curriculum:
+    def __init__(self, cfg: CurriculumConfig, row_skills: list[str], row_terrains: list[str], num_envs: int,
+                 num_levels: int, generator: torch.Generator):
+        self.cfg = cfg
+        self.num_levels = num_levels
+        self.generator = generator
+        self.row_skills, self.row_terrains = row_skills, row_terrains
+        # robots spread evenly over the rows
+        self.rows = torch.arange(num_envs) % len(row_skills)
+        top = min(cfg.max_init_level, num_levels) if cfg.enabled else num_levels
+        self.levels = torch.randint(0, top, (num_envs,), generator=generator)
+        self.is_recovery = torch.tensor([s == "recover" for s in row_skills])[self.rows]
+
+    def update(self, env_ids: torch.Tensor, distance: torch.Tensor, commanded_distance: torch.Tensor,
+               survived_fraction: torch.Tensor, tile_size: float, pose_error: torch.Tensor) -> None:
+        """Move the robots env_ids whose episodes just ended; every argument has one entry per robot."""
+        if not self.cfg.enabled or len(env_ids) == 0:
+            return
+        c = self.cfg
+        recovery = self.is_recovery[env_ids]
+        tracked = (distance >= c.promote_distance * tile_size) & (survived_fraction >= c.promote_time)
+        lagged = distance < c.demote_ratio * commanded_distance
+        recovered = pose_error <= c.recover_tolerance
+        up = torch.where(recovery, recovered, tracked)
+        down = torch.where(recovery, ~recovered, lagged & ~tracked)
+        levels = self.levels[env_ids] + up.long() - down.long()
+        past_top = levels >= self.num_levels
+        random_levels = torch.randint(0, self.num_levels, (len(env_ids),), generator=self.generator)
+        self.levels[env_ids] = torch.where(past_top, random_levels, levels.clamp(min=0))
+
+    def log(self) -> dict[str, float]:
+        """Mean level (1-based) and the fraction at the top level, per skill and terrain."""
+        out = {}
+        row_names = [f"{s}_{t}" for s, t in zip(self.row_skills, self.row_terrains)]
+        for name in dict.fromkeys(row_names):
+            rows = torch.tensor([i for i, n in enumerate(row_names) if n == name])
+            mask = torch.isin(self.rows, rows)
+            if mask.any():
+                levels = self.levels[mask].float()
+                out[f"/curriculum/{name}/mean_level"] = float(levels.mean()) + 1.0
+                out[f"/curriculum/{name}/at_top"] = float((levels == self.num_levels - 1).float().mean())
+        return out

@@ -1,0 +1,63 @@
+"""Curriculum moves on constructed outcomes."""
+
+import torch
+
+from mujica.env.curriculum import Curriculum, CurriculumConfig
+
+
+def make(num_envs=6, levels=20):
+    skills = ["move", "climb", "recover"]
+    terrains = ["stairs_up", "pit", "rough"]
+    cur = Curriculum(CurriculumConfig(), skills, terrains, num_envs, levels, torch.Generator().manual_seed(0))
+    cur.levels[:] = 5
+    return cur
+
+
+def outcome(cur, ids, distance, commanded, survived, pose_error):
+    n = len(ids)
+    cur.update(torch.tensor(ids), torch.full((n,), distance), torch.full((n,), commanded),
+               torch.full((n,), survived), 8.0, torch.full((n,), pose_error))
+
+
+def test_rows_assigned_evenly_and_start_easy():
+    cur = Curriculum(CurriculumConfig(), ["move", "recover"], ["rough", "rough"], 100, 20, torch.Generator())
+    assert torch.bincount(cur.rows).tolist() == [50, 50]
+    assert int(cur.levels.max()) < 5
+
+
+def test_moving_and_climbing_go_up_when_tracking_and_down_when_lagging():
+    cur = make()
+    outcome(cur, [0, 1], distance=5.0, commanded=10.0, survived=1.0, pose_error=9.9)  # rows move, climb
+    assert cur.levels[[0, 1]].tolist() == [6, 6]
+    outcome(cur, [0, 1], distance=1.0, commanded=10.0, survived=1.0, pose_error=0.0)
+    assert cur.levels[[0, 1]].tolist() == [5, 5]
+    outcome(cur, [0], distance=5.0, commanded=10.0, survived=0.3, pose_error=0.0)  # fell early: far enough,
+    assert int(cur.levels[0]) == 5  # but not tracked for long enough, and not far below the command
+
+
+def test_recovery_goes_by_final_posture():
+    cur = make()
+    outcome(cur, [2], distance=0.0, commanded=0.0, survived=1.0, pose_error=0.2)
+    assert int(cur.levels[2]) == 6
+    outcome(cur, [2], distance=9.0, commanded=0.0, survived=1.0, pose_error=1.0)
+    assert int(cur.levels[2]) == 5
+
+
+def test_past_the_top_goes_to_a_random_level_and_never_below_zero():
+    cur = make(num_envs=300)
+    ids = list(range(0, 300, 3))  # the moving robots
+    cur.levels[ids] = 19
+    outcome(cur, ids, distance=8.0, commanded=8.0, survived=1.0, pose_error=0.0)
+    new = cur.levels[ids]
+    assert int(new.max()) <= 19 and len(torch.unique(new)) > 5
+    cur.levels[ids] = 0
+    outcome(cur, ids, distance=0.0, commanded=8.0, survived=1.0, pose_error=0.0)
+    assert int(cur.levels[ids].min()) == 0
+
+
+def test_log_per_skill_and_terrain():
+    cur = make()
+    cur.levels[0] = 19
+    log = cur.log()
+    assert log["/curriculum/move_stairs_up/at_top"] == 0.5  # robots 0 and 3 are on that row
+    assert log["/curriculum/climb_pit/mean_level"] == 6.0
