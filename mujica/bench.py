@@ -21,10 +21,11 @@ def _rate(step, num_envs: int, seconds: float) -> float:
     return n * num_envs / elapsed
 
 
-def bench_env(num_envs: int = 1024, seconds: float = 10.0, cfg: EnvConfig | None = None) -> dict:
+def bench_env(num_envs: int = 1024, seconds: float = 10.0, terrain: str = "flat") -> dict:
     """Full environment step (PD at 200 Hz, envelope, observations, rewards, resets) with random
-    actions, against raw mujoco.batch stepping of the same simulations with constant controls."""
-    cfg = cfg or EnvConfig(num_envs=num_envs)
+    actions, against raw mujoco.batch stepping of the same simulations with constant controls.
+    terrain: 'flat' or 'grid' (the full curriculum grid)."""
+    cfg = EnvConfig(num_envs=num_envs, ground=terrain)
     env = MujicaEnv(cfg)
     gen = torch.Generator().manual_seed(0)
     actions = 0.5 * torch.randn(num_envs, env.num_actions, generator=gen)
@@ -34,6 +35,7 @@ def bench_env(num_envs: int = 1024, seconds: float = 10.0, cfg: EnvConfig | None
     raw_rate = _rate(lambda: batch.step(nstep=cfg.decimation), num_envs, seconds)
     return {
         "num_envs": num_envs,
+        "terrain": terrain,
         "env_steps_per_s": round(env_rate, 1),
         "raw_steps_per_s": round(raw_rate, 1),
         "ratio": round(env_rate / raw_rate, 3),

@@ -30,7 +30,7 @@ def _bench(args) -> None:
     from mujica import bench
 
     if args.what == "env":
-        result = bench.bench_env(args.num_envs, seconds=args.seconds)
+        result = bench.bench_env(args.num_envs, seconds=args.seconds, terrain=args.terrain)
     else:
         result = bench.bench_learn(
             minutes=args.minutes, num_envs=args.num_envs, eval_seconds=args.eval_seconds, overrides=tuple(args.set)
@@ -55,6 +55,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("what", choices=("env", "learn"))
     p.add_argument("--num-envs", type=int, default=1024)
     p.add_argument("--seconds", type=float, default=10.0, help="env: time for each of the two measurements")
+    p.add_argument("--terrain", choices=("flat", "grid"), default="flat", help="env: flat ground or the terrain grid")
     p.add_argument("--minutes", type=float, default=30.0, help="learn: training budget")
     p.add_argument("--eval-seconds", type=float, default=20.0, help="learn: evaluation episode length")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="learn: config overrides")

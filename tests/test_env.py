@@ -157,3 +157,44 @@ def test_wheel_air_time_rewards_touch_down(small_cfg):
     env.wheel_air_time[0, 1] = 0.7
     env._track_air_time()
     assert float(terms.wheel_air_time(env)[0]) == 0.0
+
+
+def small_grid(cfg: EnvConfig, **terrain) -> EnvConfig:
+    cfg = cfg.override("ground='grid'").override("terrain.move_rows=(1, 1, 0, 0, 1, 0)")
+    cfg = cfg.override("terrain.recover_rows=(0, 0, 0, 0, 0, 0)").override("terrain.climb_rows=1")
+    cfg = cfg.override("terrain.num_levels=4")
+    for k, v in terrain.items():
+        cfg = cfg.override(f"terrain.{k}={v!r}")
+    return cfg
+
+
+def test_robot_spawned_in_a_pit_is_inside_it(small_cfg):
+    from mujica.terrain import PIT_SIZE, pit_depth
+
+    env = MujicaEnv(small_grid(small_cfg))
+    pit_row = [i for i, (s, _) in enumerate(env.terrain.rows) if s == "climb"][0]
+    in_pit = (env.curriculum.rows == pit_row).nonzero().flatten()
+    assert len(in_pit) == 2
+    centre = env.terrain.tile_origin(env.curriculum.rows[in_pit], env.curriculum.levels[in_pit])
+    offset = (env.base_pos[in_pit, :2] - centre).abs()
+    assert torch.all(offset[:, 0] < PIT_SIZE[0] / 2) and torch.all(offset[:, 1] < PIT_SIZE[1] / 2)
+    for i, env_id in enumerate(in_pit.tolist()):
+        level = float(env.curriculum.levels[env_id]) + 1
+        ground = float(env.terrain.height(env.base_pos[env_id : env_id + 1, :2]))
+        assert ground == pytest.approx(-pit_depth(level), abs=1e-5)
+        assert float(env.base_height[env_id]) == pytest.approx(small_cfg.init.base_height, abs=1e-4)
+    for _ in range(25):
+        env.step(torch.zeros(8, 16))
+    # half a second later the robots stand on the pit floor, terrain-relative height as on flat ground
+    assert torch.all(env.base_height[in_pit] > 0.25) and torch.all(env.base_pos[in_pit, 2] < 0.3)
+
+
+def test_grid_env_scans_terrain_and_logs_curriculum(small_cfg):
+    env = MujicaEnv(small_grid(small_cfg).override("episode_length_s=0.1"))
+    for _ in range(5):
+        obs, _, dones, extras = env.step(torch.zeros(8, 16))
+    assert torch.all(dones == 1)
+    heights = obs["critic"][:, 83:]
+    assert float(heights.std(dim=1).max()) > 0.05  # stairs and pits show in the scan
+    assert "/curriculum/move_stairs_up/mean_level" in extras["log"]
+    assert "/curriculum/climb_pit/at_top" in extras["log"]

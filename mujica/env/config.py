@@ -6,7 +6,9 @@ import dataclasses
 
 from mujica import robot
 from mujica.config import Config, ConfigError, nested, param
+from mujica.env.curriculum import CurriculumConfig
 from mujica.motor import MotorConfig
+from mujica.terrain import TerrainConfig
 
 
 @dataclasses.dataclass
@@ -75,6 +77,7 @@ class InitConfig(Config):
     base_height: float = param(0.42, gt=0, doc="m; the stance at the default pose settles at ~0.39-0.41")
     joint_pos_noise: float = param(0.1, ge=0, doc="rad, uniform around the default pose")
     base_vel_noise: float = param(0.2, ge=0, doc="m/s and rad/s, uniform per axis")
+    spawn_noise: float = param(0.5, ge=0, doc="m, uniform in x and y around the tile centre (inside its flat area)")
 
 
 @dataclasses.dataclass
@@ -82,6 +85,7 @@ class EnvConfig(Config):
     num_envs: int = param(1024, ge=1)
     seed: int = param(0, ge=0)
     backend: str = param("cpu", choices=("cpu",))
+    ground: str = param("flat", choices=("flat", "grid"), doc="flat plane, or the curriculum's terrain grid")
     num_threads: int = param(0, ge=0, doc="physics threads; 0: one per core")
     episode_length_s: float = param(20.0, gt=0, doc="paper: 20 s episodes for moving and climbing")
     decimation: int = param(4, ge=1, doc="paper: physics 200 Hz, policy 50 Hz")
@@ -93,6 +97,8 @@ class EnvConfig(Config):
     rewards: RewardConfig = nested(RewardConfig)
     init: InitConfig = nested(InitConfig)
     motor: MotorConfig = nested(MotorConfig)
+    terrain: TerrainConfig = nested(TerrainConfig)
+    curriculum: CurriculumConfig = nested(CurriculumConfig)
 
     def validate(self) -> None:
         unknown = [s for s in self.terminate_on_contact if s not in robot.SEGMENTS]

@@ -15,9 +15,11 @@ from mujica import robot
 from mujica.env import rewards as terms
 from mujica import rotations
 from mujica.env.config import EnvConfig
+from mujica.env.curriculum import Curriculum
 from mujica.motor import Motor
 from mujica.sim import ResetState, make_simulator
-from mujica.terrain import FlatGround
+from mujica.sim.scene import build_model
+from mujica.terrain import FlatGround, TerrainGrid
 
 # The privileged height scan: legged_gym's 17 x 11 grid, 0.1 m spacing, yaw-aligned around the
 # base (x in [-0.8, 0.8], y in [-0.5, 0.5]): 187 points.
@@ -34,12 +36,21 @@ class MujicaEnv(VecEnv):
         self.device = torch.device(device)
         self.num_envs = cfg.num_envs
         self.num_actions = robot.NUM_JOINTS
-        self.sim = make_simulator(cfg.backend, robot.model_path(), cfg.num_envs, num_threads=cfg.num_threads)
+        self.generator = torch.Generator().manual_seed(cfg.seed)
+        if cfg.ground == "grid":
+            self.terrain = TerrainGrid(cfg.terrain)
+            model = build_model(self.terrain.map)
+            # every robot does the moving task for now; its row says which skill it will train
+            skills, kinds = zip(*self.terrain.rows)
+            self.curriculum = Curriculum(cfg.curriculum, list(skills), list(kinds), cfg.num_envs,
+                                         len(self.terrain.levels), self.generator)
+        else:
+            self.terrain, model, self.curriculum = FlatGround(), build_model(None), None
+        self.sim = make_simulator(cfg.backend, robot.model_path(), cfg.num_envs, num_threads=cfg.num_threads,
+                                  model=model)
         self.dt = self.sim.dt * cfg.decimation  # policy period, 0.02 s
         self.max_episode_length = int(round(cfg.episode_length_s / self.dt))
-        self.terrain = FlatGround()
         self.motor = Motor(cfg.motor, cfg.num_envs)
-        self.generator = torch.Generator().manual_seed(cfg.seed)
         self.default_joint_pos = torch.tensor(robot.DEFAULT_JOINT_POS)
         self._obs_mask = torch.ones(robot.NUM_JOINTS)
         self._obs_mask[list(robot.WHEEL_IDS)] = 0.0  # a wheel's angle is unbounded and says nothing
@@ -58,6 +69,8 @@ class MujicaEnv(VecEnv):
         self.wheel_air_time = torch.zeros(n, 4)
         self.last_wheel_air_time = torch.zeros(n, 4)
         self.wheel_first_contact = torch.zeros(n, 4, dtype=torch.bool)
+        self.episode_start_xy = torch.zeros(n, 2)
+        self.commanded_distance = torch.zeros(n)
         self.episode_sums = {name: torch.zeros(n) for name in (*self.reward_terms, *self.cost_names)}
         self.diverged_total = 0
         self._read_state()
@@ -96,8 +109,10 @@ class MujicaEnv(VecEnv):
         for i, name in enumerate(self.cost_names):
             self.episode_sums[name] += costs[:, i]
 
+        self.commanded_distance += self.commands[:, :2].norm(dim=1) * self.dt
         dones = self.terminated | time_outs
         extras = {"time_outs": time_outs, "costs": costs, "log": self._episode_log(dones, diverged, time_outs)}
+        self._update_curriculum(dones.nonzero().flatten())
         self.command_timer -= self.dt
         self._resample_commands((self.command_timer <= 0).nonzero().flatten())
         self.reset_envs(dones.nonzero().flatten())
@@ -118,6 +133,7 @@ class MujicaEnv(VecEnv):
         self.projected_gravity = rotations.rotate_inverse(self.base_quat, gravity)
         self.contact = sim.contact
         self.applied_torque = sim.applied_torque
+        self.base_height = self.base_pos[:, 2] - self.terrain.height(self.base_pos[:, :2])  # above the ground
         wheels = sim.segment_pos[:, -4:]  # wheel axle centres
         self.wheel_ground_distance = wheels[..., 2] - self.terrain.height(wheels[..., :2]) - robot.WHEEL_RADIUS
 
@@ -138,7 +154,10 @@ class MujicaEnv(VecEnv):
         joint_pos = self.default_joint_pos.expand(n, -1) + init.joint_pos_noise * u(n, robot.NUM_JOINTS)
         joint_pos[:, list(robot.WHEEL_IDS)] = 0.0
         base_pos = torch.zeros(n, 3)
-        base_pos[:, 2] = init.base_height
+        if self.curriculum is not None:
+            rows, levels = self.curriculum.rows[env_ids], self.curriculum.levels[env_ids]
+            base_pos[:, :2] = self.terrain.tile_origin(rows, levels) + init.spawn_noise * u(n, 2)
+        base_pos[:, 2] = self.terrain.height(base_pos[:, :2]) + init.base_height
         state = ResetState(
             base_pos=base_pos,
             base_quat=rotations.from_yaw(torch.pi * u(n)),
@@ -148,6 +167,8 @@ class MujicaEnv(VecEnv):
             base_ang_vel=init.base_vel_noise * u(n, 3),
         )
         self.sim.reset(env_ids, state)
+        self.episode_start_xy[env_ids] = base_pos[:, :2]
+        self.commanded_distance[env_ids] = 0.0
         self.episode_length_buf[env_ids] = 0
         self.actions[env_ids] = 0.0
         self.last_actions[env_ids] = 0.0
@@ -169,6 +190,20 @@ class MujicaEnv(VecEnv):
         cmd[:, :2] *= (speed >= c.zero_below).float() * (c.max_lin_speed / speed.clamp(min=c.max_lin_speed))
         self.commands[env_ids] = cmd
         self.command_timer[env_ids] = c.resample_time_s
+
+    def _update_curriculum(self, env_ids: torch.Tensor) -> None:
+        """Level changes for the robots whose episodes just ended (before they respawn)."""
+        if self.curriculum is None or len(env_ids) == 0:
+            return
+        legs = robot.NUM_LEG_JOINTS
+        self.curriculum.update(
+            env_ids,
+            distance=(self.base_pos[env_ids, :2] - self.episode_start_xy[env_ids]).norm(dim=1),
+            commanded_distance=self.commanded_distance[env_ids],
+            survived_fraction=self.episode_length_buf[env_ids].float() / self.max_episode_length,
+            tile_size=self.cfg.terrain.tile_size,
+            pose_error=(self.joint_pos[env_ids, :legs] - self.default_joint_pos[:legs]).norm(dim=1),
+        )
 
     # --- observations ----------------------------------------------------------------------
     def _observations(self) -> TensorDict:
@@ -232,4 +267,6 @@ class MujicaEnv(VecEnv):
                 log[f"/reward/{name}"] = (buf[ids] / (steps * self.dt)).mean()
         log["/episode/fall_rate"] = self.terminated[ids].float().mean()
         log["/episode/time_out_rate"] = time_outs[ids].float().mean()
+        if self.curriculum is not None:
+            log.update(self.curriculum.log())
         return log
