@@ -1,4 +1,4 @@
-"""The `mujica` command: train | bench."""
+"""The `mujica` command: train | bench | terrain."""
 
 from __future__ import annotations
 
@@ -38,6 +38,16 @@ def _bench(args) -> None:
     print(json.dumps(result))
 
 
+def _terrain(args) -> None:
+    from mujica.preview import terrain_preview
+    from mujica.terrain import TerrainConfig
+
+    cfg = TerrainConfig()
+    for item in args.set:
+        cfg = cfg.override(item)
+    print(terrain_preview(cfg, args.out))
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="mujica", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -60,6 +70,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--eval-seconds", type=float, default=20.0, help="learn: evaluation episode length")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="learn: config overrides")
     p.set_defaults(func=_bench)
+
+    p = sub.add_parser("terrain", help="look at the terrain grid")
+    p.add_argument("what", choices=("preview",))
+    p.add_argument("--out", default="terrain.png", help="PNG file to write")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="TerrainConfig overrides")
+    p.set_defaults(func=_terrain)
 
     args = parser.parse_args(argv)
     try:

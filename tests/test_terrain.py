@@ -107,3 +107,34 @@ def test_height_queries_batched():
     assert got.shape == (2, 3)
     assert got[0].tolist() == pytest.approx([0.0, 4.0, 2.5])  # cell centres, then bilinear
     assert got[1].tolist() == pytest.approx([11.0, 0.0, 11.0])  # off the map: the edge
+
+
+def small_grid_cfg():
+    return T.TerrainConfig(move_rows=(1, 0, 0, 0, 0, 1), recover_rows=(0,) * 6, climb_rows=1, num_levels=3)
+
+
+def test_grid_places_tiles_where_tile_origin_says():
+    grid = T.TerrainGrid(small_grid_cfg())
+    assert [k for _, k in grid.rows] == ["stairs_up", "rough", "pit"]
+    centres = grid.tile_origin(torch.tensor([0, 0, 2, 2]), torch.tensor([0, 2, 0, 2]))
+    h = grid.height(centres)
+    assert float(h[0]) == pytest.approx(T.tile_heights("stairs_up", 1, grid.cfg, rng()).max())  # platform top
+    assert float(h[1]) > float(h[0])  # level 3 stairs stand taller
+    assert float(h[2]) == pytest.approx(-T.pit_depth(1)) and float(h[3]) == pytest.approx(-T.pit_depth(3))
+    corner = torch.tensor([[0.5, 0.5]])
+    assert float(grid.height(corner)) == 0.0  # the border is flat
+
+
+def test_full_grid_is_the_papers_33_by_20(cfg):
+    grid = T.TerrainGrid(cfg)
+    assert len(grid.rows) == 33 and len(grid.levels) == 20
+    assert grid.map.size == pytest.approx((20 * 8 + 8, 33 * 8 + 8))
+
+
+def test_preview_writes_png(tmp_path):
+    from mujica import cli
+
+    out = tmp_path / "terrain.png"
+    cli.main(["terrain", "preview", "--out", str(out), "--set", "num_levels=3", "--set", "climb_rows=1",
+              "--set", "move_rows=(1, 0, 0, 0, 0, 1)", "--set", "recover_rows=(0, 0, 0, 0, 0, 0)"])
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 20_000
