@@ -76,7 +76,8 @@ class TerrainConfig(Config):
     move_rows: tuple[int, ...] = param((3, 3, 2, 2, 3, 3), doc="rows per ORDINARY_TERRAINS type, moving")
     recover_rows: tuple[int, ...] = param((1, 1, 1, 1, 2, 2), doc="rows per ORDINARY_TERRAINS type, recovery")
     climb_rows: int = param(9, ge=0, doc="pit rows, climbing")
-    horizontal_scale: float = param(0.05, gt=0, doc="m per cell: a 0.3 m stair tread is 6 cells")
+    horizontal_scale: float = param(0.1, gt=0, doc="m per cell (legged_gym's): a tread is 3 cells, a riser still stops a wheel "
+                                    "(tests/test_scene.py); 0.05 m made the grid step 0.35x flat, 0.1 m 0.51x")
     border: float = param(4.0, ge=0, doc="m of flat ground around the grid")
     spawn_size: float = param(2.0, gt=0, doc="m; the flat square at each tile's centre")
     seed: int = param(0, ge=0)

@@ -12,14 +12,14 @@ from mujica.sim.cpu import BatchSimulator
 from mujica.sim.scene import build_model
 from mujica.terrain import HeightMap, TerrainConfig, TerrainGrid
 
-SCALE = 0.05
+SCALE = TerrainConfig().horizontal_scale  # the riser is as sharp as the default grid makes it
 
 
 def step_map(ramp_length: float) -> HeightMap:
     """Flat ground with a 0.2 m rise at x = 5 m: a vertical riser, or a ramp of the given length."""
-    x = (np.arange(200) + 0.5) * SCALE
+    x = (np.arange(int(10 / SCALE)) + 0.5) * SCALE
     rise = (x >= 5.0).astype(np.float32) if ramp_length == 0 else np.clip((x - 5.0) / ramp_length, 0, 1)
-    return HeightMap(np.repeat(0.2 * rise[:, None], 100, axis=1), SCALE, origin=(SCALE / 2, SCALE / 2))
+    return HeightMap(np.repeat(0.2 * rise[:, None], int(5 / SCALE), axis=1), SCALE, origin=(SCALE / 2, SCALE / 2))
 
 
 def ray_heights(model, xy):

@@ -43,7 +43,8 @@ def test_stairs(cfg, kind, level):
 def test_slopes(cfg, level):
     for kind, sign in (("slope_up", 1), ("slope_down", -1)):
         profile = centre_line(T.tile_heights(kind, level, cfg, rng()))
-        grade = np.abs(np.diff(profile[:40])) / cfg.horizontal_scale  # outside the spawn area
+        outside = int((cfg.tile_size - cfg.spawn_size) / 2 / cfg.horizontal_scale)  # cells before the spawn area
+        grade = np.abs(np.diff(profile[:outside])) / cfg.horizontal_scale
         assert np.allclose(grade, T.slope_grade(level), atol=1e-4)
         assert sign * profile[len(profile) // 2] > 0
     assert T.slope_grade(20) == pytest.approx(0.5)  # 50 %
@@ -138,3 +139,11 @@ def test_preview_writes_png(tmp_path):
     cli.main(["terrain", "preview", "--out", str(out), "--set", "num_levels=3", "--set", "climb_rows=1",
               "--set", "move_rows=(1, 0, 0, 0, 0, 1)", "--set", "recover_rows=(0, 0, 0, 0, 0, 0)"])
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 20_000
+
+
+def test_evaluation_grid_uses_the_doubled_levels():
+    grid = T.TerrainGrid(small_grid_cfg(), levels=T.eval_levels(3))
+    assert grid.levels == [2, 4, 6]
+    pit_row = len(grid.rows) - 1
+    centres = grid.tile_origin(torch.tensor([pit_row] * 3), torch.arange(3))
+    assert grid.height(centres).tolist() == pytest.approx([-T.pit_depth(l) for l in (2, 4, 6)])
