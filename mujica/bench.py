@@ -8,37 +8,62 @@ import time
 import torch
 
 from mujica.env import EnvConfig, MujicaEnv
+from mujica.terrain import TerrainConfig
 
 
-def _rate(step, num_envs: int, seconds: float) -> float:
-    """Policy steps per second of `step()`, over about `seconds` after a short warm-up."""
-    for _ in range(5):
-        step()
+def _timed(step, seconds: float) -> tuple[int, float]:
+    """Calls of `step()` made in about `seconds`, and the time they took."""
     n, start = 0, time.perf_counter()
     while (elapsed := time.perf_counter() - start) < seconds:
         step()
         n += 1
-    return n * num_envs / elapsed
+    return n, elapsed
 
 
-def bench_env(num_envs: int = 1024, seconds: float = 10.0, terrain: str = "flat") -> dict:
+def _rates(steps: dict, num_envs: int, seconds: float, rounds: int = 5) -> dict:
+    """Policy steps per second of each callable, measured in alternating slices of seconds/rounds
+    each, so that a drift in the machine's speed falls on all of them alike."""
+    for step in steps.values():
+        for _ in range(3):  # warm-up
+            step()
+    count = {k: 0 for k in steps}
+    spent = {k: 0.0 for k in steps}
+    for _ in range(rounds):
+        for name, step in steps.items():
+            n, t = _timed(step, seconds / rounds)
+            count[name] += n
+            spent[name] += t
+    return {k: count[k] * num_envs / spent[k] for k in steps}
+
+
+def bench_env(num_envs: int = 1024, seconds: float = 10.0, terrain: str = "flat",
+              terrain_cfg: TerrainConfig | None = None) -> dict:
     """Full environment step (PD at 200 Hz, envelope, observations, rewards, resets) with random
     actions, against raw mujoco.batch stepping of the same simulations with constant controls.
-    terrain: 'flat' or 'grid' (the full curriculum grid)."""
-    cfg = EnvConfig(num_envs=num_envs, ground=terrain)
+    terrain: 'flat' or 'grid' (the full curriculum grid). On the grid, a flat-ground environment is
+    stepped in the same alternating slices, and the result adds its rate and grid_vs_flat."""
+    cfg = EnvConfig(num_envs=num_envs, ground=terrain, terrain=terrain_cfg or TerrainConfig())
     env = MujicaEnv(cfg)
     gen = torch.Generator().manual_seed(0)
     actions = 0.5 * torch.randn(num_envs, env.num_actions, generator=gen)
-    with torch.inference_mode():
-        env_rate = _rate(lambda: env.step(actions), num_envs, seconds)
     batch = env.sim.batch
-    raw_rate = _rate(lambda: batch.step(nstep=cfg.decimation), num_envs, seconds)
+    steps = {"env": lambda: env.step(actions), "raw": lambda: batch.step(nstep=cfg.decimation)}
+    if terrain != "flat":
+        flat = MujicaEnv(EnvConfig(num_envs=num_envs))
+        steps["flat"] = lambda: flat.step(actions)
+    with torch.inference_mode():
+        rates = _rates(steps, num_envs, seconds)
+    env_rate, raw_rate = rates["env"], rates["raw"]
+    extra = {}
+    if "flat" in rates:
+        extra = {"flat_env_steps_per_s": round(rates["flat"], 1), "grid_vs_flat": round(env_rate / rates["flat"], 3)}
     return {
         "num_envs": num_envs,
         "terrain": terrain,
         "env_steps_per_s": round(env_rate, 1),
         "raw_steps_per_s": round(raw_rate, 1),
         "ratio": round(env_rate / raw_rate, 3),
+        **extra,
     }
 
 

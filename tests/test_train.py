@@ -67,3 +67,12 @@ def test_cli_bench_env_prints_json(capsys):
 def test_cli_config_error_is_clear(tmp_path):
     with pytest.raises(SystemExit, match="config error: .*unknown config field 'env.bogus'"):
         cli.main(["train", "--set", "env.bogus=1"])
+
+
+def test_bench_env_on_grid_compares_with_flat():
+    from mujica import bench
+    from mujica.terrain import TerrainConfig
+
+    small = TerrainConfig(move_rows=(1, 0, 0, 0, 0, 0), recover_rows=(0,) * 6, climb_rows=1, num_levels=2)
+    result = bench.bench_env(8, seconds=0.3, terrain="grid", terrain_cfg=small)
+    assert result["terrain"] == "grid" and result["grid_vs_flat"] > 0 and result["flat_env_steps_per_s"] > 0
