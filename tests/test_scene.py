@@ -50,7 +50,7 @@ def test_rays_land_where_the_height_map_says():
 def drive_into(height_map: HeightMap) -> float:
     """Drive the stiff-legged robot at 10 rad/s wheel speed towards x = 5 m for 4 s; return how far
     its base got in x (it starts at 4.3 m, front wheels 0.1 m short of the edge)."""
-    sim = BatchSimulator(None, 1, num_threads=1, model=build_model(height_map))
+    sim = BatchSimulator(build_model(height_map), 1, num_threads=1)
     sim.reset(torch.arange(1), ResetState(
         torch.tensor([[4.3, 2.5, 0.42]]), torch.tensor([[1.0, 0.0, 0.0, 0.0]]),
         torch.tensor([robot.DEFAULT_JOINT_POS]), torch.zeros(1, 16), torch.zeros(1, 3), torch.zeros(1, 3)))

@@ -46,8 +46,7 @@ class MujicaEnv(VecEnv):
                                          len(self.terrain.levels), self.generator)
         else:
             self.terrain, model, self.curriculum = FlatGround(), build_model(None), None
-        self.sim = make_simulator(cfg.backend, robot.model_path(), cfg.num_envs, num_threads=cfg.num_threads,
-                                  model=model)
+        self.sim = make_simulator(cfg.backend, model, cfg.num_envs, num_threads=cfg.num_threads)
         self.dt = self.sim.dt * cfg.decimation  # policy period, 0.02 s
         self.max_episode_length = int(round(cfg.episode_length_s / self.dt))
         self.motor = Motor(cfg.motor, cfg.num_envs)

@@ -6,11 +6,12 @@ from __future__ import annotations
 from mujica.sim.base import ResetState, Simulator
 
 
-def make_simulator(backend: str, model_path: str, num_envs: int, **kwargs) -> Simulator:
+def make_simulator(backend: str, model, num_envs: int, **kwargs) -> Simulator:
+    """`model`: an MjModel (see mujica.sim.scene.build_model) or an MJCF path."""
     if backend == "cpu":
         from mujica.sim.cpu import BatchSimulator
 
-        return BatchSimulator(model_path, num_envs, **kwargs)
+        return BatchSimulator(model, num_envs, **kwargs)
     raise ValueError(f"unknown simulator backend '{backend}' (available: cpu)")
 
 

@@ -37,10 +37,10 @@ def _view(array: np.ndarray) -> torch.Tensor:
 class BatchSimulator:
     """`Simulator` on mujoco.batch.Batch."""
 
-    def __init__(self, model_path: str, num_envs: int, num_threads: int = 0, model: mujoco.MjModel | None = None):
+    def __init__(self, model: mujoco.MjModel | str, num_envs: int, num_threads: int = 0):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        self.model = model if model is not None else mujoco.MjModel.from_xml_path(model_path)
+        self.model = mujoco.MjModel.from_xml_path(model) if isinstance(model, str) else model
         m = self.model
         self.num_envs = num_envs
         self.device = torch.device("cpu")
