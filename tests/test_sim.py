@@ -93,6 +93,17 @@ def test_diverging_env_is_reported_alone(sim):
     assert not bool(sim.take_failed().any())  # flags are cleared once taken
 
 
+def test_divergence_after_a_reset_is_caught_again(sim):
+    for _ in range(2):
+        sim._qvel[1, 8] = float("nan")
+        sim.step(torch.zeros(4, 16))
+        assert sim.take_failed().tolist() == [False, True, False, False]
+        sim.reset(torch.tensor([1]), standing_state(1))
+        sim.step(torch.zeros(4, 16))
+        assert not bool(sim.take_failed().any())
+    assert sim.diverged_total == 2
+
+
 def test_per_env_params(sim):
     sim.set_params(
         torch.tensor([1]),

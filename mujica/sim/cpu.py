@@ -181,6 +181,8 @@ class BatchSimulator:
         self._qvel[rows] = qvel
         self._torque[rows] = 0.0
         self.batch.forward(ids)  # derived fields (contacts, body positions) at the new state
+        # a reset clears the simulations' warning counters: count new warnings from here
+        self._warning_count[ids] = self._warnings[ids][:, _DIVERGENCE_WARNINGS, 1].sum(axis=1)
 
     def set_params(self, env_ids, friction=None, base_mass_offset=None, base_com_offset=None, motor_gain=None) -> None:
         rows = env_ids.cpu().long()
