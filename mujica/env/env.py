@@ -111,10 +111,11 @@ class MujicaEnv(VecEnv):
         self.commanded_distance += self.commands[:, :2].norm(dim=1) * self.dt
         dones = self.terminated | time_outs
         extras = {"time_outs": time_outs, "costs": costs, "log": self._episode_log(dones, diverged, time_outs)}
-        self._update_curriculum(dones.nonzero().flatten())
+        done_ids = dones.nonzero().flatten()
+        self._update_curriculum(done_ids)
         self.command_timer -= self.dt
         self._resample_commands((self.command_timer <= 0).nonzero().flatten())
-        self.reset_envs(dones.nonzero().flatten())
+        self.reset_envs(done_ids)
         self._obs = self._observations()
         return self._obs, reward, dones.long(), extras
 
