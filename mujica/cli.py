@@ -58,7 +58,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--num-envs", type=int)
     p.add_argument("--iterations", type=int)
     p.add_argument("--resume", help="a run directory or checkpoint to continue")
-    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="e.g. env.rewards.action_rate=-0.02")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="e.g. env.rewards.move.action_rate=-0.02")
     p.set_defaults(func=_train)
 
     p = sub.add_parser("bench", help="measure the environment or a learning run")

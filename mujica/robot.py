@@ -44,6 +44,13 @@ WHEEL_RADIUS = 0.086  # tyre radius, measured from the wheel mesh (facts)
 DEFAULT_LEG_POSE = (0.0, 0.8, -1.5)
 DEFAULT_JOINT_POS = DEFAULT_LEG_POSE * 4 + (0.0,) * 4
 
+# Leg joint ranges (rad), URDF; front and rear thighs differ. Used to draw random fallen postures.
+_HIP_RANGE, _CALF_RANGE = (-1.0472, 1.0472), (-2.7227, -0.83776)
+LEG_JOINT_RANGES = (
+    (_HIP_RANGE, (-1.5708, 3.4907), _CALF_RANGE) * 2  # FR, FL
+    + (_HIP_RANGE, (-0.5236, 4.5379), _CALF_RANGE) * 2  # RR, RL
+)
+
 # Peak torque (N*m) and no-load speed (rad/s): URDF effort and velocity limits.
 PEAK_TORQUE = (23.7, 23.7, 35.55) * 4 + (23.7,) * 4
 NO_LOAD_SPEED = (30.1, 30.1, 20.07) * 4 + (30.1,) * 4

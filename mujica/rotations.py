@@ -28,3 +28,10 @@ def from_yaw(angle: torch.Tensor) -> torch.Tensor:
     half = 0.5 * angle
     zeros = torch.zeros_like(half)
     return torch.stack([torch.cos(half), zeros, zeros, torch.sin(half)], dim=-1)
+
+
+def random_quat(n: int, generator: torch.Generator) -> torch.Tensor:
+    """n orientations uniform over SO(3): normalized 4-D Gaussian samples, sign fixed to w >= 0."""
+    q = torch.randn(n, 4, generator=generator)
+    q = q / q.norm(dim=1, keepdim=True)
+    return q * torch.where(q[:, :1] < 0, -1.0, 1.0)

@@ -6,9 +6,11 @@ from mujica.env import EnvConfig
 
 @pytest.fixture
 def small_cfg():
-    """A small, noise-free environment config for fast tests."""
-    cfg = EnvConfig(num_envs=8, num_threads=1)
-    return cfg.override("obs.noise=False")
+    """A small environment config for fast tests: no observation noise, no domain randomization."""
+    cfg = EnvConfig(num_envs=8, num_threads=1).override("obs.noise=False")
+    for item in ("friction", "base_mass", "motor_gain", "external_force", "push"):
+        cfg = cfg.override(f"randomization.{item}=False")
+    return cfg
 
 
 @pytest.fixture(autouse=True)

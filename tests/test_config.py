@@ -8,8 +8,8 @@ from mujica.train import TrainConfig, preset
 
 
 def test_unknown_field_named():
-    with pytest.raises(ConfigError, match="unknown config field 'env.rewards.track_speed'"):
-        TrainConfig.from_dict({"env": {"rewards": {"track_speed": 1.0}}})
+    with pytest.raises(ConfigError, match="unknown config field 'env.rewards.move.track_speed'"):
+        TrainConfig.from_dict({"env": {"rewards": {"move": {"track_speed": 1.0}}}})
 
 
 def test_negative_count_named():
@@ -20,8 +20,8 @@ def test_negative_count_named():
 def test_out_of_range_named():
     with pytest.raises(ConfigError, match="MotorConfig.knee_fraction"):
         TrainConfig.from_dict({"env": {"motor": {"knee_fraction": 1.5}}})
-    with pytest.raises(ConfigError, match="RewardConfig.lin_vel_z"):
-        EnvConfig().override("rewards.lin_vel_z=2.0")  # a penalty must not be positive
+    with pytest.raises(ConfigError, match="MoveRewards.lin_vel_z"):
+        EnvConfig().override("rewards.move.lin_vel_z=2.0")  # a penalty must not be positive
 
 
 def test_wrong_type_named():
@@ -37,8 +37,8 @@ def test_unknown_segment_named():
 
 
 def test_override_and_round_trip():
-    cfg = preset("cpu").override("env.rewards.action_rate=-0.02").override("env.num_envs=64")
-    assert cfg.env.rewards.action_rate == -0.02 and cfg.env.num_envs == 64
+    cfg = preset("cpu").override("env.rewards.move.action_rate=-0.02").override("env.num_envs=64")
+    assert cfg.env.rewards.move.action_rate == -0.02 and cfg.env.num_envs == 64
     assert TrainConfig.from_dict(cfg.to_dict()) == cfg
     with pytest.raises(ConfigError, match="unknown config field 'env.nope'"):
         cfg.override("env.nope=1")

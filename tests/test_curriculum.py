@@ -13,10 +13,10 @@ def make(num_envs=6, levels=20):
     return cur
 
 
-def outcome(cur, ids, distance, commanded, survived, pose_error):
+def outcome(cur, ids, distance, commanded, survived, recovered):
     n = len(ids)
     cur.update(torch.tensor(ids), torch.full((n,), distance), torch.full((n,), commanded),
-               torch.full((n,), survived), 8.0, torch.full((n,), pose_error))
+               torch.full((n,), survived), 8.0, torch.full((n,), recovered))
 
 
 def test_rows_assigned_evenly_and_start_easy():
@@ -27,19 +27,19 @@ def test_rows_assigned_evenly_and_start_easy():
 
 def test_moving_and_climbing_go_up_when_tracking_and_down_when_lagging():
     cur = make()
-    outcome(cur, [0, 1], distance=5.0, commanded=10.0, survived=1.0, pose_error=9.9)  # rows move, climb
+    outcome(cur, [0, 1], distance=5.0, commanded=10.0, survived=1.0, recovered=False)  # rows move, climb
     assert cur.levels[[0, 1]].tolist() == [6, 6]
-    outcome(cur, [0, 1], distance=1.0, commanded=10.0, survived=1.0, pose_error=0.0)
+    outcome(cur, [0, 1], distance=1.0, commanded=10.0, survived=1.0, recovered=True)
     assert cur.levels[[0, 1]].tolist() == [5, 5]
-    outcome(cur, [0], distance=5.0, commanded=10.0, survived=0.3, pose_error=0.0)  # fell early: far enough,
+    outcome(cur, [0], distance=5.0, commanded=10.0, survived=0.3, recovered=True)  # fell early: far enough,
     assert int(cur.levels[0]) == 5  # but not tracked for long enough, and not far below the command
 
 
 def test_recovery_goes_by_final_posture():
     cur = make()
-    outcome(cur, [2], distance=0.0, commanded=0.0, survived=1.0, pose_error=0.2)
+    outcome(cur, [2], distance=0.0, commanded=0.0, survived=1.0, recovered=True)
     assert int(cur.levels[2]) == 6
-    outcome(cur, [2], distance=9.0, commanded=0.0, survived=1.0, pose_error=1.0)
+    outcome(cur, [2], distance=9.0, commanded=0.0, survived=1.0, recovered=False)
     assert int(cur.levels[2]) == 5
 
 
@@ -47,11 +47,11 @@ def test_past_the_top_goes_to_a_random_level_and_never_below_zero():
     cur = make(num_envs=300)
     ids = list(range(0, 300, 3))  # the moving robots
     cur.levels[ids] = 19
-    outcome(cur, ids, distance=8.0, commanded=8.0, survived=1.0, pose_error=0.0)
+    outcome(cur, ids, distance=8.0, commanded=8.0, survived=1.0, recovered=True)
     new = cur.levels[ids]
     assert int(new.max()) <= 19 and len(torch.unique(new)) > 5
     cur.levels[ids] = 0
-    outcome(cur, ids, distance=0.0, commanded=8.0, survived=1.0, pose_error=0.0)
+    outcome(cur, ids, distance=0.0, commanded=8.0, survived=1.0, recovered=True)
     assert int(cur.levels[ids].min()) == 0
 
 

@@ -13,7 +13,7 @@ from mujica.sim import ResetState
 
 
 def test_observation_layout(small_cfg):
-    env = MujicaEnv(small_cfg.override("skill_indicator=0.5"))
+    env = MujicaEnv(small_cfg.override("skills.move.indicator=0.5"))
     actions = 0.3 * torch.ones(env.num_envs, 16)
     obs, _, _, _ = env.step(actions)
     policy, critic = obs["policy"], obs["critic"]
@@ -62,7 +62,7 @@ def test_determinism_under_seed(small_cfg):
 
 
 def test_time_outs_reported(small_cfg):
-    env = MujicaEnv(small_cfg.override("episode_length_s=0.1"))  # 5 policy steps
+    env = MujicaEnv(small_cfg.override("skills.move.episode_length_s=0.1"))  # 5 policy steps
     for i in range(5):
         _, _, dones, extras = env.step(torch.zeros(8, 16))
     assert torch.all(dones == 1) and torch.all(extras["time_outs"])
@@ -79,7 +79,7 @@ def test_base_contact_terminates_and_resets(small_cfg):
     _, rew, dones, extras = env.step(torch.zeros(8, 16))
     assert dones.tolist() == [0, 0, 1, 0, 0, 0, 0, 0]
     assert not bool(extras["time_outs"][2])
-    assert float(extras["log"]["/episode/fall_rate"]) == 1.0
+    assert float(extras["log"]["/episode/move/fall_rate"]) == 1.0
     assert float(env.base_pos[2, 2]) > 0.3  # already respawned standing
     assert rew[2] < rew[0]  # the termination penalty
 
@@ -89,7 +89,7 @@ def test_diverged_env_reset_and_counted(small_cfg):
     env.sim._qvel[5, 10] = float("nan")
     obs, _, dones, extras = env.step(torch.zeros(8, 16))
     assert dones.tolist() == [0, 0, 0, 0, 0, 1, 0, 0]
-    assert extras["log"]["/sim/diverged_envs"] == 1.0 and env.diverged_total == 1
+    assert extras["log"]["/sim/diverged_envs"] == 1.0 and env.sim.diverged_total == 1
     assert torch.isfinite(obs["critic"]).all()
     env.step(torch.zeros(8, 16))  # and training goes on
 
@@ -142,7 +142,7 @@ def test_commands_capped_at_max_speed(small_cfg):
 
 
 def test_wheel_air_time_rewards_touch_down(small_cfg):
-    env = MujicaEnv(small_cfg.override("rewards.wheel_air_time=1.0"))
+    env = MujicaEnv(small_cfg.override("rewards.move.wheel_air_time=1.0"))
     env.commands[:] = torch.tensor([0.5, 0.0, 0.0])
     env.wheel_air_time[:] = 0.0
     env.wheel_air_time[0, 1] = 0.7  # FL wheel has been up 0.7 s
@@ -190,7 +190,8 @@ def test_robot_spawned_in_a_pit_is_inside_it(small_cfg):
 
 
 def test_grid_env_scans_terrain_and_logs_curriculum(small_cfg):
-    env = MujicaEnv(small_grid(small_cfg).override("episode_length_s=0.1"))
+    env = MujicaEnv(small_grid(small_cfg).override("skills.move.episode_length_s=0.1")
+                    .override("skills.climb.episode_length_s=0.1"))
     for _ in range(5):
         obs, _, dones, extras = env.step(torch.zeros(8, 16))
     assert torch.all(dones == 1)

@@ -50,24 +50,153 @@ class ObsConfig(Config):
 
 
 @dataclasses.dataclass
-class RewardConfig(Config):
-    """Weights of the named reward terms in mujica/env/rewards.py (multiplied by the policy dt, as
-    in legged_gym, so they read as per-second rates). 0 switches a term off."""
+class MoveRewards(Config):
+    """Skill (i), omnidirectional moving. Weights of the named terms in mujica/env/rewards.py, multiplied
+    by the policy dt (legged_gym), so they read as per-second rates. 0 switches a term off."""
 
     track_lin_vel: float = param(1.5, ge=0, doc="paper R_cmd_v; legged_gym 1.0, raised to lead the sum")
     track_ang_vel: float = param(0.75, ge=0, doc="paper R_cmd_w; half the linear term as in legged_gym")
-    tracking_sigma: float = param(0.5, gt=0, doc="sigma of both tracking kernels, m/s (legged_gym sigma^2 0.25)")
     lin_vel_z: float = param(-2.0, le=0, doc="legged_gym: no bouncing")
     ang_vel_xy: float = param(-0.05, le=0, doc="legged_gym: no rocking")
-    flat_orientation: float = param(-1.0, le=0, doc="Isaac Lab flat tasks: keep the base level on flat ground")
+    flat_orientation: float = param(-1.0, le=0, doc="Isaac Lab flat tasks: keep the base level")
     joint_torques: float = param(-1e-4, le=0, doc="Isaac Lab Go2: energy, between anymal's 1e-5 and 2e-4")
     joint_acc: float = param(-2.5e-7, le=0, doc="legged_gym, legs only: smooth joints")
     action_rate: float = param(-0.01, le=0, doc="legged_gym: smooth actions")
     leg_pose: float = param(0.0, le=0, doc="off: even a small pull to the default pose slowed lateral stepping")
     wheel_air_time: float = param(1.0, ge=0, doc="legged_gym's feet_air_time on the wheels: without it lateral "
                                   "commands were not learned in 10 min (error 0.35 vs 0.09 m/s)")
-    air_time_target: float = param(0.5, gt=0, doc="s; steps longer than this are rewarded (legged_gym)")
     termination: float = param(-50.0, le=0, doc="-1 per fall after dt scaling: no dying early to end penalties")
+
+
+@dataclasses.dataclass
+class ClimbRewards(Config):
+    """Skill (ii), high-platform climbing: track the linear command towards the wall, nothing on the
+    base's attitude or vertical motion (climbing needs both), the same smoothness terms as moving."""
+
+    track_lin_vel: float = param(1.5, ge=0, doc="paper R_cmd_v, as for moving; body frame, so driving "
+                                 "up the wall with the base pitched up still counts")
+    joint_torques: float = param(-1e-4, le=0, doc="as moving")
+    joint_acc: float = param(-2.5e-7, le=0, doc="as moving")
+    action_rate: float = param(-0.01, le=0, doc="as moving")
+    termination: float = param(-50.0, le=0, doc="as moving")
+
+
+@dataclasses.dataclass
+class RecoverRewards(Config):
+    """Skill (iii), fall recovery: turn upright, then take the standing pose. Counted only after the
+    free fall (the policy has no say before)."""
+
+    upright: float = param(1.0, ge=0, doc="paper R_gravity")
+    stand_pose: float = param(1.0, ge=0, doc="paper R_poserr, only while nearly upright")
+    joint_torques: float = param(-1e-4, le=0, doc="as moving: flipping over still fits under the envelope")
+    joint_acc: float = param(-2.5e-7, le=0, doc="as moving")
+    action_rate: float = param(-0.01, le=0, doc="as moving")
+    base_lin_vel_xy: float = param(-0.5, le=0, doc="once up, stay put: there is no command to follow")
+
+
+@dataclasses.dataclass
+class RewardConfig(Config):
+    """Per-skill reward weights: a skill's terms never reach another skill's robots."""
+
+    tracking_sigma: float = param(0.5, gt=0, doc="sigma of the tracking kernels, m/s (legged_gym sigma^2 0.25)")
+    air_time_target: float = param(0.5, gt=0, doc="s; steps longer than this are rewarded (legged_gym)")
+    gravity_sigma_sq: float = param(1.0, gt=0, doc="rad; R_gravity = exp(-angle/sigma^2): 0.04 upside down, "
+                                    "a slope all the way up")
+    pose_sigma_sq: float = param(1.0, gt=0, doc="rad^2; R_poserr = exp(-|q-q_stand|^2/sigma^2) over the 12 leg "
+                                 "joints: 0.37 at a 1 rad total error")
+    upright_angle: float = param(0.35, gt=0, doc="rad (20 deg): paper epsilon, the tilt below which R_poserr counts")
+    move: MoveRewards = nested(MoveRewards)
+    climb: ClimbRewards = nested(ClimbRewards)
+    recover: RecoverRewards = nested(RecoverRewards)
+
+
+@dataclasses.dataclass
+class MoveSkill(Config):
+    indicator: float = param(0.0, doc="zeta: 0, as the single-skill moving policies before it")
+    episode_length_s: float = param(20.0, gt=0, doc="paper Sec. V-A")
+    success_tolerance: float = param(0.25, gt=0, doc="m/s: success = no fall in the episode and a mean "
+                                     "velocity error below this (a quarter of the paper's 1 m/s command)")
+
+
+@dataclasses.dataclass
+class ClimbSkill(Config):
+    indicator: float = param(1.0, doc="zeta: one unit from moving, so the normalized input tells them apart")
+    episode_length_s: float = param(20.0, gt=0, doc="paper Sec. V-A")
+    speed: tuple[float, float] = param((0.5, 1.0), doc="m/s, command towards a wall in a random world "
+                                       "direction (the paper climbs in any direction)")
+    success_within_s: float = param(3.0, gt=0, doc="paper V-B: on the platform within 3 s of the start")
+    success_hold_s: float = param(1.0, gt=0, doc="... and stable there (upright, no trunk contact) this long")
+    platform_margin: float = param(0.05, ge=0, doc="m: the ground under the base within this of the pit's rim")
+
+    def validate(self) -> None:
+        if not 0 < self.speed[0] <= self.speed[1]:
+            raise ConfigError(f"config field 'ClimbSkill.speed' = {self.speed}: need 0 < low <= high")
+
+
+@dataclasses.dataclass
+class RecoverSkill(Config):
+    indicator: float = param(-1.0, doc="zeta: one unit from moving, on the other side from climbing")
+    episode_length_s: float = param(6.0, gt=0, doc="paper Sec. V-A: 2 s of free fall, then 4 s to recover")
+    free_fall_s: float = param(2.0, ge=0, doc="paper Sec. V-A")
+    passive_fall: bool = param(True, doc="motors off while falling: the robot lands in a posture of the "
+                               "fall's making, not one the policy chose")
+    drop_height: tuple[float, float] = param((0.7, 1.0), doc="m above the ground: clear of it in any "
+                                             "orientation (a leg reaches 0.55 m from the base)")
+    spawn_spread: float = param(3.0, ge=0, doc="m, uniform in x and y around the tile centre: robots land on "
+                                "the tile's terrain (stairs, slopes...), not only its flat centre")
+    success_within_s: float = param(3.5, ge=0, doc="s after the fall: a stand reached by then and held for "
+                                    "success_hold_s lies within the paper's 4 s")
+    success_hold_s: float = param(0.5, gt=0, doc="s: 'stable' standing")
+    pose_tolerance: float = param(0.5, gt=0, doc="rad, norm of the leg-joint error to the standing pose "
+                                  "(also the curriculum's test)")
+    max_ang_vel: float = param(0.5, gt=0, doc="rad/s: 'stable', the base no longer turning")
+
+    def validate(self) -> None:
+        if self.free_fall_s >= self.episode_length_s:
+            raise ConfigError("config field 'RecoverSkill.free_fall_s' must be shorter than episode_length_s")
+
+
+@dataclasses.dataclass
+class SkillsConfig(Config):
+    """The three skills (paper Sec. III): each robot's skill is fixed by its terrain row in stage 1."""
+
+    move: MoveSkill = nested(MoveSkill)
+    climb: ClimbSkill = nested(ClimbSkill)
+    recover: RecoverSkill = nested(RecoverSkill)
+
+    def validate(self) -> None:
+        zetas = [self.move.indicator, self.climb.indicator, self.recover.indicator]
+        if len(set(zetas)) != 3:
+            raise ConfigError(f"config fields 'SkillsConfig.*.indicator' = {zetas}: each skill needs its own value")
+
+
+@dataclasses.dataclass
+class RandomizationConfig(Config):
+    """Domain randomization, paper Table II, per environment; each item can be switched off."""
+
+    friction: bool = param(True)
+    static_friction: tuple[float, float] = param((0.6, 1.0), doc="paper Table II")
+    dynamic_friction: tuple[float, float] = param((0.4, 0.8), doc="paper Table II")
+    base_mass: bool = param(True)
+    base_mass_bias: tuple[float, float] = param((-1.0, 3.0), doc="kg, paper Table II")
+    motor_gain: bool = param(True)
+    motor_gain_range: tuple[float, float] = param((0.8, 1.2), doc="paper Table II; drawn per joint")
+    external_force: bool = param(True)
+    force_range: tuple[float, float] = param((-10.0, 10.0), doc="N per world axis, paper Table II")
+    force_interval_s: tuple[float, float] = param((2.0, 3.0), doc="s, paper Table II; held in between")
+    push: bool = param(True)
+    push_velocity: tuple[float, float] = param((-1.0, 1.0), doc="m/s added along world x or y, paper Table II")
+    push_interval_s: tuple[float, float] = param((8.0, 12.0), doc="s, paper Table II")
+
+    def validate(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, tuple) and value[0] > value[1]:
+                raise ConfigError(f"config field 'RandomizationConfig.{f.name}' = {value}: low must be <= high")
+        if self.dynamic_friction[0] < 0 or self.static_friction[0] < 0:
+            raise ConfigError("config fields 'RandomizationConfig.*_friction' must be >= 0")
+        if self.force_interval_s[0] <= 0 or self.push_interval_s[0] <= 0:
+            raise ConfigError("config fields 'RandomizationConfig.*_interval_s' must be > 0")
 
 
 @dataclasses.dataclass
@@ -87,14 +216,17 @@ class EnvConfig(Config):
     backend: str = param("cpu", choices=("cpu",))
     ground: str = param("flat", choices=("flat", "grid"), doc="flat plane, or the curriculum's terrain grid")
     num_threads: int = param(0, ge=0, doc="physics threads; 0: one per core")
-    episode_length_s: float = param(20.0, gt=0, doc="paper: 20 s episodes for moving and climbing")
     decimation: int = param(4, ge=1, doc="paper: physics 200 Hz, policy 50 Hz")
-    skill_indicator: float = param(0.0, doc="zeta for omnidirectional moving")
+    flat_skill: str = param("move", choices=("move", "recover"), doc="every robot's skill on flat ground "
+                            "(the grid gives each row its own)")
     clip_actions: float = param(10.0, gt=0, doc="wide enough for 100 rad/s wheel targets; stops runaway means")
-    terminate_on_contact: tuple[str, ...] = param(("base", "head"), doc="the trunk touching ground ends an episode")
+    terminate_on_contact: tuple[str, ...] = param(("base", "head"), doc="the trunk touching ground ends a "
+                                                  "moving or climbing episode (recovery never terminates)")
     commands: CommandConfig = nested(CommandConfig)
     obs: ObsConfig = nested(ObsConfig)
+    skills: SkillsConfig = nested(SkillsConfig)
     rewards: RewardConfig = nested(RewardConfig)
+    randomization: RandomizationConfig = nested(RandomizationConfig)
     init: InitConfig = nested(InitConfig)
     motor: MotorConfig = nested(MotorConfig)
     terrain: TerrainConfig = nested(TerrainConfig)

@@ -5,8 +5,8 @@ Moving and climbing go up when the robot tracked its command for long enough and
 it covered at least `promote_distance` of the tile size (legged_gym: half a tile, i.e. it left the
 tile's centre and crossed into rougher ground) and survived at least `promote_time` of the episode.
 They go down when the distance covered was below `demote_ratio` of what the command asked for.
-Recovery goes up when the episode ended within `recover_tolerance` of the standing posture, and down
-otherwise. Past the top level a robot goes to a random level, as Isaac Lab does, so the hardest
+Recovery goes up when the episode ended standing (mujica/env/skills.py `standing`: upright, near the
+standing posture), and down otherwise. Past the top level a robot goes to a random level, as Isaac Lab does, so the hardest
 tiles stay populated without everything piling up there.
 """
 
@@ -26,7 +26,6 @@ class CurriculumConfig(Config):
     promote_distance: float = param(0.5, gt=0, doc="fraction of the tile size covered (legged_gym: half)")
     promote_time: float = param(0.8, gt=0, le=1, doc="fraction of the episode survived")
     demote_ratio: float = param(0.5, gt=0, le=1, doc="legged_gym: below half the commanded distance")
-    recover_tolerance: float = param(0.5, gt=0, doc="rad, norm of the joint error to the standing pose")
 
 
 class Curriculum:
@@ -43,7 +42,7 @@ class Curriculum:
         self.is_recovery = torch.tensor([s == "recover" for s in row_skills])[self.rows]
 
     def update(self, env_ids: torch.Tensor, distance: torch.Tensor, commanded_distance: torch.Tensor,
-               survived_fraction: torch.Tensor, tile_size: float, pose_error: torch.Tensor) -> None:
+               survived_fraction: torch.Tensor, tile_size: float, recovered: torch.Tensor) -> None:
         """Move the robots env_ids whose episodes just ended; every argument has one entry per robot."""
         if not self.cfg.enabled or len(env_ids) == 0:
             return
@@ -51,7 +50,6 @@ class Curriculum:
         recovery = self.is_recovery[env_ids]
         tracked = (distance >= c.promote_distance * tile_size) & (survived_fraction >= c.promote_time)
         lagged = distance < c.demote_ratio * commanded_distance
-        recovered = pose_error <= c.recover_tolerance
         up = torch.where(recovery, recovered, tracked)
         down = torch.where(recovery, ~recovered, lagged & ~tracked)
         levels = self.levels[env_ids] + up.long() - down.long()

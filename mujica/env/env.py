@@ -3,9 +3,15 @@
 One step: clip the action, turn it into PD targets, then for each of the 4 physics substeps compute
 the PD torque, clip it to the DC-motor envelope and step the physics; then read the state once,
 compute rewards, costs and terminations, reset finished environments and build observations.
+
+Every robot has one of the three skills (mujica/env/skills.py), fixed by its terrain row (or
+`EnvConfig.flat_skill` on flat ground): its indicator zeta, its commands, its episode length, its
+reward terms, its costs, its termination rule and its success detector.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import torch
 from tensordict import TensorDict
@@ -16,10 +22,12 @@ from mujica.env import rewards as terms
 from mujica import rotations
 from mujica.env.config import EnvConfig
 from mujica.env.curriculum import Curriculum
+from mujica.env.randomization import DomainRandomizer
+from mujica.env.skills import CLIMB, MOVE, RECOVER, SKILLS, SuccessTracker, standing
 from mujica.motor import Motor
 from mujica.sim import ResetState, make_simulator
 from mujica.sim.scene import build_model
-from mujica.terrain import FlatGround, TerrainGrid
+from mujica.terrain import FlatGround, TerrainGrid, pit_depth
 
 # The privileged height scan: legged_gym's 17 x 11 grid, 0.1 m spacing, yaw-aligned around the
 # base (x in [-0.8, 0.8], y in [-0.5, 0.5]): 187 points.
@@ -28,6 +36,9 @@ SCAN_Y = torch.linspace(-0.5, 0.5, 11)
 SCAN_POINTS = torch.stack(torch.meshgrid(SCAN_X, SCAN_Y, indexing="ij"), -1).reshape(-1, 2)
 NUM_POLICY_OBS = 3 + 3 + 3 + 16 + 16 + 16 + 1  # paper Eq. 2: 58
 NUM_CRITIC_OBS = NUM_POLICY_OBS + 3 + len(robot.SEGMENTS) + 4 + len(SCAN_POINTS)  # Eq. 3: 270
+# Where a recovery robot is dropped, the ground is sampled over a leg's reach (0.6 m) around it.
+_REACH = torch.linspace(-0.6, 0.6, 5)
+DROP_CLEARANCE_POINTS = torch.stack(torch.meshgrid(_REACH, _REACH, indexing="ij"), -1).reshape(-1, 2)
 
 
 class MujicaEnv(VecEnv):
@@ -40,38 +51,59 @@ class MujicaEnv(VecEnv):
         if cfg.ground == "grid":
             self.terrain = TerrainGrid(cfg.terrain)
             model = build_model(self.terrain.map)
-            # every robot does the moving task for now; its row says which skill it will train
             skills, kinds = zip(*self.terrain.rows)
             self.curriculum = Curriculum(cfg.curriculum, list(skills), list(kinds), cfg.num_envs,
                                          len(self.terrain.levels), self.generator)
+            row_skill = torch.tensor([SKILLS.index(s) for s in skills])
+            self.skill = row_skill[self.curriculum.rows]
         else:
             self.terrain, model, self.curriculum = FlatGround(), build_model(None), None
+            self.skill = torch.full((cfg.num_envs,), SKILLS.index(cfg.flat_skill))
         self.sim = make_simulator(cfg.backend, model, cfg.num_envs, num_threads=cfg.num_threads)
         self.dt = self.sim.dt * cfg.decimation  # policy period, 0.02 s
-        self.max_episode_length = int(round(cfg.episode_length_s / self.dt))
+        skill_cfgs = [getattr(cfg.skills, s) for s in SKILLS]
+        self.is_skill = {s: self.skill == i for i, s in enumerate(SKILLS)}
+        self.zeta = torch.tensor([c.indicator for c in skill_cfgs])[self.skill][:, None]
+        self.max_episode_steps = torch.tensor([round(c.episode_length_s / self.dt) for c in skill_cfgs])[self.skill]
+        self.max_episode_length = int(self.max_episode_steps.max())
+        self.fall_steps = round(cfg.skills.recover.free_fall_s / self.dt)
         self.motor = Motor(cfg.motor, cfg.num_envs)
+        self.randomizer = DomainRandomizer(cfg.randomization, self.sim, self.dt, self.generator)
+        self.success = SuccessTracker(cfg.skills, self.skill, self.dt)
         self.default_joint_pos = torch.tensor(robot.DEFAULT_JOINT_POS)
         self._obs_mask = torch.ones(robot.NUM_JOINTS)
         self._obs_mask[list(robot.WHEEL_IDS)] = 0.0  # a wheel's angle is unbounded and says nothing
         self._trunk = [robot.SEGMENTS.index(s) for s in cfg.terminate_on_contact]
-        self.reward_terms = {n: f for n, f in terms.REWARDS.items() if getattr(cfg.rewards, n) != 0.0}
+        # per skill, its reward terms with a non-zero weight
+        self.skill_rewards = {
+            s: {f.name: w for f in dataclasses.fields(c) if (w := getattr(c, f.name)) != 0.0}
+            for s, c in ((s, getattr(cfg.rewards, s)) for s in SKILLS)
+        }
         self.cost_names = tuple(terms.COSTS)
+        self._cost_mask = torch.stack(
+            [torch.isin(self.skill, torch.tensor([SKILLS.index(s) for s in terms.COST_SKILLS[c]])) for c in self.cost_names], 1
+        ).float()
 
         n = self.num_envs
         self.episode_length_buf = torch.zeros(n, dtype=torch.long)
         self.commands = torch.zeros(n, 3)
         self.command_timer = torch.zeros(n)
+        self.climb_velocity_w = torch.zeros(n, 2)  # climbing: the command, fixed in the world frame
         self.actions = torch.zeros(n, self.num_actions)
         self.last_actions = torch.zeros_like(self.actions)
         self.at_torque_limit = torch.zeros(n, robot.NUM_JOINTS, dtype=torch.bool)
+        self.passive = torch.zeros(n, dtype=torch.bool)
         self.terminated = torch.zeros(n, dtype=torch.bool)
         self.wheel_air_time = torch.zeros(n, 4)
         self.last_wheel_air_time = torch.zeros(n, 4)
         self.wheel_first_contact = torch.zeros(n, 4, dtype=torch.bool)
         self.episode_start_xy = torch.zeros(n, 2)
+        self.start_ground = torch.zeros(n)  # ground height under the spawn point
+        self.pit_depth = torch.zeros(n)  # climbing robots: their pit's depth
         self.commanded_distance = torch.zeros(n)
-        self.episode_sums = {name: torch.zeros(n) for name in (*self.reward_terms, *self.cost_names)}
-        self.diverged_total = 0
+        self.episode_sums = {
+            f"{s}/{name}": torch.zeros(n) for s in SKILLS for name in (*self.skill_rewards[s], *self.cost_names)
+        }
         self._read_state()
         self.reset_envs(torch.arange(n))
         self._obs = self._observations()
@@ -85,39 +117,59 @@ class MujicaEnv(VecEnv):
         self.last_actions = self.actions
         self.actions = actions.to(torch.float32).clamp(-cfg.clip_actions, cfg.clip_actions)
         self.last_joint_vel = self.joint_vel
+        # recovery robots fall with their motors off for the first seconds
+        self.passive = self.is_skill["recover"] & (self.episode_length_buf < self.fall_steps) & cfg.skills.recover.passive_fall
+        active = ~self.passive[:, None]
         target = self.motor.targets(self.actions)
+        self.randomizer.step()
         self.at_torque_limit = torch.zeros_like(self.at_torque_limit)
         for _ in range(cfg.decimation):
             out = self.motor(target, *self.sim.joint_state(), self.sim.motor_gain)
-            self.sim.step(out.applied)
-            self.at_torque_limit |= out.at_limit
-        self.desired_torque = out.desired
+            self.sim.step(out.applied * active)
+            self.at_torque_limit |= out.at_limit & active
+        self.desired_torque = out.desired * active
         diverged = self.sim.take_failed()
         self._read_state()
         self.episode_length_buf += 1
         self._track_air_time()
 
-        self.terminated = self.contact[:, self._trunk].any(1) | diverged
-        time_outs = (self.episode_length_buf >= self.max_episode_length) & ~self.terminated
-        reward = torch.zeros(self.num_envs)
-        for name, fn in self.reward_terms.items():
-            value = fn(self) * getattr(cfg.rewards, name) * self.dt
-            self.episode_sums[name] += value
-            reward += value
-        costs = torch.stack([terms.COSTS[name](self) for name in self.cost_names], 1)
-        for i, name in enumerate(self.cost_names):
-            self.episode_sums[name] += costs[:, i]
+        self.terminated = (self.trunk_contact & ~self.is_skill["recover"]) | diverged
+        time_outs = (self.episode_length_buf >= self.max_episode_steps) & ~self.terminated
+        reward = self._rewards()
+        costs = torch.stack([terms.COSTS[name](self) for name in self.cost_names], 1) * self._cost_mask
+        for s in SKILLS:
+            for i, name in enumerate(self.cost_names):
+                self.episode_sums[f"{s}/{name}"] += costs[:, i] * self.is_skill[s]
+        self.success.update(self)
 
         self.commanded_distance += self.commands[:, :2].norm(dim=1) * self.dt
         dones = self.terminated | time_outs
-        extras = {"time_outs": time_outs, "costs": costs, "log": self._episode_log(dones, diverged, time_outs)}
         done_ids = dones.nonzero().flatten()
+        success = torch.zeros(self.num_envs, dtype=torch.bool)
+        success[done_ids] = self.success.success(self, done_ids)
+        extras = {"time_outs": time_outs, "costs": costs, "success": success,
+                  "log": self._episode_log(done_ids, diverged, time_outs, success)}
         self._update_curriculum(done_ids)
         self.command_timer -= self.dt
         self._resample_commands((self.command_timer <= 0).nonzero().flatten())
         self.reset_envs(done_ids)
+        self._update_climb_commands()
         self._obs = self._observations()
         return self._obs, reward, dones.long(), extras
+
+    def _rewards(self) -> torch.Tensor:
+        """Each skill's weighted terms on its own robots (none while a recovery robot falls passively)."""
+        values = {}
+        reward = torch.zeros(self.num_envs)
+        for s in SKILLS:
+            mask = self.is_skill[s] & ~self.passive
+            for name, weight in self.skill_rewards[s].items():
+                if name not in values:
+                    values[name] = terms.REWARDS[name](self)
+                value = values[name] * (weight * self.dt) * mask
+                self.episode_sums[f"{s}/{name}"] += value
+                reward += value
+        return reward
 
     # --- state -----------------------------------------------------------------------------
     def _read_state(self) -> None:
@@ -132,6 +184,7 @@ class MujicaEnv(VecEnv):
         gravity = torch.tensor([0.0, 0.0, -1.0]).expand(self.num_envs, 3)
         self.projected_gravity = rotations.rotate_inverse(self.base_quat, gravity)
         self.contact = sim.contact
+        self.trunk_contact = self.contact[:, self._trunk].any(1)
         self.applied_torque = sim.applied_torque
         self.base_height = self.base_pos[:, 2] - self.terrain.height(self.base_pos[:, :2])  # above the ground
         wheels = sim.segment_pos[:, -4:]  # wheel axle centres
@@ -145,29 +198,47 @@ class MujicaEnv(VecEnv):
         self.wheel_air_time = torch.where(touching, 0.0, self.last_wheel_air_time)
 
     def reset_envs(self, env_ids: torch.Tensor) -> None:
-        """Start new episodes for env_ids: random yaw, posture near the default, small velocities."""
+        """Start new episodes for env_ids. Moving and climbing: on the ground, random yaw, posture near
+        the default, small velocities. Recovery: in the air, any orientation, any leg posture."""
         n = len(env_ids)
         if n == 0:
             return
-        init = self.cfg.init
+        init, rec = self.cfg.init, self.cfg.skills.recover
         u = lambda *shape: 2.0 * torch.rand(*shape, generator=self.generator) - 1.0  # noqa: E731
+        recover = self.skill[env_ids] == RECOVER
         joint_pos = self.default_joint_pos.expand(n, -1) + init.joint_pos_noise * u(n, robot.NUM_JOINTS)
+        lo, hi = torch.tensor(robot.LEG_JOINT_RANGES).unbind(1)
+        fallen = lo + (hi - lo) * torch.rand(n, robot.NUM_LEG_JOINTS, generator=self.generator)
+        joint_pos[:, : robot.NUM_LEG_JOINTS] = torch.where(recover[:, None], fallen, joint_pos[:, : robot.NUM_LEG_JOINTS])
         joint_pos[:, list(robot.WHEEL_IDS)] = 0.0
         base_pos = torch.zeros(n, 3)
         if self.curriculum is not None:
             rows, levels = self.curriculum.rows[env_ids], self.curriculum.levels[env_ids]
-            base_pos[:, :2] = self.terrain.tile_origin(rows, levels) + init.spawn_noise * u(n, 2)
-        base_pos[:, 2] = self.terrain.height(base_pos[:, :2]) + init.base_height
+            # recovery robots land anywhere on the tile, on its terrain, not only the flat centre
+            spread = torch.where(recover, rec.spawn_spread, init.spawn_noise)[:, None]
+            base_pos[:, :2] = self.terrain.tile_origin(rows, levels) + spread * u(n, 2)
+            depth = torch.tensor([pit_depth(l) for l in self.terrain.levels])[levels]
+            self.pit_depth[env_ids] = torch.where(self.skill[env_ids] == CLIMB, depth, 0.0)
+        ground = self.terrain.height(base_pos[:, :2])
+        # recovery: clear of the highest ground within a leg's reach, whatever the orientation
+        reach = self.terrain.height(base_pos[:, None, :2] + DROP_CLEARANCE_POINTS).amax(1)
+        drop = rec.drop_height[0] + (rec.drop_height[1] - rec.drop_height[0]) * torch.rand(n, generator=self.generator)
+        base_pos[:, 2] = torch.where(recover, reach + drop, ground + init.base_height)
+        quat = torch.where(recover[:, None], rotations.random_quat(n, self.generator), rotations.from_yaw(torch.pi * u(n)))
+        velocity = torch.where(recover[:, None], 0.0, init.base_vel_noise)
         state = ResetState(
             base_pos=base_pos,
-            base_quat=rotations.from_yaw(torch.pi * u(n)),
+            base_quat=quat,
             joint_pos=joint_pos,
             joint_vel=torch.zeros(n, robot.NUM_JOINTS),
-            base_lin_vel=init.base_vel_noise * u(n, 3),
-            base_ang_vel=init.base_vel_noise * u(n, 3),
+            base_lin_vel=velocity * u(n, 3),
+            base_ang_vel=velocity * u(n, 3),
         )
         self.sim.reset(env_ids, state)
+        self.randomizer.reset(env_ids)
+        self.success.reset(env_ids)
         self.episode_start_xy[env_ids] = base_pos[:, :2]
+        self.start_ground[env_ids] = ground
         self.commanded_distance[env_ids] = 0.0
         self.episode_length_buf[env_ids] = 0
         self.actions[env_ids] = 0.0
@@ -179,6 +250,8 @@ class MujicaEnv(VecEnv):
         self._read_state()
 
     def _resample_commands(self, env_ids: torch.Tensor) -> None:
+        """Moving: (vx, vy, wz) in the configured ranges. Climbing: a speed towards a wall in a random
+        world direction, wz = 0. Recovery: zero."""
         n = len(env_ids)
         if n == 0:
             return
@@ -188,21 +261,39 @@ class MujicaEnv(VecEnv):
         cmd = lo + (hi - lo) * torch.rand(n, 3, generator=self.generator)
         speed = cmd[:, :2].norm(dim=1, keepdim=True)
         cmd[:, :2] *= (speed >= c.zero_below).float() * (c.max_lin_speed / speed.clamp(min=c.max_lin_speed))
+        skill = self.skill[env_ids]
+        cmd[skill != MOVE] = 0.0
+        climb_lo, climb_hi = self.cfg.skills.climb.speed
+        heading = 2.0 * torch.pi * torch.rand(n, generator=self.generator)
+        climb_speed = climb_lo + (climb_hi - climb_lo) * torch.rand(n, generator=self.generator)
+        velocity_w = torch.stack([torch.cos(heading), torch.sin(heading)], 1) * climb_speed[:, None]
+        self.climb_velocity_w[env_ids] = torch.where((skill == CLIMB)[:, None], velocity_w, 0.0)
         self.commands[env_ids] = cmd
         self.command_timer[env_ids] = c.resample_time_s
+        self._update_climb_commands()
+
+    def _update_climb_commands(self) -> None:
+        """Climbing commands are fixed in the world: the body-frame command follows the robot's yaw."""
+        ids = self.is_skill["climb"].nonzero().flatten()
+        if len(ids) == 0:
+            return
+        heading = rotations.yaw(self.base_quat[ids])
+        cos, sin = torch.cos(heading), torch.sin(heading)
+        vx, vy = self.climb_velocity_w[ids].unbind(1)
+        self.commands[ids, 0] = cos * vx + sin * vy
+        self.commands[ids, 1] = -sin * vx + cos * vy
 
     def _update_curriculum(self, env_ids: torch.Tensor) -> None:
         """Level changes for the robots whose episodes just ended (before they respawn)."""
         if self.curriculum is None or len(env_ids) == 0:
             return
-        legs = robot.NUM_LEG_JOINTS
         self.curriculum.update(
             env_ids,
             distance=(self.base_pos[env_ids, :2] - self.episode_start_xy[env_ids]).norm(dim=1),
             commanded_distance=self.commanded_distance[env_ids],
-            survived_fraction=self.episode_length_buf[env_ids].float() / self.max_episode_length,
+            survived_fraction=self.episode_length_buf[env_ids].float() / self.max_episode_steps[env_ids],
             tile_size=self.cfg.terrain.tile_size,
-            pose_error=(self.joint_pos[env_ids, :legs] - self.default_joint_pos[:legs]).norm(dim=1),
+            recovered=standing(self)[env_ids],
         )
 
     # --- observations ----------------------------------------------------------------------
@@ -224,7 +315,7 @@ class MujicaEnv(VecEnv):
             }
             noisy["joint_pos"] = noisy["joint_pos"] * self._obs_mask
         cmd_scale = torch.tensor(o.command_scale)
-        zeta = torch.full((n, 1), self.cfg.skill_indicator)
+        zeta = self.zeta
 
         def policy_obs(x: dict) -> torch.Tensor:
             return torch.cat([
@@ -251,22 +342,27 @@ class MujicaEnv(VecEnv):
         return torch.stack([x, y], -1)
 
     # --- logging ---------------------------------------------------------------------------
-    def _episode_log(self, dones: torch.Tensor, diverged: torch.Tensor, time_outs: torch.Tensor) -> dict:
-        """Episode averages of every reward (per second) and cost (per step), for the envs that just finished."""
+    def _episode_log(self, done_ids: torch.Tensor, diverged: torch.Tensor, time_outs: torch.Tensor,
+                     success: torch.Tensor) -> dict:
+        """Per skill, over the episodes that just ended: every reward term (per second of episode),
+        every cost (per step), the success and fall rates."""
         num_diverged = int(diverged.sum())
-        self.diverged_total += num_diverged
-        log = {"/sim/diverged_envs": float(num_diverged), "/sim/diverged_total": float(self.diverged_total)}
-        ids = dones.nonzero().flatten()
-        if len(ids) == 0:
+        log = {"/sim/diverged_envs": float(num_diverged), "/sim/diverged_total": float(self.sim.diverged_total),
+               "/randomization/pushes_total": float(self.randomizer.pushes_total)}
+        if len(done_ids) == 0:
             return log
-        steps = self.episode_length_buf[ids].float().clamp(min=1.0)
-        for name, buf in self.episode_sums.items():
-            if name in self.cost_names:  # mean cost per step
-                log[f"/cost/{name}"] = (buf[ids] / steps).mean()
-            else:  # reward per second of episode
-                log[f"/reward/{name}"] = (buf[ids] / (steps * self.dt)).mean()
-        log["/episode/fall_rate"] = self.terminated[ids].float().mean()
-        log["/episode/time_out_rate"] = time_outs[ids].float().mean()
+        steps = self.episode_length_buf.float().clamp(min=1.0)
+        for s in SKILLS:
+            ids = done_ids[self.skill[done_ids] == SKILLS.index(s)]
+            if len(ids) == 0:
+                continue
+            for name in self.skill_rewards[s]:
+                log[f"/reward/{s}/{name}"] = float((self.episode_sums[f"{s}/{name}"][ids] / (steps[ids] * self.dt)).mean())
+            for name in self.cost_names:
+                log[f"/cost/{s}/{name}"] = float((self.episode_sums[f"{s}/{name}"][ids] / steps[ids]).mean())
+            log[f"/success/{s}"] = float(success[ids].float().mean())
+            log[f"/episode/{s}/fall_rate"] = float(self.terminated[ids].float().mean())
+            log[f"/episode/{s}/time_out_rate"] = float(time_outs[ids].float().mean())
         if self.curriculum is not None:
             log.update(self.curriculum.log())
         return log

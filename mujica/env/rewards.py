@@ -1,7 +1,9 @@
 """Reward terms and constraint costs: small named functions of the environment's state.
 
-Each reward takes the env and returns (N,) per-step values; `RewardConfig` holds a weight of the
-same name. Costs are the paper's constraints (Table I), per step, unweighted: P3O uses them.
+Each reward takes the env and returns (N,) per-step values for every robot; a skill's reward config
+(`RewardConfig.move`, `.climb`, `.recover`) holds a weight of the same name for each term that skill
+uses, and the environment applies it to that skill's robots only. Costs are the paper's constraints
+(Table I), per step, unweighted: P3O uses them; `COST_SKILLS` says which skills each applies to.
 """
 
 from __future__ import annotations
@@ -70,11 +72,34 @@ def termination(env: "MujicaEnv") -> torch.Tensor:
     return env.terminated.float()
 
 
+def tilt(projected_gravity: torch.Tensor) -> torch.Tensor:
+    """Angle (rad) between the base's z axis and the world's up: 0 upright, pi upside down."""
+    return torch.acos((-projected_gravity[:, 2]).clamp(-1.0, 1.0))
+
+
+def upright(env: "MujicaEnv") -> torch.Tensor:
+    """Paper R_gravity: exp(-angle(g_b, g_world) / sigma^2)."""
+    return torch.exp(-tilt(env.projected_gravity) / env.cfg.rewards.gravity_sigma_sq)
+
+
+def stand_pose(env: "MujicaEnv") -> torch.Tensor:
+    """Paper R_poserr: exp(-|q - q_stand|^2 / sigma^2) over the leg joints, only while nearly upright."""
+    r = env.cfg.rewards
+    legs = robot.NUM_LEG_JOINTS
+    err = (env.joint_pos[:, :legs] - env.default_joint_pos[:legs]).square().sum(1)
+    return torch.exp(-err / r.pose_sigma_sq) * (tilt(env.projected_gravity) < r.upright_angle)
+
+
+def base_lin_vel_xy(env: "MujicaEnv") -> torch.Tensor:
+    return env.base_lin_vel_b[:, :2].square().sum(1)
+
+
 REWARDS = {
     f.__name__: f
     for f in (
         track_lin_vel, track_ang_vel, lin_vel_z, ang_vel_xy, flat_orientation,
         joint_torques, joint_acc, action_rate, leg_pose, wheel_air_time, termination,
+        upright, stand_pose, base_lin_vel_xy,
     )
 }
 
@@ -92,3 +117,4 @@ def collision(env: "MujicaEnv") -> torch.Tensor:
 
 
 COSTS = {f.__name__: f for f in (dc_motor, collision)}
+COST_SKILLS = {"dc_motor": ("move", "climb", "recover"), "collision": ("move", "climb")}  # paper Table I

@@ -69,6 +69,13 @@ class Simulator(Protocol):
         """Bool (N,): environments whose simulation failed or went non-finite since the last call.
         The caller must reset them; the flags are cleared."""
 
+    def set_base_force(self, force: torch.Tensor) -> None:
+        """External force (N, 3) on every base's centre of mass, world frame, N; held until changed.
+        A reset clears it for the reset environments."""
+
+    def add_base_velocity(self, env_ids: torch.Tensor, delta: torch.Tensor) -> None:
+        """Add (n, 3) world-frame linear velocity to the bases of env_ids: a push."""
+
     def reset(self, env_ids: torch.Tensor, state: ResetState) -> None:
         """Put the environments env_ids in `state`, with zero controls and fresh solver state."""
 

@@ -72,6 +72,7 @@ class BatchSimulator:
         self._qvel = _view(b.bind("qvel"))
         self._ctrl = _view(b.bind("ctrl"))
         self._xpos = _view(b.bind("xpos"))
+        self._base_force = _view(b.bind("xfrc_applied"))[:, self._base_body, 0:3]
         self._sensordata = _view(b.bind("sensordata"))
         self._warnings = b.warning
         self._warning_count = self._warnings[:, _DIVERGENCE_WARNINGS, 1].sum(axis=1).copy()
@@ -162,6 +163,13 @@ class BatchSimulator:
         self._failed = torch.zeros_like(self._failed)
         self.diverged_total += int(failed.sum())
         return failed
+
+    def set_base_force(self, force: torch.Tensor) -> None:
+        self._base_force.copy_(force)
+
+    def add_base_velocity(self, env_ids: torch.Tensor, delta: torch.Tensor) -> None:
+        rows = env_ids.cpu().long()
+        self._qvel[rows, 0:3] += delta.double()
 
     def reset(self, env_ids: torch.Tensor, state: ResetState) -> None:
         if len(env_ids) == 0:
