@@ -1,9 +1,10 @@
-"""Stage-1 training: rsl_rl's PPO on `MujicaEnv` (P3O and the estimator replace it later).
+"""Stage-1 training on `MujicaEnv`: P3O with the state estimator (mujica/learn/runner.py, the
+default), or rsl_rl's own PPO and runner, unmodified (`algo="ppo"`, the paper's vanilla baseline).
 
-`TrainConfig` holds the environment config and the learner's; presets are functions returning
-one. Checkpoints are written atomically (a temporary file, then a rename) and hold everything to
-continue: networks with their observation normalizers, the optimizer, the iteration, the configs
-and the random-number states.
+`TrainConfig` holds the environment config and the learners'; presets are functions returning
+one. Checkpoints are written atomically (a temporary file, then a rename). P3O's hold everything
+to continue exactly; the PPO baseline's hold networks, optimizer, normalizers, iteration, configs
+and random-number states (its robots restart fresh episodes on resume).
 """
 
 from __future__ import annotations
@@ -20,28 +21,16 @@ from rsl_rl.runners import OnPolicyRunner
 
 from mujica.config import Config, ConfigError, nested, param
 from mujica.env import EnvConfig, MujicaEnv
-
-
-@dataclasses.dataclass
-class PPOConfig(Config):
-    """rsl_rl PPO hyperparameters: legged_gym's, which rsl_rl's defaults also follow."""
-
-    learning_rate: float = param(1e-3, gt=0)
-    num_learning_epochs: int = param(5, ge=1)
-    num_mini_batches: int = param(4, ge=1)
-    clip_param: float = param(0.2, gt=0)
-    gamma: float = param(0.99, gt=0, le=1)
-    lam: float = param(0.95, gt=0, le=1)
-    value_loss_coef: float = param(1.0, ge=0)
-    entropy_coef: float = param(0.01, ge=0)
-    max_grad_norm: float = param(1.0, gt=0)
-    desired_kl: float = param(0.01, gt=0)
-    schedule: str = param("adaptive", choices=("adaptive", "fixed"))
+from mujica.learn.estimator import EstimatorConfig
+from mujica.learn.p3o import P3OConfig, PPOConfig
 
 
 @dataclasses.dataclass
 class TrainConfig(Config):
     env: EnvConfig = nested(EnvConfig)
+    algo: str = param("p3o", choices=("p3o", "ppo"), doc="p3o: ours (paper); ppo: rsl_rl's, the baseline")
+    p3o: P3OConfig = nested(P3OConfig)
+    estimator: EstimatorConfig = nested(EstimatorConfig)
     ppo: PPOConfig = nested(PPOConfig)
     iterations: int = param(1500, ge=1)
     num_steps_per_env: int = param(24, ge=1, doc="legged_gym: 24 steps x envs per iteration")
@@ -110,6 +99,8 @@ class MujicaRunner(OnPolicyRunner):
 
     def load(self, path: str, load_cfg=None, strict: bool = True, map_location=None) -> dict:
         state = torch.load(path, weights_only=False, map_location=map_location)
+        if "p3o" in state:
+            raise ConfigError(f"checkpoint '{path}' was written by algo=p3o: resume it without --algo ppo")
         saved = state.get("mujica", {}).get("config")
         if saved is None:
             raise ConfigError(f"checkpoint '{path}' was not written by mujica train")
@@ -123,7 +114,7 @@ class MujicaRunner(OnPolicyRunner):
 
 def check_compatible(saved: TrainConfig, current: TrainConfig, path: str) -> None:
     """Refuse a checkpoint whose networks or observations would not fit this run."""
-    fields = ("actor_hidden_dims", "critic_hidden_dims")
+    fields = ("algo", "actor_hidden_dims", "critic_hidden_dims", "estimator", "num_steps_per_env")
     for f in fields:
         if getattr(saved, f) != getattr(current, f):
             raise ConfigError(
@@ -131,6 +122,11 @@ def check_compatible(saved: TrainConfig, current: TrainConfig, path: str) -> Non
             )
     if saved.env.obs != current.env.obs or saved.env.motor != current.env.motor:
         raise ConfigError(f"checkpoint '{path}' was trained with other observation or motor settings")
+    if current.algo == "p3o":  # the environment itself is restored: it must be the same one
+        for f in ("num_envs", "ground", "terrain", "skills"):
+            if getattr(saved.env, f) != getattr(current.env, f):
+                raise ConfigError(f"checkpoint '{path}' has env.{f}={getattr(saved.env, f)}, this run "
+                                  f"{getattr(current.env, f)}: it cannot be resumed")
 
 
 def latest_checkpoint(run_dir: str) -> str:
@@ -144,7 +140,7 @@ class _OutOfTime(Exception):
     pass
 
 
-def _make_run(cfg: TrainConfig, resume: str | None) -> tuple[MujicaRunner, str | None]:
+def _make_run(cfg: TrainConfig, resume: str | None):
     torch.manual_seed(cfg.env.seed)
     if resume is not None:
         ckpt = latest_checkpoint(resume) if os.path.isdir(resume) else resume
@@ -157,27 +153,39 @@ def _make_run(cfg: TrainConfig, resume: str | None) -> tuple[MujicaRunner, str |
     with open(os.path.join(log_dir, "config.json"), "w") as f:
         json.dump(cfg.to_dict(), f, indent=2)
     env = MujicaEnv(cfg.env)
-    runner = MujicaRunner(env, cfg, log_dir=log_dir, device=learner_device(cfg))
+    if cfg.algo == "p3o":
+        from mujica.learn.runner import P3ORunner
+
+        runner = P3ORunner(env, cfg, log_dir=log_dir, device=learner_device(cfg))
+    else:
+        runner = MujicaRunner(env, cfg, log_dir=log_dir, device=learner_device(cfg))
     if ckpt is not None:
         runner.load(ckpt)
-        print(f"resuming from {ckpt} at iteration {runner.current_learning_iteration}")
+        done = runner.iteration if cfg.algo == "p3o" else runner.current_learning_iteration
+        print(f"resuming from {ckpt} at iteration {done}")
     return runner, ckpt
 
 
-def train(cfg: TrainConfig, resume: str | None = None) -> MujicaRunner:
+def train(cfg: TrainConfig, resume: str | None = None):
     """Train stage 1 for cfg.iterations; `resume` is a run directory or checkpoint to continue."""
     runner, ckpt = _make_run(cfg, resume)
+    if cfg.algo == "p3o":
+        runner.learn(cfg.iterations)
+        return runner
     remaining = cfg.iterations - runner.current_learning_iteration
     if remaining > 0:
         runner.learn(remaining, init_at_random_ep_len=ckpt is None)
     return runner
 
 
-def train_for(cfg: TrainConfig, seconds: float) -> MujicaRunner:
+def train_for(cfg: TrainConfig, seconds: float):
     """Train from scratch until `seconds` of wall time have passed (checked after each iteration),
     then save a final checkpoint. For time-budgeted benchmarks."""
     runner, _ = _make_run(cfg, None)
     deadline = time.monotonic() + seconds
+    if cfg.algo == "p3o":
+        runner.learn(cfg.iterations, deadline=deadline)
+        return runner
     log = runner.logger.log
 
     def log_then_check(*args, **kwargs):

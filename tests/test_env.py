@@ -199,3 +199,41 @@ def test_grid_env_scans_terrain_and_logs_curriculum(small_cfg):
     assert float(heights.std(dim=1).max()) > 0.05  # stairs and pits show in the scan
     assert "/curriculum/move_stairs_up/mean_level" in extras["log"]
     assert "/curriculum/climb_pit/at_top" in extras["log"]
+
+
+def test_state_dict_continues_exactly(small_cfg):
+    """An env restored from a checkpoint steps exactly as the original, randomization and recovery included."""
+    cfg = small_cfg.override("flat_skill=recover").override("obs.noise=True")
+    cfg = cfg.override("skills.recover.free_fall_s=0.4").override("skills.recover.episode_length_s=1.0")
+    for item in ("friction", "base_mass", "motor_gain", "external_force", "push"):
+        cfg = cfg.override(f"randomization.{item}=True")
+    gen = torch.Generator().manual_seed(0)
+    actions = [torch.randn(8, 16, generator=gen) for _ in range(60)]
+    env = MujicaEnv(cfg)
+    for a in actions[:30]:
+        env.step(a)
+    state = env.state_dict()
+    original = [env.step(a) for a in actions[30:]]
+    restored_env = MujicaEnv(cfg.override("seed=9"))  # different start: everything must come from the state
+    restored_env.load_state_dict(state)
+    restored = [restored_env.step(a) for a in actions[30:]]
+    for (o1, r1, d1, _), (o2, r2, d2, _) in zip(original, restored):
+        assert torch.equal(o1["critic"], o2["critic"]) and torch.equal(o1["policy"], o2["policy"])
+        assert torch.equal(r1, r2) and torch.equal(d1, d2)
+    assert bool(torch.cat([d for _, _, d, _ in original]).any())  # episodes ended (and restarted) in between
+
+
+def test_terminal_observations_are_the_ending_episodes_last(small_cfg):
+    env = MujicaEnv(small_cfg.override("skills.move.episode_length_s=0.1"))
+    for _ in range(4):
+        env.step(torch.zeros(8, 16))
+    base_before = env.base_pos.clone()
+    obs, _, dones, extras = env.step(torch.zeros(8, 16))
+    assert torch.all(dones == 1) and torch.equal(extras["terminal_ids"], torch.arange(8))
+    terminal = extras["terminal_obs"]["critic"]
+    # the height scan (flat ground: base height - 0.5, x5) sees the robot where it ended, the new
+    # observation where it respawned at the initial height
+    scale = small_cfg.obs.height_scale
+    assert torch.allclose(terminal[:, 83], (base_before[:, 2] - 0.5) * scale, atol=0.06)  # 6 mm of settling
+    assert torch.allclose(obs["critic"][:, 83], torch.full((8,), (small_cfg.init.base_height - 0.5) * scale), atol=1e-4)
+    assert float((terminal[:, 83] - obs["critic"][:, 83]).abs().min()) > 0.05

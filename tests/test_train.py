@@ -24,8 +24,58 @@ def tiny(tmp_path, **over) -> TrainConfig:
     return cfg
 
 
-def test_train_writes_whole_checkpoints_and_resumes(tmp_path):
-    cfg = tiny(tmp_path)
+def all_parameters(runner) -> dict:
+    return {**{f"p3o.{k}": v for k, v in runner.alg.model.state_dict().items()},
+            **{f"est.{k}": v for k, v in runner.estimator.estimator.state_dict().items()}}
+
+
+def test_p3o_resume_gives_the_same_next_iteration_as_an_uninterrupted_run(tmp_path):
+    cfg = tiny(tmp_path, save_interval=1)
+    cfg = cfg.override("env.ground='grid'").override("env.terrain.num_levels=2")  # all three skills
+    cfg = cfg.override("env.terrain.move_rows=(1, 0, 0, 0, 0, 0)").override("env.terrain.recover_rows=(1, 0, 0, 0, 0, 0)")
+    straight = train(cfg)
+    run_dir = straight.log_dir
+    files = sorted(os.path.basename(f) for f in glob.glob(os.path.join(run_dir, "model_*.pt")))
+    assert files == ["model_1.pt", "model_2.pt", "model_3.pt"] and not glob.glob(os.path.join(run_dir, "*.tmp"))
+    assert glob.glob(os.path.join(run_dir, "events.out.tfevents.*"))
+    # a run killed after iteration 2, resumed: iteration 3 is the same, bit for bit
+    os.remove(os.path.join(run_dir, "model_3.pt"))
+    resumed = train(cfg, resume=run_dir)
+    assert resumed.iteration == 3
+    assert resumed.last_log.keys() == straight.last_log.keys()
+    for key, value in straight.last_log.items():
+        if not key.startswith("/perf/"):
+            assert resumed.last_log[key] == value, key
+    a, b = all_parameters(straight), all_parameters(resumed)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert torch.equal(straight.env.get_observations()["critic"], resumed.env.get_observations()["critic"])
+
+
+def test_p3o_checkpoint_from_another_config_refused(tmp_path):
+    runner = train(tiny(tmp_path))
+    with pytest.raises(ConfigError, match="actor_hidden_dims"):
+        train(tiny(tmp_path, actor_hidden_dims=(64, 64)), resume=runner.log_dir)
+    with pytest.raises(ConfigError, match="num_envs"):
+        train(tiny(tmp_path).override("env.num_envs=8"), resume=runner.log_dir)
+    with pytest.raises(ConfigError, match="algo"):
+        train(tiny(tmp_path, algo="ppo"), resume=runner.log_dir)
+    ppo = train(tiny(tmp_path, algo="ppo"))
+    with pytest.raises(ConfigError, match="not a P3O"):
+        train(tiny(tmp_path), resume=ppo.logger.log_dir)
+
+
+def test_p3o_logs_costs_estimator_and_kappa(tmp_path):
+    runner = train(tiny(tmp_path))
+    log = runner.last_log
+    for key in ("/violation/dc_motor", "/violation/collision", "/p3o/kappa", "/p3o/penalty", "/p3o/mean_cost_0",
+                "/estimator/velocity_error", "/estimator/collision_accuracy", "/estimator/swav_loss",
+                "/perf/env_steps_per_s", "/train/mean_episode_return"):
+        assert key in log, key
+    assert 0.0 <= log["/violation/dc_motor"] <= 1.0 and log["/p3o/kappa"] == runner.cfg.p3o.kappa
+
+
+def test_ppo_baseline_writes_whole_checkpoints_and_resumes(tmp_path):
+    cfg = tiny(tmp_path, algo="ppo")
     runner = train(cfg)
     run_dir = runner.logger.log_dir
     files = sorted(os.path.basename(f) for f in glob.glob(os.path.join(run_dir, "model_*.pt")))
@@ -47,13 +97,13 @@ def test_train_writes_whole_checkpoints_and_resumes(tmp_path):
 
 
 def test_foreign_checkpoint_refused(tmp_path):
-    runner = train(tiny(tmp_path))
-    other = tiny(tmp_path, actor_hidden_dims=(64, 64))
+    runner = train(tiny(tmp_path, algo="ppo"))
+    other = tiny(tmp_path, algo="ppo", actor_hidden_dims=(64, 64))
     with pytest.raises(ConfigError, match="actor_hidden_dims"):
         train(other, resume=runner.logger.log_dir)
     torch.save({"actor_state_dict": {}}, tmp_path / "alien.pt")
     with pytest.raises(ConfigError, match="not written by mujica train"):
-        train(tiny(tmp_path), resume=str(tmp_path / "alien.pt"))
+        train(tiny(tmp_path, algo="ppo"), resume=str(tmp_path / "alien.pt"))
 
 
 def test_cli_bench_env_prints_json(capsys):

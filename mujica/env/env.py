@@ -92,7 +92,9 @@ class MujicaEnv(VecEnv):
         self.actions = torch.zeros(n, self.num_actions)
         self.last_actions = torch.zeros_like(self.actions)
         self.at_torque_limit = torch.zeros(n, robot.NUM_JOINTS, dtype=torch.bool)
+        self.desired_torque = torch.zeros(n, robot.NUM_JOINTS)
         self.passive = torch.zeros(n, dtype=torch.bool)
+        self.diverged = torch.zeros(n, dtype=torch.bool)
         self.terminated = torch.zeros(n, dtype=torch.bool)
         self.wheel_air_time = torch.zeros(n, 4)
         self.last_wheel_air_time = torch.zeros(n, 4)
@@ -105,6 +107,7 @@ class MujicaEnv(VecEnv):
             f"{s}/{name}": torch.zeros(n) for s in SKILLS for name in (*self.skill_rewards[s], *self.cost_names)
         }
         self._read_state()
+        self.last_joint_vel = self.joint_vel
         self.reset_envs(torch.arange(n))
         self._obs = self._observations()
 
@@ -128,7 +131,7 @@ class MujicaEnv(VecEnv):
             self.sim.step(out.applied * active)
             self.at_torque_limit |= out.at_limit & active
         self.desired_torque = out.desired * active
-        diverged = self.sim.take_failed()
+        self.diverged = diverged = self.sim.take_failed()
         self._read_state()
         self.episode_length_buf += 1
         self._track_air_time()
@@ -137,6 +140,7 @@ class MujicaEnv(VecEnv):
         time_outs = (self.episode_length_buf >= self.max_episode_steps) & ~self.terminated
         reward = self._rewards()
         costs = torch.stack([terms.COSTS[name](self) for name in self.cost_names], 1) * self._cost_mask
+        costs = torch.where(diverged[:, None], 0.0, costs)  # a failed simulation's state means nothing
         for s in SKILLS:
             for i, name in enumerate(self.cost_names):
                 self.episode_sums[f"{s}/{name}"] += costs[:, i] * self.is_skill[s]
@@ -147,7 +151,13 @@ class MujicaEnv(VecEnv):
         done_ids = dones.nonzero().flatten()
         success = torch.zeros(self.num_envs, dtype=torch.bool)
         success[done_ids] = self.success.success(self, done_ids)
-        extras = {"time_outs": time_outs, "costs": costs, "success": success,
+        # the last observation of each ending episode, before its robot respawns (for bootstrapping
+        # time-outs and for the estimator's o_{t+1}); diverged robots' states are not worth reading
+        terminal = self._observations(done_ids)
+        terminal["critic"][diverged[done_ids]] = 0.0
+        terminal["policy"][diverged[done_ids]] = 0.0
+        extras = {"time_outs": time_outs, "costs": costs, "success": success, "diverged": diverged,
+                  "terminal_ids": done_ids, "terminal_obs": terminal,
                   "log": self._episode_log(done_ids, diverged, time_outs, success)}
         self._update_curriculum(done_ids)
         self.command_timer -= self.dt
@@ -158,15 +168,16 @@ class MujicaEnv(VecEnv):
         return self._obs, reward, dones.long(), extras
 
     def _rewards(self) -> torch.Tensor:
-        """Each skill's weighted terms on its own robots (none while a recovery robot falls passively)."""
+        """Each skill's weighted terms on its own robots; none while a recovery robot falls passively,
+        none for a failed simulation (its state may not even be finite)."""
         values = {}
         reward = torch.zeros(self.num_envs)
         for s in SKILLS:
-            mask = self.is_skill[s] & ~self.passive
+            mask = self.is_skill[s] & ~self.passive & ~self.diverged
             for name, weight in self.skill_rewards[s].items():
                 if name not in values:
                     values[name] = terms.REWARDS[name](self)
-                value = values[name] * (weight * self.dt) * mask
+                value = torch.where(mask, values[name] * (weight * self.dt), 0.0)
                 self.episode_sums[f"{s}/{name}"] += value
                 reward += value
         return reward
@@ -297,14 +308,15 @@ class MujicaEnv(VecEnv):
         )
 
     # --- observations ----------------------------------------------------------------------
-    def _observations(self) -> TensorDict:
+    def _observations(self, ids: torch.Tensor | None = None) -> TensorDict:
+        """Policy (noisy, Eq. 2) and critic (exact, Eq. 3) observations of every robot, or of `ids`."""
         o = self.cfg.obs
-        n = self.num_envs
+        at = (lambda x: x) if ids is None else (lambda x: x[ids])  # noqa: E731
         exact = {
-            "ang_vel": self.base_ang_vel_b,
-            "gravity": self.projected_gravity,
-            "joint_pos": (self.joint_pos - self.default_joint_pos) * self._obs_mask,
-            "joint_vel": self.joint_vel,
+            "ang_vel": at(self.base_ang_vel_b),
+            "gravity": at(self.projected_gravity),
+            "joint_pos": (at(self.joint_pos) - self.default_joint_pos) * self._obs_mask,
+            "joint_vel": at(self.joint_vel),
         }
         noisy = exact
         if o.noise:
@@ -315,31 +327,67 @@ class MujicaEnv(VecEnv):
             }
             noisy["joint_pos"] = noisy["joint_pos"] * self._obs_mask
         cmd_scale = torch.tensor(o.command_scale)
-        zeta = self.zeta
+        commands, actions, zeta = at(self.commands), at(self.actions), at(self.zeta)
 
         def policy_obs(x: dict) -> torch.Tensor:
             return torch.cat([
-                x["ang_vel"] * o.ang_vel_scale, x["gravity"], self.commands * cmd_scale,
-                x["joint_pos"] * o.joint_pos_scale, x["joint_vel"] * o.joint_vel_scale, self.actions, zeta,
+                x["ang_vel"] * o.ang_vel_scale, x["gravity"], commands * cmd_scale,
+                x["joint_pos"] * o.joint_pos_scale, x["joint_vel"] * o.joint_vel_scale, actions, zeta,
             ], 1)
 
-        scan_xy = self._scan_points()
-        heights = self.base_pos[:, None, 2] - 0.5 - self.terrain.height(scan_xy)
+        base_pos = at(self.base_pos)
+        heights = base_pos[:, None, 2] - 0.5 - self.terrain.height(self._scan_points(base_pos, at(self.base_quat)))
         critic = torch.cat([
-            policy_obs(exact), self.base_lin_vel_b * o.lin_vel_scale, self.contact.float(),
-            self.wheel_ground_distance * o.wheel_distance_scale, heights.clamp(-1.0, 1.0) * o.height_scale,
+            policy_obs(exact), at(self.base_lin_vel_b) * o.lin_vel_scale, at(self.contact).float(),
+            at(self.wheel_ground_distance) * o.wheel_distance_scale, heights.clamp(-1.0, 1.0) * o.height_scale,
         ], 1)
         policy = policy_obs(noisy).clamp(-o.clip, o.clip)
-        return TensorDict({"policy": policy, "critic": critic.clamp(-o.clip, o.clip)}, batch_size=[n])
+        return TensorDict({"policy": policy, "critic": critic.clamp(-o.clip, o.clip)}, batch_size=[len(base_pos)])
 
-    def _scan_points(self) -> torch.Tensor:
+    @staticmethod
+    def _scan_points(base_pos: torch.Tensor, base_quat: torch.Tensor) -> torch.Tensor:
         """World (x, y) of the 187 scan points, (N, 187, 2), rotated by the base's yaw only."""
-        heading = rotations.yaw(self.base_quat)
+        heading = rotations.yaw(base_quat)
         cos, sin = torch.cos(heading)[:, None], torch.sin(heading)[:, None]
         px, py = SCAN_POINTS[:, 0], SCAN_POINTS[:, 1]
-        x = self.base_pos[:, None, 0] + cos * px - sin * py
-        y = self.base_pos[:, None, 1] + sin * px + cos * py
+        x = base_pos[:, None, 0] + cos * px - sin * py
+        y = base_pos[:, None, 1] + sin * px + cos * py
         return torch.stack([x, y], -1)
+
+    # --- checkpoints -----------------------------------------------------------------------
+    _PARTS = ("randomizer", "success", "curriculum", "motor")  # objects whose tensors evolve with the env
+
+    def _stateful(self):
+        yield "env", self
+        for name in self._PARTS:
+            if getattr(self, name) is not None:
+                yield name, getattr(self, name)
+
+    def state_dict(self) -> dict:
+        """Everything that evolves, so training continues exactly: the simulation, every tensor (and
+        dict of tensors) held by the env and its parts, counters, observations, the random generator."""
+        tensors, counters = {}, {}
+        for part, obj in self._stateful():
+            for name, value in vars(obj).items():
+                if isinstance(value, torch.Tensor) or (
+                    isinstance(value, dict) and value and all(isinstance(v, torch.Tensor) for v in value.values())
+                ):
+                    tensors[f"{part}.{name}"] = {k: v.clone() for k, v in value.items()} if isinstance(value, dict) else value.clone()
+        counters["randomizer.pushes_total"] = self.randomizer.pushes_total
+        return {"sim": self.sim.state_dict(), "tensors": tensors, "counters": counters,
+                "obs": self._obs.clone(), "generator": self.generator.get_state()}
+
+    def load_state_dict(self, state: dict) -> None:
+        parts = dict(self._stateful())
+        for key, value in state["tensors"].items():
+            part, name = key.split(".", 1)
+            if part not in parts or not hasattr(parts[part], name):
+                raise ValueError(f"environment checkpoint holds '{key}', which this environment does not have")
+            setattr(parts[part], name, {k: v.clone() for k, v in value.items()} if isinstance(value, dict) else value.clone())
+        self.randomizer.pushes_total = state["counters"]["randomizer.pushes_total"]
+        self.sim.load_state_dict(state["sim"])
+        self._obs = state["obs"].clone()
+        self.generator.set_state(state["generator"])
 
     # --- logging ---------------------------------------------------------------------------
     def _episode_log(self, done_ids: torch.Tensor, diverged: torch.Tensor, time_outs: torch.Tensor,

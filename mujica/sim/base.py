@@ -76,6 +76,11 @@ class Simulator(Protocol):
     def add_base_velocity(self, env_ids: torch.Tensor, delta: torch.Tensor) -> None:
         """Add (n, 3) world-frame linear velocity to the bases of env_ids: a push."""
 
+    def state_dict(self) -> dict:
+        """Everything needed to continue the simulations exactly (checkpoints)."""
+
+    def load_state_dict(self, state: dict) -> None: ...
+
     def reset(self, env_ids: torch.Tensor, state: ResetState) -> None:
         """Put the environments env_ids in `state`, with zero controls and fresh solver state."""
 

@@ -192,6 +192,28 @@ class BatchSimulator:
         # a reset clears the simulations' warning counters: count new warnings from here
         self._warning_count[ids] = self._warnings[ids][:, _DIVERGENCE_WARNINGS, 1].sum(axis=1)
 
+    def state_dict(self) -> dict:
+        """The full integration state of every simulation and the per-environment model values."""
+        return {
+            "state": self.batch.state.copy(), "friction": self._friction.clone(), "body_mass": self._body_mass.clone(),
+            "body_ipos": self._body_ipos.clone(), "motor_gain": self.motor_gain.clone(), "torque": self._torque.clone(),
+            "warning_count": self._warning_count.copy(), "diverged_total": self.diverged_total,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        if state["state"].shape != self.batch.state.shape:
+            raise ValueError(f"simulator checkpoint holds {state['state'].shape} states, this one {self.batch.state.shape}")
+        self.batch.state[:] = state["state"]
+        self._friction.copy_(state["friction"])
+        self._body_mass.copy_(state["body_mass"])
+        self._body_ipos.copy_(state["body_ipos"])
+        self.batch.set_const(np.arange(self.num_envs))
+        self.motor_gain = state["motor_gain"].clone()
+        self._torque = state["torque"].clone()
+        self._warning_count = state["warning_count"].copy()
+        self.diverged_total = state["diverged_total"]
+        self.batch.forward(np.arange(self.num_envs))  # derived fields at the restored state
+
     def set_params(self, env_ids, friction=None, base_mass_offset=None, base_com_offset=None, motor_gain=None) -> None:
         rows = env_ids.cpu().long()
         if friction is not None:

@@ -1,0 +1,1 @@
+"""Learners trained alongside the policy."""

@@ -1,0 +1,224 @@
+"""The state estimator of MUJICA (paper Sec. IV-A, Eq. 5-7), trained the way HIM trains its own.
+
+An online encoder reads the last H observations (an MLP per frame, then a GRU over the window)
+and predicts f_t = [v_hat (3), c_hat (num_segments), u_hat (num_wheels), e_hat (L)]:
+base linear velocity in the body frame, one collision probability per robot segment, the
+wheel-ground distances and a latent. A reference encoder maps the successor observation o_{t+1}
+to a latent e_t; a SwAV loss (Caron et al. 2020) ties e_hat to e_t, so e_hat learns what the
+next observation will reveal. The explicit parts are regressed (MSE) or classified (BCE).
+
+The GRU re-runs the window from a zero hidden state every step: the window is the memory, and
+`ObservationHistory` refills it at each episode start, so nothing leaks across episodes.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from mujica.config import Config, param
+
+
+@dataclasses.dataclass
+class EstimatorConfig(Config):
+    """Estimator sizes and its update. The paper gives no sizes: these are HIM-like and chosen
+    to keep the update cheap on 2 CPU cores."""
+
+    history: int = param(6, ge=1, doc="paper: H = 6 past observations")
+    frame_dims: tuple[int, ...] = param((128,), doc="per-frame MLP before the GRU; small, HIM-like")
+    gru_hidden: int = param(128, ge=1, doc="GRU width; as wide as the frame MLP, cheap on 2 cores")
+    latent_dim: int = param(16, ge=1, doc="size L of e_hat / e_t; HIM uses 16")
+    reference_dims: tuple[int, ...] = param((128,), doc="reference encoder MLP; one layer is enough for one frame")
+    num_prototypes: int = param(32, ge=1, doc="SwAV prototypes K; HIM uses 32")
+    temperature: float = param(0.1, gt=0, doc="SwAV softmax temperature (Caron et al. 2020)")
+    sinkhorn_epsilon: float = param(0.05, gt=0, doc="SwAV: entropic smoothing of the codes")
+    sinkhorn_iterations: int = param(3, ge=1, doc="SwAV: 3 Sinkhorn-Knopp iterations suffice")
+    learning_rate: float = param(1e-3, gt=0, doc="Adam; HIM's estimator learning rate")
+    max_grad_norm: float = param(1.0, gt=0, doc="clip as PPO does, so one bad batch cannot blow it up")
+    velocity_weight: float = param(1.0, ge=0, doc="weight of the velocity MSE")
+    collision_weight: float = param(1.0, ge=0, doc="weight of the collision BCE")
+    wheel_distance_weight: float = param(1.0, ge=0, doc="weight of the wheel-distance MSE")
+    swav_weight: float = param(1.0, ge=0, doc="weight of the SwAV loss")
+    num_epochs: int = param(1, ge=1, doc="passes over a rollout; one keeps the update cheap")
+    num_mini_batches: int = param(4, ge=1, doc="as PPO's minibatches of the same rollout")
+
+
+def _mlp(dims: list[int]) -> nn.Sequential:
+    """Linear layers with ELU between them (and after the last: callers add their own head)."""
+    layers: list[nn.Module] = []
+    for a, b in zip(dims[:-1], dims[1:]):
+        layers += [nn.Linear(a, b), nn.ELU()]
+    return nn.Sequential(*layers)
+
+
+@torch.no_grad()
+def sinkhorn(scores: torch.Tensor, epsilon: float = 0.05, iterations: int = 3) -> torch.Tensor:
+    """SwAV codes for (B, K) scores: an equal share of the batch per prototype (approximately,
+    after `iterations`), each row a distribution over prototypes (exactly: the last step)."""
+    batch, k = scores.shape
+    # subtracting the maximum changes nothing after normalizing but keeps exp() finite
+    q = torch.exp((scores - scores.max()) / epsilon)
+    q = q / q.sum()
+    for _ in range(iterations):
+        q = q / q.sum(dim=0, keepdim=True) / k  # each prototype gets 1/K of the mass
+        q = q / q.sum(dim=1, keepdim=True) / batch  # each sample gets 1/B of the mass
+    return q * batch
+
+
+def swav_loss(online: torch.Tensor, target: torch.Tensor, prototypes: torch.Tensor,
+              temperature: float = 0.1, epsilon: float = 0.05, iterations: int = 3) -> torch.Tensor:
+    """Swapped prediction: each view predicts the other's Sinkhorn code. Gradients reach both
+    views and the prototypes (all are trained)."""
+    protos = F.normalize(prototypes, dim=1)  # normalized each call: scores stay cosines
+    p_online = F.normalize(online, dim=1) @ protos.T
+    p_target = F.normalize(target, dim=1) @ protos.T
+    q_online = sinkhorn(p_online, epsilon, iterations)
+    q_target = sinkhorn(p_target, epsilon, iterations)
+    cross = (q_target * F.log_softmax(p_online / temperature, dim=1)).sum(1) + \
+            (q_online * F.log_softmax(p_target / temperature, dim=1)).sum(1)
+    return -cross.mean() / 2
+
+
+class StateEstimator(nn.Module):
+    """Online encoder (frame MLP + GRU + linear head), reference encoder and SwAV prototypes."""
+
+    def __init__(self, num_obs: int, cfg: EstimatorConfig | None = None, num_segments: int = 18, num_wheels: int = 4):
+        super().__init__()
+        self.cfg = cfg = cfg or EstimatorConfig()
+        self.num_obs, self.num_segments, self.num_wheels = num_obs, num_segments, num_wheels
+        frame_dims, reference_dims = [num_obs, *cfg.frame_dims], [num_obs, *cfg.reference_dims]
+        self.frame = _mlp(frame_dims)
+        self.gru = nn.GRU(frame_dims[-1], cfg.gru_hidden, batch_first=True)
+        self.head = nn.Linear(cfg.gru_hidden, self.num_features)
+        self.reference = nn.Sequential(_mlp(reference_dims), nn.Linear(reference_dims[-1], cfg.latent_dim))
+        self.prototypes = nn.Parameter(torch.randn(cfg.num_prototypes, cfg.latent_dim))
+
+    @property
+    def num_features(self) -> int:
+        return 3 + self.num_segments + self.num_wheels + self.cfg.latent_dim
+
+    def forward(self, history: torch.Tensor) -> torch.Tensor:
+        """(B, H, num_obs), newest frame last -> (B, num_features); the collision part is logits."""
+        if history.dim() != 3 or history.shape[-1] != self.num_obs:
+            raise ValueError(f"history must be (B, H, {self.num_obs}), got {tuple(history.shape)}")
+        _, h = self.gru(self.frame(history))  # zero initial state: the window is the memory
+        return self.head(h[-1])
+
+    def split(self, out: torch.Tensor) -> dict[str, torch.Tensor]:
+        sizes = (3, self.num_segments, self.num_wheels, self.cfg.latent_dim)
+        names = ("velocity", "collision_logits", "wheel_distance", "latent")
+        return dict(zip(names, out.split(sizes, dim=-1)))
+
+    def features(self, history: torch.Tensor) -> torch.Tensor:
+        """What the actor consumes: [v_hat, collision probabilities, u_hat, unit latent]. Not
+        detached: the caller decides whether the policy loss may reach the estimator."""
+        parts = self.split(self.forward(history))
+        return torch.cat([parts["velocity"], torch.sigmoid(parts["collision_logits"]),
+                          parts["wheel_distance"], F.normalize(parts["latent"], dim=-1)], dim=-1)
+
+
+class EstimatorLearner:
+    """Owns a `StateEstimator` and its Adam optimizer (separate from the policy's)."""
+
+    def __init__(self, num_obs: int, cfg: EstimatorConfig | None = None, *, num_segments: int = 18,
+                 num_wheels: int = 4, generator: torch.Generator | None = None, device: str = "cpu"):
+        self.cfg = cfg = cfg or EstimatorConfig()
+        self.device = torch.device(device)
+        self.estimator = StateEstimator(num_obs, cfg, num_segments, num_wheels).to(self.device)
+        self.optimizer = torch.optim.Adam(self.estimator.parameters(), lr=cfg.learning_rate)
+        # minibatch order comes from this CPU generator only (not the global RNG): reproducible
+        self.generator = generator if generator is not None else torch.Generator().manual_seed(0)
+
+    def update(self, history: torch.Tensor, next_obs: torch.Tensor, velocity: torch.Tensor,
+               collision: torch.Tensor, wheel_distance: torch.Tensor, valid: torch.Tensor) -> dict[str, float]:
+        """Train on the samples where `valid` (o_{t+1} is from the same episode); the others,
+        whatever their values, are dropped first. Returns means over the minibatches (the
+        errors are on the predictions made before each step). With no valid sample it trains
+        nothing and returns NaNs."""
+        cfg = self.cfg
+        idx = valid.to(self.device).nonzero().squeeze(-1)
+        data = [t.to(self.device)[idx] for t in (history, next_obs, velocity, collision.float(), wheel_distance)]
+        n = len(idx)
+        keys = ("velocity_loss", "collision_loss", "wheel_distance_loss", "swav_loss", "total_loss",
+                "velocity_error", "collision_accuracy")
+        if n == 0:
+            return {k: float("nan") for k in (*keys, "zero_velocity_error", "collision_base_rate")}
+        sums = dict.fromkeys(keys, 0.0)
+        for _ in range(cfg.num_epochs):
+            perm = torch.randperm(n, generator=self.generator).to(self.device)
+            for mb in perm.chunk(cfg.num_mini_batches):
+                stats = self._step(*(t[mb] for t in data))
+                for k in keys:
+                    sums[k] += stats[k] * len(mb)  # weighted: the last chunk may be smaller
+        out = {k: v / (n * cfg.num_epochs) for k, v in sums.items()}
+        # references that need no model: how good doing nothing would be
+        out["zero_velocity_error"] = data[2].norm(dim=-1).mean().item()
+        rate = data[3].mean(0)
+        out["collision_base_rate"] = torch.maximum(rate, 1 - rate).mean().item()
+        return out
+
+    def _step(self, history, next_obs, velocity, collision, wheel_distance) -> dict[str, float]:
+        cfg, est = self.cfg, self.estimator
+        pred = est.split(est(history))
+        losses = {
+            "velocity_loss": F.mse_loss(pred["velocity"], velocity),
+            "collision_loss": F.binary_cross_entropy_with_logits(pred["collision_logits"], collision),
+            "wheel_distance_loss": F.mse_loss(pred["wheel_distance"], wheel_distance),
+            "swav_loss": swav_loss(pred["latent"], est.reference(next_obs), est.prototypes,
+                                   cfg.temperature, cfg.sinkhorn_epsilon, cfg.sinkhorn_iterations),
+        }
+        total = (cfg.velocity_weight * losses["velocity_loss"] + cfg.collision_weight * losses["collision_loss"]
+                 + cfg.wheel_distance_weight * losses["wheel_distance_loss"] + cfg.swav_weight * losses["swav_loss"])
+        self.optimizer.zero_grad()
+        total.backward()
+        nn.utils.clip_grad_norm_(est.parameters(), cfg.max_grad_norm)
+        self.optimizer.step()
+        with torch.no_grad():
+            stats = {k: v.item() for k, v in losses.items()}
+            stats["total_loss"] = total.item()
+            stats["velocity_error"] = (pred["velocity"] - velocity).norm(dim=-1).mean().item()
+            # logit > 0 is probability > 0.5
+            stats["collision_accuracy"] = ((pred["collision_logits"] > 0).float() == collision).float().mean().item()
+        return stats
+
+    def state_dict(self) -> dict:
+        """Networks, optimizer and generator state: enough to continue exactly."""
+        return {"estimator": self.estimator.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "generator": self.generator.get_state()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.estimator.load_state_dict(state["estimator"])
+        # deep copy: torch's optimizer load may keep the given tensors, shared with their source
+        self.optimizer.load_state_dict(copy.deepcopy(state["optimizer"]))
+        self.generator.set_state(state["generator"].clone())
+
+
+class ObservationHistory:
+    """The last H observations of N environments, (N, H, O), newest last.
+
+    Per step: `push(obs)` with the observations after the step, then `reset(ids, obs[ids])`
+    for the environments that started a new episode, so their window holds only that episode.
+    """
+
+    def __init__(self, num_envs: int, history: int, num_obs: int, device: str | torch.device = "cpu",
+                 dtype: torch.dtype = torch.float32):
+        self._buf = torch.zeros(num_envs, history, num_obs, device=device, dtype=dtype)
+
+    @property
+    def data(self) -> torch.Tensor:
+        """A copy: later pushes do not change it, and changing it does not change the buffer."""
+        return self._buf.clone()
+
+    def reset(self, env_ids: torch.Tensor, obs: torch.Tensor) -> None:
+        """Fill all H frames of `env_ids` (indices or a boolean mask) with `obs` (one row each)."""
+        if env_ids.dtype == torch.bool:
+            env_ids = env_ids.nonzero().squeeze(-1)
+        self._buf[env_ids] = obs.to(self._buf)[:, None, :]  # broadcast over the H frames
+
+    def push(self, obs: torch.Tensor) -> None:
+        """Drop the oldest frame of every environment and append `obs` (N, O) as the newest."""
+        self._buf = torch.cat([self._buf[:, 1:], obs.to(self._buf)[:, None, :]], dim=1)
