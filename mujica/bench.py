@@ -7,6 +7,7 @@ import time
 
 import torch
 
+from mujica import robot
 from mujica.env import EnvConfig, MujicaEnv
 from mujica.terrain import TerrainConfig
 
@@ -72,16 +73,35 @@ def evaluate(policy, cfg: EnvConfig, seconds: float = 20.0, settle_s: float = 1.
     """Run the deterministic policy on fresh robots for `seconds` with commands drawn as in
     training. Tracking errors are means over robot-steps, skipping the first `settle_s` after each
     command change and everything after a robot's first fall; fall_rate is the fraction of robots
-    that fell (trunk contact) at least once."""
+    that fell (trunk contact) at least once; violation_rate the fraction of joint-steps at the
+    torque-speed limit before a fall. A policy with an estimator (`last_estimate` after each call)
+    is also scored on these held-out robots: velocity error against predicting zero, collision
+    accuracy against always predicting the majority per segment."""
     env = MujicaEnv(cfg)
     obs = env.get_observations()
     fallen = torch.zeros(env.num_envs, dtype=torch.bool)
-    lin_sum = ang_sum = count = 0.0
+    lin_sum = ang_sum = count = at_limit = alive_steps = 0.0
+    est = {"v": 0.0, "zero": 0.0, "correct": torch.zeros(len(robot.SEGMENTS)), "contact": torch.zeros(len(robot.SEGMENTS)),
+           "n": 0}
     settle_steps = int(round(settle_s / env.dt))
     since_change = torch.zeros(env.num_envs, dtype=torch.long)
     for _ in range(int(round(seconds / env.dt))):
         commands = env.commands.clone()
-        obs, _, dones, _ = env.step(policy(obs))
+        true_velocity, true_contact = env.base_lin_vel_b.clone(), env.contact.float()
+        actions = policy(obs)
+        estimate = getattr(policy, "last_estimate", None)
+        if estimate is not None:
+            est["v"] += float((estimate["velocity"].cpu() - true_velocity).norm(dim=1).sum())
+            est["zero"] += float(true_velocity.norm(dim=1).sum())
+            est["correct"] += ((estimate["collision_logits"].cpu() > 0).float() == true_contact).float().sum(0)
+            est["contact"] += true_contact.sum(0)
+            est["n"] += env.num_envs
+        obs, _, dones, extras = env.step(actions)
+        if hasattr(policy, "reset"):
+            policy.reset(extras["terminal_ids"])
+        alive = ~fallen
+        at_limit += float(env.at_torque_limit[alive].float().sum())
+        alive_steps += float(alive.sum()) * robot.NUM_JOINTS
         # velocities reached under the command that was active for this step
         lin_err = (commands[:, :2] - env.base_lin_vel_b[:, :2]).norm(dim=1)
         ang_err = (commands[:, 2] - env.base_ang_vel_b[:, 2]).abs()
@@ -91,37 +111,158 @@ def evaluate(policy, cfg: EnvConfig, seconds: float = 20.0, settle_s: float = 1.
         lin_sum += float(lin_err[valid].sum())
         ang_sum += float(ang_err[valid].sum())
         count += float(valid.sum())
-    return {
+    result = {
         "lin_vel_error": round(lin_sum / max(count, 1.0), 4),
         "ang_vel_error": round(ang_sum / max(count, 1.0), 4),
         "fall_rate": round(float(fallen.float().mean()), 4),
+        "violation_rate": round(at_limit / max(alive_steps, 1.0), 5),
         "eval_robots": env.num_envs,
         "eval_seconds": seconds,
     }
+    if est["n"]:
+        n = est["n"]
+        rate = est["contact"] / n
+        result.update({
+            "estimator_velocity_error": round(est["v"] / n, 4),
+            "zero_velocity_error": round(est["zero"] / n, 4),
+            "estimator_collision_accuracy": round(float(est["correct"].sum() / (n * len(rate))), 4),
+            "collision_base_rate": round(float(torch.maximum(rate, 1 - rate).mean()), 4),
+        })
+    return result
 
 
 def bench_learn(
     minutes: float = 30.0, num_envs: int = 1024, eval_seconds: float = 20.0, log_root: str = "runs",
-    overrides: tuple[str, ...] = (),
+    overrides: tuple[str, ...] = (), algo: str = "p3o",
 ) -> dict:
     """Train flat-ground omnidirectional moving from scratch (cpu preset) for `minutes`, then evaluate."""
     from mujica.train import preset, train_for
 
     cfg = preset("cpu").override(f"env.num_envs={num_envs}").override(f"log_root={log_root!r}")
-    cfg = cfg.override("run_name='bench_learn'").override("iterations=1000000")
+    cfg = cfg.override(f"run_name='bench_learn_{algo}'").override("iterations=1000000").override(f"algo={algo!r}")
     for item in overrides:
         cfg = cfg.override(item)
     start = time.perf_counter()
     runner = train_for(cfg, seconds=minutes * 60.0)
     trained_s = time.perf_counter() - start
-    policy = runner.get_inference_policy()
     eval_cfg = cfg.env.override(f"seed={cfg.env.seed + 1}")  # robots and commands the policy has not seen
+    if cfg.algo == "p3o":
+        policy, iterations, log_dir = runner.get_inference_policy(), runner.iteration, runner.log_dir
+    else:
+        policy, log_dir = runner.get_inference_policy(), runner.logger.log_dir
+        iterations = runner.current_learning_iteration + 1
     result = evaluate(policy, eval_cfg, seconds=eval_seconds)
-    iterations = runner.current_learning_iteration + 1
     return {
+        "algo": cfg.algo,
         "minutes": round(trained_s / 60.0, 2),
         "iterations": iterations,
         "env_steps": iterations * cfg.num_steps_per_env * num_envs,
         **result,
-        "log_dir": runner.logger.log_dir,
+        "log_dir": log_dir,
     }
+
+
+# --- algorithm comparisons: several training processes side by side, one core each ----------------
+def _run_parallel(commands: list[list[str]], parallel: int) -> list[str]:
+    """Run `mujica ...` command lines, `parallel` at a time, each on one thread; return their last lines."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    outputs: list[str] = [""] * len(commands)
+    running: list[tuple[int, subprocess.Popen]] = []
+    queue = list(enumerate(commands))
+    while queue or running:
+        while queue and len(running) < parallel:
+            i, cmd = queue.pop(0)
+            running.append((i, subprocess.Popen([sys.executable, "-m", "mujica.cli", *cmd], env=env,
+                                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)))
+        i, proc = running.pop(0)
+        out, _ = proc.communicate()
+        if proc.returncode != 0:
+            raise RuntimeError(f"'mujica {' '.join(commands[i])}' failed with exit code {proc.returncode}")
+        outputs[i] = out.strip().splitlines()[-1] if out.strip() else ""
+    return outputs
+
+
+def read_scalars(log_dir: str) -> dict[str, tuple[list[int], list[float]]]:
+    """Every TensorBoard scalar of a run, tags without a leading '/': {tag: (iterations, values)}."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(log_dir, size_guidance={"scalars": 0})
+    acc.Reload()
+    out = {}
+    for tag in acc.Tags()["scalars"]:
+        events = acc.Scalars(tag)
+        out[tag.lstrip("/")] = ([e.step for e in events], [e.value for e in events])
+    return out
+
+
+COMPARED = ("reward/move/track_lin_vel", "reward/move/track_ang_vel", "cost/move/dc_motor", "episode/move/fall_rate")
+
+
+def bench_compare(iterations: int = 150, seeds: int = 2, num_envs: int = 1024, log_root: str = "runs/compare",
+                  out: str = "compare.png", overrides: tuple[str, ...] = (), parallel: int = 2) -> dict:
+    """Our P3O with kappa = 0 against rsl_rl's PPO on flat-ground moving: same environment, seeds and
+    steps. Plots the per-iteration curves (mean and range over seeds) and returns the final values
+    (mean of each run's last 10 iterations)."""
+    import os
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = {(algo, s): os.path.join(log_root, f"{algo}_seed{s}") for algo in ("p3o", "ppo") for s in range(seeds)}
+    commands = []
+    for (algo, s), path in runs.items():
+        sets = [f"env.seed={s}", f"env.num_envs={num_envs}", "env.num_threads=1", "p3o.kappa=0.0",
+                f"log_root={os.path.dirname(path)!r}", f"run_name={os.path.basename(path)!r}",
+                f"save_interval={iterations}", *overrides]
+        commands.append(["train", "--algo", algo, "--iterations", str(iterations), *sum((["--set", x] for x in sets), [])])
+    _run_parallel(commands, parallel)
+    import json
+
+    curves = {}
+    for key, path in runs.items():
+        (run_dir,) = [os.path.join(os.path.dirname(path), d) for d in os.listdir(os.path.dirname(path))
+                      if d.endswith(os.path.basename(path))]
+        curves[key] = read_scalars(run_dir)
+        with open(os.path.join(run_dir, "config.json")) as f:
+            steps_per_iteration = num_envs * json.load(f)["num_steps_per_env"]
+    fig, axes = plt.subplots(1, len(COMPARED), figsize=(5 * len(COMPARED), 4))
+    result = {"iterations": iterations, "seeds": seeds, "env_steps": iterations * steps_per_iteration,
+              "log_root": log_root}
+    for ax, tag in zip(axes, COMPARED):
+        for algo, colour in (("p3o", "tab:blue"), ("ppo", "tab:orange")):
+            if any(tag not in curves[(algo, s)] for s in range(seeds)):
+                continue  # no episode ended in the run (only in tiny smoke runs)
+            series = [curves[(algo, s)][tag] for s in range(seeds)]
+            n = min(len(v) for _, v in series)
+            values = torch.tensor([v[:n] for _, v in series])
+            x = (torch.tensor(series[0][0][:n]) + 1) * steps_per_iteration
+            ax.plot(x, values.mean(0), color=colour, label=f"{algo}{' (kappa=0)' if algo == 'p3o' else ' (rsl_rl)'}")
+            ax.fill_between(x, values.min(0).values, values.max(0).values, color=colour, alpha=0.25)
+            final = values[:, -10:].mean(1)
+            result[f"{algo}/{tag}"] = [round(float(v), 4) for v in final]
+        ax.set_title(tag)
+        ax.set_xlabel("environment steps")
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    result["plot"] = out
+    return result
+
+
+def bench_constraint(minutes: float = 20.0, num_envs: int = 1024, eval_seconds: float = 20.0,
+                     overrides: tuple[str, ...] = ()) -> dict:
+    """P3O (with its constraint) against rsl_rl's PPO on flat-ground moving, the envelope on, for the
+    same wall time side by side on one core each: the evaluation's violation rates and tracking."""
+    sets = sum((["--set", x] for x in ("env.num_threads=1", *overrides)), [])
+    base = ["bench", "learn", "--minutes", str(minutes), "--num-envs", str(num_envs), "--eval-seconds", str(eval_seconds)]
+    lines = _run_parallel([[*base, "--algo", "p3o", *sets], [*base, "--algo", "ppo", *sets]], parallel=2)
+    import json
+
+    p3o, ppo = (json.loads(line) for line in lines)
+    return {"p3o": p3o, "ppo": ppo, "violation_ratio": round(p3o["violation_rate"] / max(ppo["violation_rate"], 1e-9), 4)}

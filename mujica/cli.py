@@ -21,6 +21,8 @@ def _train(args) -> None:
         overrides.append(f"env.num_envs={args.num_envs}")
     if args.iterations is not None:
         overrides.append(f"iterations={args.iterations}")
+    if args.algo is not None:
+        overrides.append(f"algo={args.algo!r}")
     for item in overrides:
         cfg = cfg.override(item)
     train(cfg, resume=args.resume)
@@ -31,9 +33,16 @@ def _bench(args) -> None:
 
     if args.what == "env":
         result = bench.bench_env(args.num_envs, seconds=args.seconds, terrain=args.terrain)
+    elif args.what == "compare":
+        result = bench.bench_compare(iterations=args.iterations, seeds=args.seeds, num_envs=args.num_envs,
+                                     out=args.out, overrides=tuple(args.set))
+    elif args.what == "constraint":
+        result = bench.bench_constraint(minutes=args.minutes, num_envs=args.num_envs, eval_seconds=args.eval_seconds,
+                                        overrides=tuple(args.set))
     else:
         result = bench.bench_learn(
-            minutes=args.minutes, num_envs=args.num_envs, eval_seconds=args.eval_seconds, overrides=tuple(args.set)
+            minutes=args.minutes, num_envs=args.num_envs, eval_seconds=args.eval_seconds, overrides=tuple(args.set),
+            algo=args.algo or "p3o",
         )
     print(json.dumps(result))
 
@@ -58,16 +67,22 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--num-envs", type=int)
     p.add_argument("--iterations", type=int)
     p.add_argument("--resume", help="a run directory or checkpoint to continue")
+    p.add_argument("--algo", choices=("p3o", "ppo"), help="p3o with the estimator (default), or rsl_rl's PPO baseline")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="e.g. env.rewards.move.action_rate=-0.02")
     p.set_defaults(func=_train)
 
     p = sub.add_parser("bench", help="measure the environment or a learning run")
-    p.add_argument("what", choices=("env", "learn"))
+    p.add_argument("what", choices=("env", "learn", "compare", "constraint"),
+                   help="compare: P3O (kappa=0) vs rsl_rl PPO curves; constraint: violation rates of both")
     p.add_argument("--num-envs", type=int, default=1024)
     p.add_argument("--seconds", type=float, default=10.0, help="env: time for each of the two measurements")
     p.add_argument("--terrain", choices=("flat", "grid"), default="flat", help="env: flat ground or the terrain grid")
     p.add_argument("--minutes", type=float, default=30.0, help="learn: training budget")
     p.add_argument("--eval-seconds", type=float, default=20.0, help="learn: evaluation episode length")
+    p.add_argument("--algo", choices=("p3o", "ppo"), help="learn: p3o (default) or rsl_rl's ppo")
+    p.add_argument("--iterations", type=int, default=150, help="compare: iterations per run (the step budget)")
+    p.add_argument("--seeds", type=int, default=2, help="compare: seeds per algorithm")
+    p.add_argument("--out", default="compare.png", help="compare: the plot")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="learn: config overrides")
     p.set_defaults(func=_bench)
 

@@ -37,6 +37,9 @@ class TrainConfig(Config):
     save_interval: int = param(50, ge=1, doc="a killed run loses at most this many iterations")
     actor_hidden_dims: tuple[int, ...] = param((128, 128, 128), doc="Isaac Lab's flat-ground MLP: the update stays cheap on 2 cores")
     critic_hidden_dims: tuple[int, ...] = param((128, 128, 128))
+    cost_critic_hidden_dims: tuple[int, ...] = param((64, 64), doc="P3O's constraint critics: a violation count "
+                                                     "is a simpler target than the return, and two more 128^3 "
+                                                     "critics doubled the update on 2 cores")
     init_noise_std: float = param(1.0, gt=0)
     log_root: str = param("runs")
     run_name: str = param("")
@@ -67,6 +70,8 @@ def preset(name: str) -> TrainConfig:
         return TrainConfig(
             env=EnvConfig(num_envs=4096), iterations=30000,
             actor_hidden_dims=(512, 256, 128), critic_hidden_dims=(512, 256, 128),
+            cost_critic_hidden_dims=(512, 256, 128),
+            estimator=EstimatorConfig(frame_dims=(128,), gru_hidden=128, reference_dims=(128,)),
         )
     raise ConfigError(f"unknown preset '{name}' (available: cpu, paper)")
 
@@ -114,7 +119,8 @@ class MujicaRunner(OnPolicyRunner):
 
 def check_compatible(saved: TrainConfig, current: TrainConfig, path: str) -> None:
     """Refuse a checkpoint whose networks or observations would not fit this run."""
-    fields = ("algo", "actor_hidden_dims", "critic_hidden_dims", "estimator", "num_steps_per_env")
+    fields = ("algo", "actor_hidden_dims", "critic_hidden_dims", "cost_critic_hidden_dims", "estimator",
+              "num_steps_per_env")
     for f in fields:
         if getattr(saved, f) != getattr(current, f):
             raise ConfigError(

@@ -29,10 +29,11 @@ class EstimatorConfig(Config):
     to keep the update cheap on 2 CPU cores."""
 
     history: int = param(6, ge=1, doc="paper: H = 6 past observations")
-    frame_dims: tuple[int, ...] = param((128,), doc="per-frame MLP before the GRU; small, HIM-like")
-    gru_hidden: int = param(128, ge=1, doc="GRU width; as wide as the frame MLP, cheap on 2 cores")
+    frame_dims: tuple[int, ...] = param((64,), doc="per-frame MLP before the GRU; small, HIM-like")
+    gru_hidden: int = param(64, ge=1, doc="GRU width: at 128 the GRU alone took 0.4 s of rollout and "
+                            "1.7 s of update per 1024 x 24 iteration on 2 cores")
     latent_dim: int = param(16, ge=1, doc="size L of e_hat / e_t; HIM uses 16")
-    reference_dims: tuple[int, ...] = param((128,), doc="reference encoder MLP; one layer is enough for one frame")
+    reference_dims: tuple[int, ...] = param((64,), doc="reference encoder MLP; one layer is enough for one frame")
     num_prototypes: int = param(32, ge=1, doc="SwAV prototypes K; HIM uses 32")
     temperature: float = param(0.1, gt=0, doc="SwAV softmax temperature (Caron et al. 2020)")
     sinkhorn_epsilon: float = param(0.05, gt=0, doc="SwAV: entropic smoothing of the codes")
@@ -41,7 +42,8 @@ class EstimatorConfig(Config):
     max_grad_norm: float = param(1.0, gt=0, doc="clip as PPO does, so one bad batch cannot blow it up")
     velocity_weight: float = param(1.0, ge=0, doc="weight of the velocity MSE")
     collision_weight: float = param(1.0, ge=0, doc="weight of the collision BCE")
-    wheel_distance_weight: float = param(1.0, ge=0, doc="weight of the wheel-distance MSE")
+    wheel_distance_weight: float = param(10.0, ge=0, doc="distances are 0-0.2 m: x10 brings their MSE to the "
+                                         "velocity's scale")
     swav_weight: float = param(1.0, ge=0, doc="weight of the SwAV loss")
     num_epochs: int = param(1, ge=1, doc="passes over a rollout; one keeps the update cheap")
     num_mini_batches: int = param(4, ge=1, doc="as PPO's minibatches of the same rollout")
@@ -116,7 +118,11 @@ class StateEstimator(nn.Module):
     def features(self, history: torch.Tensor) -> torch.Tensor:
         """What the actor consumes: [v_hat, collision probabilities, u_hat, unit latent]. Not
         detached: the caller decides whether the policy loss may reach the estimator."""
-        parts = self.split(self.forward(history))
+        return self.to_features(self.forward(history))
+
+    def to_features(self, out: torch.Tensor) -> torch.Tensor:
+        """`features` from an output of `forward`."""
+        parts = self.split(out)
         return torch.cat([parts["velocity"], torch.sigmoid(parts["collision_logits"]),
                           parts["wheel_distance"], F.normalize(parts["latent"], dim=-1)], dim=-1)
 

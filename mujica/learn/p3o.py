@@ -124,15 +124,16 @@ class P3OModel(nn.Module):
 
     def __init__(self, num_actor_obs: int, num_critic_obs: int, num_actions: int, num_costs: int,
                  actor_hidden_dims: Sequence[int], critic_hidden_dims: Sequence[int],
-                 init_noise_std: float, activation: str = "elu"):
+                 init_noise_std: float, activation: str = "elu", cost_critic_hidden_dims: Sequence[int] | None = None):
         super().__init__()
+        cost_dims = tuple(cost_critic_hidden_dims or critic_hidden_dims)
         self.actor = MLP(num_actor_obs, num_actions, tuple(actor_hidden_dims), activation)
         # log space keeps the std positive whatever the optimizer does
         self.log_std = nn.Parameter(torch.full((num_actions,), float(init_noise_std)).log())
         self.critic = MLP(num_critic_obs, 1, tuple(critic_hidden_dims), activation)
         # separate networks: costs and reward have unrelated scales and shapes
         self.cost_critics = nn.ModuleList(
-            MLP(num_critic_obs, 1, tuple(critic_hidden_dims), activation) for _ in range(num_costs)
+            MLP(num_critic_obs, 1, cost_dims, activation) for _ in range(num_costs)
         )
         self.actor_obs_normalizer = EmpiricalNormalization(num_actor_obs)
         self.critic_obs_normalizer = EmpiricalNormalization(num_critic_obs)
@@ -184,7 +185,8 @@ class P3O:
     def __init__(self, num_actor_obs: int, num_critic_obs: int, num_actions: int, num_costs: int,
                  cfg: P3OConfig, actor_hidden_dims: Sequence[int], critic_hidden_dims: Sequence[int],
                  init_noise_std: float, num_envs: int, num_steps: int, device: str | torch.device = "cpu",
-                 generator: torch.Generator | None = None, activation: str = "elu"):
+                 generator: torch.Generator | None = None, activation: str = "elu",
+                 cost_critic_hidden_dims: Sequence[int] | None = None):
         if num_costs < 1 or len(cfg.cost_limits) != num_costs:
             raise ConfigError(f"P3OConfig.cost_limits has {len(cfg.cost_limits)} values for {num_costs} costs")
         if num_envs * num_steps < cfg.num_mini_batches:
@@ -197,7 +199,7 @@ class P3O:
         # random draws happen where the generator lives, then move to the learner's device
         self._rng_device = generator.device if generator is not None else self.device
         self.model = P3OModel(num_actor_obs, num_critic_obs, num_actions, num_costs, actor_hidden_dims,
-                              critic_hidden_dims, init_noise_std, activation).to(self.device)
+                              critic_hidden_dims, init_noise_std, activation, cost_critic_hidden_dims).to(self.device)
         m = self.model
         self.actor, self.critic, self.cost_critics = m.actor, m.critic, m.cost_critics
         self.actor_obs_normalizer, self.critic_obs_normalizer = m.actor_obs_normalizer, m.critic_obs_normalizer

@@ -42,13 +42,16 @@ class EstimatorPolicy:
 
     @torch.no_grad()
     def features(self, policy_obs: torch.Tensor) -> torch.Tensor:
-        """Push o_t, then the estimator's f_t (N, F) from the window."""
+        """Push o_t, then the estimator's f_t (N, F) from the window; `last_estimate` keeps its
+        parts (velocity, collision logits, wheel distances, latent)."""
         self.history.push(policy_obs)
         fresh = self._fresh.nonzero().flatten()
         if len(fresh):
             self.history.reset(fresh, policy_obs[fresh])
             self._fresh[:] = False
-        return self.estimator.features(self.history.data)
+        out = self.estimator(self.history.data)
+        self.last_estimate = self.estimator.split(out)
+        return self.estimator.to_features(out)
 
     @torch.no_grad()
     def __call__(self, obs) -> torch.Tensor:
@@ -72,7 +75,8 @@ class P3ORunner:
         num_features = self.estimator.estimator.num_features
         self.alg = P3O(num_features + num_obs, num_critic_obs, env.num_actions, self.num_costs, cfg.p3o,
                        cfg.actor_hidden_dims, cfg.critic_hidden_dims, cfg.init_noise_std, n, steps, device,
-                       generator=torch.Generator().manual_seed(seed + 2))
+                       generator=torch.Generator().manual_seed(seed + 2),
+                       cost_critic_hidden_dims=cfg.cost_critic_hidden_dims)
         self.policy = EstimatorPolicy(self.estimator.estimator, self.alg.actor, self.alg.actor_obs_normalizer, n,
                                       cfg.estimator.history, num_obs, self.device)
         z = lambda *shape: torch.zeros(steps, n, *shape, device=self.device)  # noqa: E731
@@ -88,6 +92,10 @@ class P3ORunner:
         self._return = torch.zeros(n, device=self.device)
         self._length = torch.zeros(n, device=self.device)
         self.writer = SummaryWriter(log_dir, flush_secs=10) if log_dir else None
+        # episodes start at random points of their length (as rsl_rl's init_at_random_ep_len), so
+        # resets spread out instead of all robots timing out together; a resume restores the real ones
+        fraction = torch.rand(n, generator=env.generator)
+        env.episode_length_buf[:] = (fraction * env.max_episode_steps).long()
 
     # --- one iteration ----------------------------------------------------------------------------
     @torch.no_grad()
@@ -221,8 +229,8 @@ class P3ORunner:
         self.episode_lengths.clear(), self.episode_lengths.extend(lengths)
         torch.set_rng_state(state["torch_rng"])
 
-    def get_inference_policy(self) -> EstimatorPolicy:
+    def get_inference_policy(self, num_envs: int | None = None) -> EstimatorPolicy:
         """A fresh deployable policy (its own observation windows) sharing this runner's networks."""
-        h = self.policy.history._buf.shape
+        n, history, num_obs = self.policy.history._buf.shape
         return EstimatorPolicy(self.estimator.estimator, self.alg.actor, self.alg.actor_obs_normalizer,
-                               h[0], h[1], h[2], self.device)
+                               num_envs or n, history, num_obs, self.device)
