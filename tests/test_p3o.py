@@ -139,6 +139,23 @@ def test_time_outs_bootstrap_reward_and_costs_with_gamma_times_value():
     assert (s.rewards[0] != rewards).tolist() == [True, False, True, False]
 
 
+def test_time_outs_bootstrap_from_the_terminal_observation_when_given():
+    agent = make_agent(num_costs=2)
+    obs = torch.randn(4, 5)
+    agent.act(obs[:, :3], obs)
+    s = agent.storage
+    own_v, own_cv = s.values[0].clone(), s.cost_values[0].clone()
+    terminal = torch.randn(2, 5) * 3.0  # the last observations of envs 0 and 2, whose episodes ended
+    with torch.no_grad():
+        v, cv = agent.model.values(agent.critic_obs_normalizer(terminal))
+    time_outs = torch.tensor([1.0, 0.0, 0.0, 0.0])  # env 0 timed out, env 2 fell
+    dones = torch.tensor([1.0, 0.0, 1.0, 0.0])
+    agent.process_env_step(torch.zeros(4), torch.zeros(4, 2), dones, time_outs, terminal, torch.tensor([0, 2]))
+    assert torch.allclose(s.rewards[0], torch.tensor([0.99 * float(v[0]), 0.0, 0.0, 0.0]))
+    assert torch.allclose(s.costs[0, 0], 0.99 * cv[0]) and torch.all(s.costs[0, 1:] == 0)
+    assert not torch.allclose(v[0], own_v[0]) and not torch.allclose(cv[0], own_cv[0])
+
+
 def test_config_checks_the_limits():
     with pytest.raises(ConfigError, match="cost_limits"):
         P3OConfig(cost_limits=(0.1, -0.1))

@@ -1,0 +1,47 @@
+"""The P3O runner's rollout: observation windows at episode boundaries, the estimator's o_{t+1},
+the deployable policy."""
+
+import torch
+
+from mujica.env import MujicaEnv
+from mujica.learn.runner import P3ORunner
+from mujica.train import preset
+
+
+def make_runner(small_cfg, **env):
+    cfg = preset("cpu").override("num_steps_per_env=6").override("device='cpu'")
+    env_cfg = small_cfg.override("skills.move.episode_length_s=0.08")  # 4 steps: episodes end inside a rollout
+    cfg = cfg.override(f"env={env_cfg.to_dict()!r}")
+    return P3ORunner(MujicaEnv(cfg.env), cfg, log_dir=None)
+
+
+def test_windows_hold_only_the_current_episode_and_o_next_is_the_terminal_one(small_cfg):
+    runner = make_runner(small_cfg)
+    runner.env.episode_length_buf[:] = 0  # deterministic episode ends: after steps 4 (index 3)
+    runner._collect()
+    d = runner.est_data
+    # step 4 (index 4) is the first of a new episode: all 6 frames are its first observation
+    window = d["history"][4]
+    assert torch.equal(window, window[:, -1:].expand_as(window))
+    # step 3 (index 3) is the last of the old episode: its window holds 4 distinct frames, padded
+    # with the episode's first observation, and none from the new episode
+    old = d["history"][3]
+    assert torch.equal(old[:, 0], old[:, 2]) and not torch.equal(old[:, 2], old[:, 3])
+    assert not torch.equal(old[:, -1], window[:, -1])
+    # the estimator's o_{t+1} at the episode end is the terminal observation, not the respawn
+    assert not torch.allclose(d["next_obs"][3], d["history"][4][:, -1])
+    assert torch.allclose(d["next_obs"][2], d["history"][3][:, -1])  # inside an episode: the next frame
+    assert torch.all(d["valid"])
+
+
+def test_inference_policy_matches_the_training_actor(small_cfg):
+    runner = make_runner(small_cfg)
+    runner.learn(1)
+    policy = runner.get_inference_policy()
+    obs = runner.env.get_observations()
+    actions = policy(obs)
+    assert actions.shape == (8, 16) and torch.isfinite(actions).all()
+    features = runner.estimator.estimator.features(policy.history.data)
+    expected = runner.alg.policy_inference(torch.cat([features, obs["policy"]], 1))
+    assert torch.allclose(actions, expected)
+    assert set(policy.last_estimate) == {"velocity", "collision_logits", "wheel_distance", "latent"}
