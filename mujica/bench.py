@@ -139,7 +139,7 @@ def bench_learn(
     from mujica.train import preset, train_for
 
     cfg = preset("cpu").override(f"env.num_envs={num_envs}").override(f"log_root={log_root!r}")
-    cfg = cfg.override(f"run_name='bench_learn_{algo}'").override("iterations=1000000").override(f"algo={algo!r}")
+    cfg = cfg.override("env.ground='flat'").override(f"run_name='bench_learn_{algo}'").override("iterations=1000000").override(f"algo={algo!r}")
     for item in overrides:
         cfg = cfg.override(item)
     start = time.perf_counter()
@@ -217,7 +217,7 @@ def bench_compare(iterations: int = 150, seeds: int = 2, num_envs: int = 1024, l
     runs = {(algo, s): os.path.join(log_root, f"{algo}_seed{s}") for algo in ("p3o", "ppo") for s in range(seeds)}
     commands = []
     for (algo, s), path in runs.items():
-        sets = [f"env.seed={s}", f"env.num_envs={num_envs}", "env.num_threads=1", "p3o.kappa=0.0",
+        sets = [f"env.seed={s}", f"env.num_envs={num_envs}", "env.num_threads=1", "env.ground='flat'", "p3o.kappa=0.0",
                 f"log_root={os.path.dirname(path)!r}", f"run_name={os.path.basename(path)!r}",
                 f"save_interval={iterations}", *overrides]
         commands.append(["train", "--algo", algo, "--iterations", str(iterations), *sum((["--set", x] for x in sets), [])])

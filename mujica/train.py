@@ -62,13 +62,14 @@ class TrainConfig(Config):
 
 
 def preset(name: str) -> TrainConfig:
-    """'cpu': sized for a 2-core machine; 'paper': 4096 envs x 30,000 iterations (paper, Sec. V-A)."""
+    """Stage 1 as the paper trains it: all three skills on the terrain grid with its curriculum.
+    'cpu': sized for a 2-core machine; 'paper': 4096 envs x 30,000 iterations (paper, Sec. V-A)."""
     if name == "cpu":
-        return TrainConfig()
+        return TrainConfig(env=EnvConfig(ground="grid"))
     if name == "paper":
         # legged_gym's rough-terrain MLPs: a GPU makes their update cheap
         return TrainConfig(
-            env=EnvConfig(num_envs=4096), iterations=30000,
+            env=EnvConfig(num_envs=4096, ground="grid"), iterations=30000,
             actor_hidden_dims=(512, 256, 128), critic_hidden_dims=(512, 256, 128),
             cost_critic_hidden_dims=(512, 256, 128),
             estimator=EstimatorConfig(frame_dims=(128,), gru_hidden=128, reference_dims=(128,)),
@@ -154,7 +155,10 @@ def _make_run(cfg: TrainConfig, resume: str | None):
     else:
         ckpt = None
         stamp = time.strftime("%Y%m%d-%H%M%S")
-        log_dir = os.path.join(cfg.log_root, f"{stamp}{'_' + cfg.run_name if cfg.run_name else ''}")
+        base = os.path.join(cfg.log_root, f"{stamp}{'_' + cfg.run_name if cfg.run_name else ''}")
+        log_dir, n = base, 1
+        while os.path.exists(log_dir):  # two runs started in the same second get their own folders
+            log_dir, n = f"{base}-{n}", n + 1
     os.makedirs(log_dir, exist_ok=True)
     with open(os.path.join(log_dir, "config.json"), "w") as f:
         json.dump(cfg.to_dict(), f, indent=2)

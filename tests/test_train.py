@@ -17,6 +17,9 @@ def tiny(tmp_path, **over) -> TrainConfig:
     for item in (
         "env.num_envs=16", "env.num_threads=1", "num_steps_per_env=8", "iterations=3", "save_interval=2",
         f"log_root={str(tmp_path)!r}", "device='cpu'",
+        # the presets train on the grid: a small one, one row per skill
+        "env.terrain.num_levels=2", "env.terrain.move_rows=(1, 0, 0, 0, 0, 0)",
+        "env.terrain.recover_rows=(1, 0, 0, 0, 0, 0)", "env.terrain.climb_rows=1",
     ):
         cfg = cfg.override(item)
     for k, v in over.items():
@@ -30,9 +33,7 @@ def all_parameters(runner) -> dict:
 
 
 def test_p3o_resume_gives_the_same_next_iteration_as_an_uninterrupted_run(tmp_path):
-    cfg = tiny(tmp_path, save_interval=1)
-    cfg = cfg.override("env.ground='grid'").override("env.terrain.num_levels=2")  # all three skills
-    cfg = cfg.override("env.terrain.move_rows=(1, 0, 0, 0, 0, 0)").override("env.terrain.recover_rows=(1, 0, 0, 0, 0, 0)")
+    cfg = tiny(tmp_path, save_interval=1)  # on the grid: all three skills
     straight = train(cfg)
     run_dir = straight.log_dir
     files = sorted(os.path.basename(f) for f in glob.glob(os.path.join(run_dir, "model_*.pt")))
@@ -112,6 +113,13 @@ def test_cli_bench_env_prints_json(capsys):
     result = json.loads(last)
     assert set(result) == {"num_envs", "terrain", "env_steps_per_s", "raw_steps_per_s", "ratio"}
     assert result["num_envs"] == 16 and result["env_steps_per_s"] > 0 and 0 < result["ratio"]
+
+
+def test_presets_train_all_three_skills_on_the_grid():
+    for name in ("cpu", "paper"):
+        cfg = preset(name)
+        assert cfg.env.ground == "grid" and cfg.algo == "p3o"
+    assert preset("paper").env.num_envs == 4096 and preset("paper").iterations == 30000
 
 
 def test_cli_config_error_is_clear(tmp_path):

@@ -68,9 +68,10 @@ class P3OConfig(PPOConfig):
             "constraint like the reward; 0 is plain PPO",
     )
     cost_limits: tuple[float, ...] = param(
-        (0.1, 0.1), ge=0,
-        doc="per-step cost rates d_i, one per cost (joints at a limit, leg contacts): 0.1 per step, "
-            "well under the paper's 3.5 % violation of 16 joints (0.56 per step)",
+        (0.02, 0.05), ge=0,
+        doc="per-step cost rates d_i, one per cost: 0.02 joints at the limit per step (0.13 % of joint-steps; "
+            "the paper reaches < 3.5 % with its constraint, our unconstrained flat-ground policy sat near 0.8 %) "
+            "and 0.05 leg contacts per step",
     )
     normalize_advantage: bool = param(True, doc="centre and scale reward and cost advantages over the batch")
 
