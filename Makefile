@@ -13,7 +13,8 @@ $(VENV)/.installed: pyproject.toml
 	# The CPU build of torch: on a machine that has it on disk pip takes it from there;
 	# elsewhere pip's normal torch satisfies the project's torch>=2.4.
 	$(PY) -m pip install -q torch==2.13.0 || $(PY) -m pip install -q "torch>=2.4"
-	$(PY) -m pip install -q -e ".[dev]"
+	# gpu: MuJoCo Warp, for a GPU and for the CPU-vs-Warp parity tests (Warp runs on the CPU too)
+	$(PY) -m pip install -q -e ".[dev,gpu]"
 	touch $@
 
 train: $(VENV)/.installed

@@ -12,13 +12,19 @@ from mujica.env import EnvConfig, MujicaEnv
 from mujica.terrain import TerrainConfig
 
 
+def _sync() -> None:
+    if torch.cuda.is_available():
+        torch.cuda.synchronize()  # GPU work is asynchronous: time it when it is done
+
+
 def _timed(step, seconds: float) -> tuple[int, float]:
     """Calls of `step()` made in about `seconds`, and the time they took."""
     n, start = 0, time.perf_counter()
     while (elapsed := time.perf_counter() - start) < seconds:
         step()
         n += 1
-    return n, elapsed
+    _sync()
+    return n, time.perf_counter() - start
 
 
 def _rates(steps: dict, num_envs: int, seconds: float, rounds: int = 5) -> dict:
@@ -38,19 +44,24 @@ def _rates(steps: dict, num_envs: int, seconds: float, rounds: int = 5) -> dict:
 
 
 def bench_env(num_envs: int = 1024, seconds: float = 10.0, terrain: str = "flat",
-              terrain_cfg: TerrainConfig | None = None) -> dict:
+              terrain_cfg: TerrainConfig | None = None, backend: str = "cpu") -> dict:
     """Full environment step (PD at 200 Hz, envelope, observations, rewards, resets) with random
     actions, against raw mujoco.batch stepping of the same simulations with constant controls.
     terrain: 'flat' or 'grid' (the full curriculum grid). On the grid, a flat-ground environment is
     stepped in the same alternating slices, and the result adds its rate and grid_vs_flat."""
-    cfg = EnvConfig(num_envs=num_envs, ground=terrain, terrain=terrain_cfg or TerrainConfig())
+    cfg = EnvConfig(num_envs=num_envs, ground=terrain, terrain=terrain_cfg or TerrainConfig(), backend=backend)
     env = MujicaEnv(cfg)
     gen = torch.Generator().manual_seed(0)
-    actions = 0.5 * torch.randn(num_envs, env.num_actions, generator=gen)
-    batch = env.sim.batch
-    steps = {"env": lambda: env.step(actions), "raw": lambda: batch.step(nstep=cfg.decimation)}
+    actions = (0.5 * torch.randn(num_envs, env.num_actions, generator=gen)).to(env.device)
+    if backend == "cpu":
+        batch = env.sim.batch
+        raw = lambda: batch.step(nstep=cfg.decimation)  # noqa: E731
+    else:
+        hold = env.sim.applied_torque.clone()
+        raw = lambda: [env.sim.step(hold) for _ in range(cfg.decimation)]  # noqa: E731
+    steps = {"env": lambda: env.step(actions), "raw": raw}
     if terrain != "flat":
-        flat = MujicaEnv(EnvConfig(num_envs=num_envs))
+        flat = MujicaEnv(EnvConfig(num_envs=num_envs, backend=backend))
         steps["flat"] = lambda: flat.step(actions)
     with torch.inference_mode():
         rates = _rates(steps, num_envs, seconds)
@@ -60,6 +71,7 @@ def bench_env(num_envs: int = 1024, seconds: float = 10.0, terrain: str = "flat"
         extra = {"flat_env_steps_per_s": round(rates["flat"], 1), "grid_vs_flat": round(env_rate / rates["flat"], 3)}
     return {
         "num_envs": num_envs,
+        "backend": backend,
         "terrain": terrain,
         "env_steps_per_s": round(env_rate, 1),
         "raw_steps_per_s": round(raw_rate, 1),

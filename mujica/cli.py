@@ -10,6 +10,7 @@ from mujica.config import ConfigError
 
 
 def _train(args) -> None:
+    from mujica.sim import default_backend
     from mujica.train import TrainConfig, preset, train
 
     cfg = preset(args.preset)
@@ -23,6 +24,9 @@ def _train(args) -> None:
         overrides.append(f"iterations={args.iterations}")
     if args.algo is not None:
         overrides.append(f"algo={args.algo!r}")
+    backend = args.backend or (default_backend() if default_backend() == "warp" else None)
+    if backend is not None:  # else the preset's (or --config's) backend
+        overrides.append(f"env.backend={backend!r}")
     for item in overrides:
         cfg = cfg.override(item)
     train(cfg, resume=args.resume)
@@ -32,7 +36,10 @@ def _bench(args) -> None:
     from mujica import bench
 
     if args.what == "env":
-        result = bench.bench_env(args.num_envs, seconds=args.seconds, terrain=args.terrain)
+        from mujica.sim import default_backend
+
+        result = bench.bench_env(args.num_envs, seconds=args.seconds, terrain=args.terrain,
+                                 backend=args.backend or default_backend())
     elif args.what == "compare":
         result = bench.bench_compare(iterations=args.iterations, seeds=args.seeds, num_envs=args.num_envs,
                                      out=args.out, overrides=tuple(args.set))
@@ -68,6 +75,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--iterations", type=int)
     p.add_argument("--resume", help="a run directory or checkpoint to continue")
     p.add_argument("--algo", choices=("p3o", "ppo"), help="p3o with the estimator (default), or rsl_rl's PPO baseline")
+    p.add_argument("--backend", choices=("cpu", "warp"), help="physics (default: warp when CUDA is available, else cpu)")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="e.g. env.rewards.move.action_rate=-0.02")
     p.set_defaults(func=_train)
 
@@ -77,6 +85,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--num-envs", type=int, default=1024)
     p.add_argument("--seconds", type=float, default=10.0, help="env: time for each of the two measurements")
     p.add_argument("--terrain", choices=("flat", "grid"), default="flat", help="env: flat ground or the terrain grid")
+    p.add_argument("--backend", choices=("cpu", "warp"), help="env: physics (default: warp when CUDA is available)")
     p.add_argument("--minutes", type=float, default=30.0, help="learn: training budget")
     p.add_argument("--eval-seconds", type=float, default=20.0, help="learn: evaluation episode length")
     p.add_argument("--algo", choices=("p3o", "ppo"), help="learn: p3o (default) or rsl_rl's ppo")

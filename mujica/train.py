@@ -130,7 +130,7 @@ def check_compatible(saved: TrainConfig, current: TrainConfig, path: str) -> Non
     if saved.env.obs != current.env.obs or saved.env.motor != current.env.motor:
         raise ConfigError(f"checkpoint '{path}' was trained with other observation or motor settings")
     if current.algo == "p3o":  # the environment itself is restored: it must be the same one
-        for f in ("num_envs", "ground", "terrain", "skills"):
+        for f in ("num_envs", "backend", "ground", "terrain", "skills"):
             if getattr(saved.env, f) != getattr(current.env, f):
                 raise ConfigError(f"checkpoint '{path}' has env.{f}={getattr(saved.env, f)}, this run "
                                   f"{getattr(current.env, f)}: it cannot be resumed")

@@ -111,7 +111,7 @@ def test_cli_bench_env_prints_json(capsys):
     cli.main(["bench", "env", "--num-envs", "16", "--seconds", "0.3"])
     last = capsys.readouterr().out.strip().splitlines()[-1]
     result = json.loads(last)
-    assert set(result) == {"num_envs", "terrain", "env_steps_per_s", "raw_steps_per_s", "ratio"}
+    assert set(result) == {"num_envs", "backend", "terrain", "env_steps_per_s", "raw_steps_per_s", "ratio"}
     assert result["num_envs"] == 16 and result["env_steps_per_s"] > 0 and 0 < result["ratio"]
 
 

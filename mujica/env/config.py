@@ -213,7 +213,9 @@ class InitConfig(Config):
 class EnvConfig(Config):
     num_envs: int = param(1024, ge=1)
     seed: int = param(0, ge=0)
-    backend: str = param("cpu", choices=("cpu",))
+    backend: str = param("cpu", choices=("cpu", "warp"), doc="physics: mujoco.batch on the CPU, or MuJoCo Warp "
+                         "(GPU, or Warp's CPU device for tests); `mujica train` picks warp when CUDA is there")
+    sim_device: str = param("auto", doc="warp backend's device: auto = cuda when available, else cpu")
     ground: str = param("flat", choices=("flat", "grid"), doc="flat plane, or the curriculum's terrain grid")
     num_threads: int = param(0, ge=0, doc="physics threads; 0: one per core")
     decimation: int = param(4, ge=1, doc="paper: physics 200 Hz, policy 50 Hz")

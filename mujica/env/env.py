@@ -59,7 +59,10 @@ class MujicaEnv(VecEnv):
         else:
             self.terrain, model, self.curriculum = FlatGround(), build_model(None), None
             self.skill = torch.full((cfg.num_envs,), SKILLS.index(cfg.flat_skill))
-        self.sim = make_simulator(cfg.backend, model, cfg.num_envs, num_threads=cfg.num_threads)
+        sim_kwargs = {"num_threads": cfg.num_threads}
+        if cfg.backend == "warp" and cfg.sim_device != "auto":
+            sim_kwargs["device"] = cfg.sim_device
+        self.sim = make_simulator(cfg.backend, model, cfg.num_envs, **sim_kwargs)
         self.dt = self.sim.dt * cfg.decimation  # policy period, 0.02 s
         skill_cfgs = [getattr(cfg.skills, s) for s in SKILLS]
         self.is_skill = {s: self.skill == i for i, s in enumerate(SKILLS)}

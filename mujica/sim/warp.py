@@ -1,0 +1,395 @@
+"""GPU backend: MuJoCo Warp, all environments as the worlds of one batched simulation.
+
+The same MjModel as the CPU backend (plane or height field, the MJCF's contact sensors) is put on
+the device once; every world has its own state and its own copies of the randomized model fields
+(friction, base mass and COM, and the constants derived from them). State tensors are torch views
+of the Warp arrays (`wp.to_torch`, no copy), so the motor model, the environment and the learner
+read and write the simulation in place on the same device. Properties return fresh tensors, as the
+CPU backend does: the environment keeps them across steps.
+
+Warp computes in float32 (the CPU backend in float64): trajectories agree closely, not bitwise
+(tests/test_warp_parity.py states by how much).
+
+On CUDA, the substep (one `mujoco_warp.step`) is captured in a CUDA graph and replayed; the
+solver's iteration loop is a conditional graph node there, so the step never waits on the host.
+Warp work is issued on torch's current stream, so torch and Warp operations stay in order without
+synchronizing. This is the only module that imports warp or mujoco_warp.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import mujoco_warp as mjw
+import torch
+import warp as wp
+
+from mujica import robot
+from mujica import rotations
+from mujica.sim.base import ResetState
+
+MAX_JOINT_SPEED = 1e3  # rad/s; beyond this a state is treated as diverged (as on CPU)
+MAX_ACCELERATION = 1e10  # MuJoCo's mjMAXVAL: its CPU BADQACC check, applied per world here
+
+# Model fields with one copy per world. The first three are what set_params writes; the others are
+# the constants set_const derives from mass and COM: unbatched, every world would write its own
+# value into one shared slot.
+_BATCHED_FIELDS = (
+    "geom_friction", "body_mass", "body_ipos",
+    "body_subtreemass", "body_invweight0", "dof_invweight0", "actuator_acc0",
+)
+
+
+def default_device() -> str:
+    return "cuda:0" if torch.cuda.is_available() and wp.is_cuda_available() else "cpu"
+
+
+class WarpSimulator:
+    """`Simulator` on mujoco_warp.
+
+    nconmax: contacts per world on average (the pool holds num_envs * nconmax, shared by all worlds);
+    njmax: constraint rows per world (a world with more has failed: take_failed reports it).
+    graph: capture the substep in a CUDA graph (CUDA only; ignored on the CPU device).
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel | str,
+        num_envs: int,
+        device: str | torch.device | None = None,
+        nconmax: int | None = None,
+        njmax: int | None = None,
+        graph: bool = True,
+        num_threads: int = 0,  # accepted for make_simulator's common signature; Warp's CPU device has its own
+    ):
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.model = mujoco.MjModel.from_xml_path(model) if isinstance(model, str) else model
+        m = self.model
+        self.num_envs = num_envs
+        self.device = torch.device(device or default_device())
+        if self.device.type == "cuda" and self.device.index is None:
+            self.device = torch.device("cuda", torch.cuda.current_device())
+        self.dt = float(m.opt.timestep)
+        wp.config.quiet = True
+        wp.init()
+        self._wp_device = wp.device_from_torch(self.device)
+        # Warp follows torch's current stream, so a torch write (ctrl) is seen by the next step
+        self._stream = wp.stream_from_torch(self.device) if self.device.type == "cuda" else None
+
+        # a height field brings many more contacts per geom pair (one per prism) than a plane
+        terrain = m.nhfield > 0
+        nconmax = nconmax or (64 if terrain else 32)
+        njmax = njmax or (4 * nconmax + 32)  # pyramidal condim 3: 4 rows a contact, plus joint limits
+        with self._scope():
+            self.m = mjw.put_model(m, batch_sizes={name: num_envs for name in _BATCHED_FIELDS})
+            self.d = mjw.make_data(m, nworld=num_envs, nconmax=nconmax, njmax=njmax)
+
+        jids = [m.joint(name).id for name in robot.JOINTS]
+        dev = self.device
+        self._qadr = torch.tensor([int(m.jnt_qposadr[j]) for j in jids], device=dev)
+        self._dadr = torch.tensor([int(m.jnt_dofadr[j]) for j in jids], device=dev)
+        actuators = [m.actuator(name).id for name in (j.removesuffix("_joint") for j in robot.JOINTS)]
+        if actuators != list(range(robot.NUM_JOINTS)):
+            raise ValueError("the MJCF's actuators must be listed in SDK joint order")
+        self._segment_bodies = torch.tensor([m.body(name).id for name in robot.SEGMENTS], device=dev)
+        # MuJoCo Warp computes the MJCF's contact sensors (found, net force): the same flags and
+        # forces as on CPU, with no contact bookkeeping of ours
+        sensor_adr = [int(m.sensor_adr[m.sensor(f"contact_{name}").id]) for name in robot.SEGMENTS]
+        self._found_idx = torch.tensor(sensor_adr, device=dev)
+        self._force_idx = torch.tensor([[a + 1, a + 2, a + 3] for a in sensor_adr], device=dev)
+        self._base_body = m.body("base").id
+
+        d = self.d
+        self._qpos = wp.to_torch(d.qpos)  # (N, nq)
+        self._qvel = wp.to_torch(d.qvel)  # (N, nv)
+        self._qacc = wp.to_torch(d.qacc)
+        self._ctrl = wp.to_torch(d.ctrl)
+        self._xpos = wp.to_torch(d.xpos)  # (N, nbody, 3)
+        self._sensordata = wp.to_torch(d.sensordata)
+        self._base_force = wp.to_torch(d.xfrc_applied)[:, self._base_body, 0:3]  # (force, torque) per body
+        self._overflow = wp.to_torch(d.overflow)  # per-world bit flags, mjw.OverflowType
+        # the rest of the integration state, for checkpoints
+        self._state_fields = {
+            "qpos": self._qpos, "qvel": self._qvel, "ctrl": self._ctrl,
+            "qacc_warmstart": wp.to_torch(d.qacc_warmstart), "time": wp.to_torch(d.time),
+            "xfrc_applied": wp.to_torch(d.xfrc_applied),
+            # derived fields read before the next step (5 ms behind the state, as after mj_step)
+            "xpos": self._xpos, "sensordata": self._sensordata,
+        }
+        self._friction = wp.to_torch(self.m.geom_friction)  # (N, ngeom, 3)
+        self._body_mass = wp.to_torch(self.m.body_mass)  # (N, nbody)
+        self._body_ipos = wp.to_torch(self.m.body_ipos)  # (N, nbody, 3)
+        self._nominal_friction = torch.as_tensor(m.geom_friction, dtype=torch.float32, device=dev).clone()
+        self._nominal_base_mass = float(m.body_mass[self._base_body])
+        self._nominal_base_ipos = torch.as_tensor(m.body_ipos[self._base_body], dtype=torch.float32, device=dev).clone()
+        self.motor_gain = torch.ones(num_envs, robot.NUM_JOINTS, device=dev)
+        self._torque = torch.zeros(num_envs, robot.NUM_JOINTS, device=dev)
+        self._failed = torch.zeros(num_envs, dtype=torch.bool, device=dev)
+        self._reported = torch.zeros(num_envs, dtype=torch.bool, device=dev)  # failed, not reset since
+        self._diverged_total = torch.zeros((), dtype=torch.long, device=dev)  # on device: no sync to count
+        self._reset_mask = torch.zeros(num_envs, dtype=torch.bool, device=dev)
+        self._reset_mask_wp = wp.from_torch(self._reset_mask)
+
+        with self._scope():
+            mjw.step(self.m, self.d)  # compiles (or loads) every kernel of the step before any capture
+        self._step_graph = self._forward_graph = None
+        if graph and self.device.type == "cuda":
+            self._step_graph = self._capture(lambda: mjw.step(self.m, self.d))
+            self._forward_graph = self._capture(lambda: mjw.forward(self.m, self.d))
+        # keyframe-free defaults; the environment resets every robot before use
+        self.reset(torch.arange(num_envs, device=dev), None)
+
+    # --- Warp plumbing -----------------------------------------------------------------------
+    def _scope(self):
+        """Warp calls on our device, on torch's current stream (CUDA)."""
+        if self._stream is not None:
+            return wp.ScopedStream(self._stream, sync_enter=False)
+        return wp.ScopedDevice(self._wp_device)
+
+    def _capture(self, fn):
+        # CUDA cannot capture the legacy default stream torch uses: capture on a stream of our
+        # own, replay on torch's (a graph launches on any stream)
+        wp.synchronize_device(self._wp_device)
+        stream = wp.Stream(self._wp_device)
+        with wp.ScopedStream(stream, sync_enter=False), wp.ScopedCapture(device=self._wp_device, stream=stream) as capture:
+            fn()
+        wp.synchronize_device(self._wp_device)
+        return capture.graph
+
+    def _run(self, fn, graph) -> None:
+        if graph is not None:
+            wp.capture_launch(graph, stream=self._stream)
+        else:
+            with self._scope():
+                fn(self.m, self.d)
+
+    # --- state -------------------------------------------------------------------------------
+    @property
+    def joint_pos(self) -> torch.Tensor:
+        return self._qpos[:, self._qadr]
+
+    @property
+    def joint_vel(self) -> torch.Tensor:
+        return self._qvel[:, self._dadr]
+
+    def joint_state(self) -> tuple[torch.Tensor, torch.Tensor]:
+        return self._qpos[:, self._qadr], self._qvel[:, self._dadr]
+
+    @property
+    def base_pos(self) -> torch.Tensor:
+        return self._qpos[:, 0:3].clone()  # a snapshot: the view would follow the simulation
+
+    @property
+    def base_quat(self) -> torch.Tensor:
+        return self._qpos[:, 3:7].clone()
+
+    @property
+    def base_lin_vel_w(self) -> torch.Tensor:
+        return self._qvel[:, 0:3].clone()  # free joint: linear velocity in the world frame
+
+    @property
+    def base_ang_vel_b(self) -> torch.Tensor:
+        return self._qvel[:, 3:6].clone()  # free joint: angular velocity in the body frame
+
+    @property
+    def base_lin_vel_b(self) -> torch.Tensor:
+        return rotations.rotate_inverse(self._qpos[:, 3:7], self._qvel[:, 0:3])
+
+    @property
+    def base_ang_vel_w(self) -> torch.Tensor:
+        return rotations.rotate(self._qpos[:, 3:7], self._qvel[:, 3:6])
+
+    @property
+    def segment_pos(self) -> torch.Tensor:
+        return self._xpos[:, self._segment_bodies]
+
+    @property
+    def contact(self) -> torch.Tensor:
+        return self._sensordata[:, self._found_idx] > 0
+
+    @property
+    def contact_force(self) -> torch.Tensor:
+        return torch.linalg.vector_norm(self._sensordata[:, self._force_idx], dim=-1)
+
+    @property
+    def applied_torque(self) -> torch.Tensor:
+        return self._torque
+
+    @property
+    def diverged_total(self) -> int:
+        return int(self._diverged_total)  # reading it synchronizes; counting does not
+
+    # --- stepping ----------------------------------------------------------------------------
+    def step(self, torque: torch.Tensor) -> None:
+        self._torque = torque
+        self._ctrl.copy_(torque)
+        self._run(mjw.step, self._step_graph)
+
+    def take_failed(self) -> torch.Tensor:
+        """Non-finite or runaway state, MuJoCo's CPU acceleration check, or more constraints than
+        njmax (the world dropped some, its physics is wrong): all per world, on the device."""
+        qpos, qvel, qacc = self._qpos, self._qvel, self._qacc
+        failed = self._failed | ~torch.isfinite(qpos).all(1) | ~torch.isfinite(qvel).all(1)
+        failed |= (qvel.abs() > MAX_JOINT_SPEED).any(1) | ~(qacc.abs() <= MAX_ACCELERATION).all(1)
+        failed |= (self._overflow & int(mjw.OverflowType.NEFC)) != 0
+        self._overflow.zero_()  # pool-wide overflows (contacts) are flagged in every world: not a failure
+        # a failed world keeps its non-finite state until the caller resets it: report it once
+        failed &= ~self._reported
+        self._reported |= failed
+        self._failed = torch.zeros_like(self._failed)
+        self._diverged_total += failed.sum()
+        return failed
+
+    def set_base_force(self, force: torch.Tensor) -> None:
+        self._base_force.copy_(force)
+
+    def add_base_velocity(self, env_ids: torch.Tensor, delta: torch.Tensor) -> None:
+        rows = env_ids.to(self.device, torch.long)
+        self._qvel[rows, 0:3] += delta.to(self.device, torch.float32)
+
+    def _forward_only(self, rows: torch.Tensor) -> None:
+        """Derived fields (body positions, contact sensors) at the current state of `rows` only.
+        mujoco_warp's forward runs every world: the others get their fields back, so that no world
+        depends on another's resets. forward leaves the integration state (and warm start) alone."""
+        keep = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
+        keep[rows] = False
+        xpos, sensordata = self._xpos.clone(), self._sensordata.clone()
+        self._run(mjw.forward, self._forward_graph)
+        self._xpos.copy_(torch.where(keep[:, None, None], xpos, self._xpos))
+        self._sensordata.copy_(torch.where(keep[:, None], sensordata, self._sensordata))
+
+    def reset(self, env_ids: torch.Tensor, state: ResetState | None) -> None:
+        """`state` None: the model's defaults (qpos0, at rest)."""
+        if len(env_ids) == 0:
+            return
+        rows = env_ids.to(self.device, torch.long)
+        self._reset_mask.zero_()
+        self._reset_mask[rows] = True
+        with self._scope():
+            # zero velocities, controls, applied forces, warm start and sensors of those worlds
+            mjw.reset_data(self.m, self.d, reset=self._reset_mask_wp)
+        if state is not None:
+            f32 = lambda x: x.to(self.device, torch.float32)  # noqa: E731
+            qpos = self._qpos[rows]
+            qpos[:, 0:3] = f32(state.base_pos)
+            qpos[:, 3:7] = f32(state.base_quat)
+            qpos[:, self._qadr] = f32(state.joint_pos)
+            qvel = torch.zeros(len(rows), self.model.nv, device=self.device)
+            qvel[:, 0:3] = f32(state.base_lin_vel)
+            qvel[:, 3:6] = f32(state.base_ang_vel)
+            qvel[:, self._dadr] = f32(state.joint_vel)
+            self._qpos[rows] = qpos
+            self._qvel[rows] = qvel
+        self._torque = self._torque.clone()
+        self._torque[rows] = 0.0
+        self._failed[rows] = False
+        self._reported[rows] = False
+        self._forward_only(rows)
+
+    def state_dict(self) -> dict:
+        """The integration state of every world, the per-world model values, and the derived fields
+        an observation reads before the next step: a restored simulator continues exactly."""
+        state = {name: t.clone() for name, t in self._state_fields.items()}
+        state.update({
+            "friction": self._friction.clone(), "body_mass": self._body_mass.clone(), "body_ipos": self._body_ipos.clone(),
+            "motor_gain": self.motor_gain.clone(), "torque": self._torque.clone(), "diverged_total": self.diverged_total,
+        })
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        if state["qpos"].shape != self._qpos.shape:
+            raise ValueError(f"simulator checkpoint holds {tuple(state['qpos'].shape)} states, this one {tuple(self._qpos.shape)}")
+        self._friction.copy_(state["friction"])
+        self._body_mass.copy_(state["body_mass"])
+        self._body_ipos.copy_(state["body_ipos"])
+        self._set_const()
+        for name, t in self._state_fields.items():
+            t.copy_(state[name])
+        self.motor_gain = state["motor_gain"].to(self.device).clone()
+        self._torque = state["torque"].to(self.device).clone()
+        self._failed.zero_()
+        self._reported.zero_()
+        self._overflow.zero_()
+        self._diverged_total.fill_(int(state["diverged_total"]))
+
+    def _set_const(self) -> None:
+        """Constants derived from mass and COM (subtree masses, inverse weights of the contact
+        regularization), as mj_setConst on CPU; for every world at once. set_const evaluates
+        kinematics at qpos0 in place: body positions are kept and put back."""
+        xpos = self._xpos.clone()
+        with self._scope():
+            mjw.set_const(self.m, self.d, groups=mjw.SetConstGroup.FIXED | mjw.SetConstGroup.INERT0, restore=False)
+        self._xpos.copy_(xpos)
+
+    def set_params(self, env_ids, friction=None, base_mass_offset=None, base_com_offset=None, motor_gain=None) -> None:
+        rows = env_ids.to(self.device, torch.long)
+        f32 = lambda x: x.to(self.device, torch.float32)  # noqa: E731
+        if friction is not None:
+            # every geom gets the same sliding coefficient, so MuJoCo's max() rule gives exactly it
+            values = self._nominal_friction.expand(len(rows), -1, -1).clone()
+            values[:, :, 0] = f32(friction)[:, None]
+            self._friction[rows] = values
+        if base_mass_offset is not None:
+            self._body_mass[rows, self._base_body] = self._nominal_base_mass + f32(base_mass_offset)
+        if base_com_offset is not None:
+            self._body_ipos[rows, self._base_body] = self._nominal_base_ipos + f32(base_com_offset)
+        if motor_gain is not None:
+            self.motor_gain[rows] = f32(motor_gain)
+        if base_mass_offset is not None or base_com_offset is not None:
+            self._set_const()
+
+
+# --- measurement helpers (benchmarks/gpu_check.py), so that nothing else imports warp ------------
+def raw_step_rate(model: mujoco.MjModel, nworld: int, seconds: float = 3.0, device: str | None = None,
+                  nconmax: int | None = None, njmax: int | None = None, qpos=None) -> dict:
+    """Plain mujoco_warp.step of `model` (every world at `qpos`, default qpos0; no control) in a CUDA
+    graph where the device has one: world steps per second, the contact and constraint counts
+    reached, and whether every world stayed finite (a blown-up world has no contacts: too cheap)."""
+    import time
+
+    import numpy as np
+
+    dev = wp.get_device(device or default_device())
+    terrain = model.nhfield > 0
+    nconmax = nconmax or (64 if terrain else 32)
+    njmax = njmax or (4 * nconmax + 32)
+    with wp.ScopedDevice(dev):
+        m = mjw.put_model(model)
+        d = mjw.make_data(model, nworld=nworld, nconmax=nconmax, njmax=njmax)
+        if qpos is not None:
+            d.qpos.assign(np.tile(np.asarray(qpos, dtype=np.float32), (nworld, 1)))
+        mjw.step(m, d)  # compile
+        graph = None
+        if dev.is_cuda:
+            with wp.ScopedCapture() as capture:
+                mjw.step(m, d)
+            graph = capture.graph
+        launch = (lambda: wp.capture_launch(graph)) if graph is not None else (lambda: mjw.step(m, d))
+        for _ in range(20):
+            launch()
+        wp.synchronize_device(dev)
+        steps, start = 0, time.perf_counter()
+        while time.perf_counter() - start < seconds:
+            for _ in range(50):
+                launch()
+            wp.synchronize_device(dev)
+            steps += 50
+        elapsed = time.perf_counter() - start
+        return {"world_steps_per_s": steps * nworld / elapsed, "steps": steps, "graph": graph is not None,
+                "nacon": int(d.nacon.numpy()[0]), "max_nefc": int(d.nefc.numpy().max()), "naconmax": int(d.naconmax),
+                "njmax": int(d.njmax), "overflow_worlds": int((d.overflow.numpy() != 0).sum()),
+                "finite_worlds": int(np.isfinite(d.qpos.numpy()).all(1).sum()),
+                "base_z_mean": float(np.nan_to_num(d.qpos.numpy()[:, 2]).mean())}
+
+
+def peak_memory(device: str | torch.device | None = None) -> dict:
+    """Warp's memory pool high-water mark on the device (bytes), beside torch's own."""
+    dev = wp.get_device(str(device or default_device()))
+    if not dev.is_cuda:
+        return {}
+    out = {"torch_max_allocated": int(torch.cuda.max_memory_allocated(dev.ordinal))}
+    if wp.is_mempool_enabled(dev):
+        out["warp_mempool_high"] = int(wp.get_mempool_used_mem_high(dev))
+    free, total = torch.cuda.mem_get_info(dev.ordinal)
+    out["device_used_now"] = int(total - free)
+    return out
