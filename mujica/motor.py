@@ -14,6 +14,8 @@ MuJoCo's <dcmotor> with a current-limited driver has exactly this curve (see tes
 
 from __future__ import annotations
 
+import functools
+
 import dataclasses
 from typing import NamedTuple
 
@@ -50,10 +52,13 @@ def calf_factor(calf_pos: torch.Tensor) -> torch.Tensor:
     return factor.clamp(CALF_MIN_FACTOR, 1.0)
 
 
-_PEAK = torch.tensor(robot.PEAK_TORQUE)
-_NO_LOAD = torch.tensor(robot.NO_LOAD_SPEED)
-_IS_CALF = torch.zeros(robot.NUM_JOINTS, dtype=torch.bool)
-_IS_CALF[list(robot.CALF_IDS)] = True
+@functools.lru_cache(maxsize=None)
+def _constants(device: torch.device, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Peak torques, no-load speeds and the calf mask on `device`: made once, not every substep."""
+    is_calf = torch.zeros(robot.NUM_JOINTS, dtype=torch.bool)
+    is_calf[list(robot.CALF_IDS)] = True
+    return (torch.tensor(robot.PEAK_TORQUE, dtype=dtype).to(device),
+            torch.tensor(robot.NO_LOAD_SPEED, dtype=dtype).to(device), is_calf.to(device))
 
 
 def torque_limits(
@@ -63,12 +68,12 @@ def torque_limits(
 
     With envelope=False only the constant peak torque remains (the ablation's generous cap).
     """
-    peak = _PEAK.to(qd.device, qd.dtype)
+    peak, no_load, is_calf = _constants(qd.device, qd.dtype)
     if not envelope:
         return (-peak).expand_as(qd), peak.expand_as(qd)
-    peak = torch.where(_IS_CALF.to(qd.device), peak * calf_factor(q), peak)
+    peak = torch.where(is_calf, peak * calf_factor(q), peak)
     stall = peak / (1.0 - knee_fraction)  # = peak * w0 / (w0 - knee)
-    speed = qd / _NO_LOAD.to(qd.device, qd.dtype)
+    speed = qd / no_load
     tau_max = torch.minimum(torch.maximum(stall * (1.0 - speed), -peak), peak)
     tau_min = torch.minimum(torch.maximum(stall * (-1.0 - speed), -peak), peak)
     return tau_min, tau_max

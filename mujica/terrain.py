@@ -157,6 +157,11 @@ class HeightMap:
         self.scale = float(horizontal_scale)
         self.origin = torch.tensor(origin, dtype=torch.float32)  # world (x, y) of cell (0, 0)'s centre
 
+    def to(self, device: torch.device | str) -> "HeightMap":
+        """Move the samples to `device` once (queries from there then copy nothing)."""
+        self.heights, self.origin = self.heights.to(device), self.origin.to(device)
+        return self
+
     @property
     def size(self) -> tuple[float, float]:
         """Extent (m) in x and y."""

@@ -11,6 +11,7 @@ reward terms, its costs, its termination rule and its success detector.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 
 import torch
@@ -42,27 +43,47 @@ DROP_CLEARANCE_POINTS = torch.stack(torch.meshgrid(_REACH, _REACH, indexing="ij"
 
 
 class MujicaEnv(VecEnv):
-    def __init__(self, cfg: EnvConfig, device: str = "cpu"):
+    """Runs on the simulator's device: the CPU for mujoco.batch, the Warp backend's device otherwise
+    (every tensor, and the random generator, live there; `_on_device` makes it the default for the
+    tensors the env creates)."""
+
+    def __init__(self, cfg: EnvConfig, device: str | None = None):
         self.cfg = cfg
-        self.device = torch.device(device)
         self.num_envs = cfg.num_envs
         self.num_actions = robot.NUM_JOINTS
-        self.generator = torch.Generator().manual_seed(cfg.seed)
         if cfg.ground == "grid":
             self.terrain = TerrainGrid(cfg.terrain)
             model = build_model(self.terrain.map)
+        else:
+            self.terrain, model = FlatGround(), build_model(None)
+        sim_kwargs = {"num_threads": cfg.num_threads}
+        if cfg.backend == "warp" and (device or cfg.sim_device != "auto"):
+            sim_kwargs["device"] = device or cfg.sim_device
+        self.sim = make_simulator(cfg.backend, model, cfg.num_envs, **sim_kwargs)
+        self.device = self.sim.device
+        with self._on_device():
+            self._build(cfg)
+
+    def _on_device(self):
+        """Tensors created inside default to the env's device (nothing to do on the CPU)."""
+        return contextlib.nullcontext() if self.device.type == "cpu" else torch.device(self.device)
+
+    def _build(self, cfg: EnvConfig) -> None:
+        self.generator = torch.Generator(device=self.device).manual_seed(cfg.seed)
+        if cfg.ground == "grid":
+            self.terrain.map.to(self.device)
             skills, kinds = zip(*self.terrain.rows)
             self.curriculum = Curriculum(cfg.curriculum, list(skills), list(kinds), cfg.num_envs,
                                          len(self.terrain.levels), self.generator)
             row_skill = torch.tensor([SKILLS.index(s) for s in skills])
             self.skill = row_skill[self.curriculum.rows]
         else:
-            self.terrain, model, self.curriculum = FlatGround(), build_model(None), None
+            self.curriculum = None
             self.skill = torch.full((cfg.num_envs,), SKILLS.index(cfg.flat_skill))
-        sim_kwargs = {"num_threads": cfg.num_threads}
-        if cfg.backend == "warp" and cfg.sim_device != "auto":
-            sim_kwargs["device"] = cfg.sim_device
-        self.sim = make_simulator(cfg.backend, model, cfg.num_envs, **sim_kwargs)
+        self._scan_offsets = SCAN_POINTS.to(self.device)
+        self._drop_offsets = DROP_CLEARANCE_POINTS.to(self.device)
+        self._down = torch.tensor([0.0, 0.0, -1.0]).expand(cfg.num_envs, 3)
+        self._command_scale = torch.tensor(cfg.obs.command_scale)
         self.dt = self.sim.dt * cfg.decimation  # policy period, 0.02 s
         skill_cfgs = [getattr(cfg.skills, s) for s in SKILLS]
         self.is_skill = {s: self.skill == i for i, s in enumerate(SKILLS)}
@@ -70,7 +91,7 @@ class MujicaEnv(VecEnv):
         self.max_episode_steps = torch.tensor([round(c.episode_length_s / self.dt) for c in skill_cfgs])[self.skill]
         self.max_episode_length = int(self.max_episode_steps.max())
         self.fall_steps = round(cfg.skills.recover.free_fall_s / self.dt)
-        self.motor = Motor(cfg.motor, cfg.num_envs)
+        self.motor = Motor(cfg.motor, cfg.num_envs, self.device)
         self.randomizer = DomainRandomizer(cfg.randomization, self.sim, self.dt, self.generator)
         self.success = SuccessTracker(cfg.skills, self.skill, self.dt)
         self.default_joint_pos = torch.tensor(robot.DEFAULT_JOINT_POS)
@@ -119,6 +140,10 @@ class MujicaEnv(VecEnv):
         return self._obs
 
     def step(self, actions: torch.Tensor):
+        with self._on_device():
+            return self._step(actions)
+
+    def _step(self, actions: torch.Tensor):
         cfg = self.cfg
         self.last_actions = self.actions
         self.actions = actions.to(torch.float32).clamp(-cfg.clip_actions, cfg.clip_actions)
@@ -195,8 +220,7 @@ class MujicaEnv(VecEnv):
         self.base_quat = sim.base_quat
         self.base_lin_vel_b = sim.base_lin_vel_b
         self.base_ang_vel_b = sim.base_ang_vel_b
-        gravity = torch.tensor([0.0, 0.0, -1.0]).expand(self.num_envs, 3)
-        self.projected_gravity = rotations.rotate_inverse(self.base_quat, gravity)
+        self.projected_gravity = rotations.rotate_inverse(self.base_quat, self._down)
         self.contact = sim.contact
         self.trunk_contact = self.contact[:, self._trunk].any(1)
         self.applied_torque = sim.applied_torque
@@ -214,6 +238,10 @@ class MujicaEnv(VecEnv):
     def reset_envs(self, env_ids: torch.Tensor) -> None:
         """Start new episodes for env_ids. Moving and climbing: on the ground, random yaw, posture near
         the default, small velocities. Recovery: in the air, any orientation, any leg posture."""
+        with self._on_device():
+            self._reset_envs(env_ids.to(self.device))
+
+    def _reset_envs(self, env_ids: torch.Tensor) -> None:
         n = len(env_ids)
         if n == 0:
             return
@@ -235,7 +263,7 @@ class MujicaEnv(VecEnv):
             self.pit_depth[env_ids] = torch.where(self.skill[env_ids] == CLIMB, depth, 0.0)
         ground = self.terrain.height(base_pos[:, :2])
         # recovery: clear of the highest ground within a leg's reach, whatever the orientation
-        reach = self.terrain.height(base_pos[:, None, :2] + DROP_CLEARANCE_POINTS).amax(1)
+        reach = self.terrain.height(base_pos[:, None, :2] + self._drop_offsets).amax(1)
         drop = rec.drop_height[0] + (rec.drop_height[1] - rec.drop_height[0]) * torch.rand(n, generator=self.generator)
         base_pos[:, 2] = torch.where(recover, reach + drop, ground + init.base_height)
         quat = torch.where(recover[:, None], rotations.random_quat(n, self.generator), rotations.from_yaw(torch.pi * u(n)))
@@ -329,7 +357,7 @@ class MujicaEnv(VecEnv):
                 k: v + levels[k] * (2.0 * torch.rand(v.shape, generator=self.generator) - 1.0) for k, v in exact.items()
             }
             noisy["joint_pos"] = noisy["joint_pos"] * self._obs_mask
-        cmd_scale = torch.tensor(o.command_scale)
+        cmd_scale = self._command_scale
         commands, actions, zeta = at(self.commands), at(self.actions), at(self.zeta)
 
         def policy_obs(x: dict) -> torch.Tensor:
@@ -347,12 +375,11 @@ class MujicaEnv(VecEnv):
         policy = policy_obs(noisy).clamp(-o.clip, o.clip)
         return TensorDict({"policy": policy, "critic": critic.clamp(-o.clip, o.clip)}, batch_size=[len(base_pos)])
 
-    @staticmethod
-    def _scan_points(base_pos: torch.Tensor, base_quat: torch.Tensor) -> torch.Tensor:
+    def _scan_points(self, base_pos: torch.Tensor, base_quat: torch.Tensor) -> torch.Tensor:
         """World (x, y) of the 187 scan points, (N, 187, 2), rotated by the base's yaw only."""
         heading = rotations.yaw(base_quat)
         cos, sin = torch.cos(heading)[:, None], torch.sin(heading)[:, None]
-        px, py = SCAN_POINTS[:, 0], SCAN_POINTS[:, 1]
+        px, py = self._scan_offsets[:, 0], self._scan_offsets[:, 1]
         x = base_pos[:, None, 0] + cos * px - sin * py
         y = base_pos[:, None, 1] + sin * px + cos * py
         return torch.stack([x, y], -1)

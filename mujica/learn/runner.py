@@ -75,7 +75,7 @@ class P3ORunner:
         num_features = self.estimator.estimator.num_features
         self.alg = P3O(num_features + num_obs, num_critic_obs, env.num_actions, self.num_costs, cfg.p3o,
                        cfg.actor_hidden_dims, cfg.critic_hidden_dims, cfg.init_noise_std, n, steps, device,
-                       generator=torch.Generator().manual_seed(seed + 2),
+                       generator=torch.Generator(device=self.device).manual_seed(seed + 2),
                        cost_critic_hidden_dims=cfg.cost_critic_hidden_dims)
         self.policy = EstimatorPolicy(self.estimator.estimator, self.alg.actor, self.alg.actor_obs_normalizer, n,
                                       cfg.estimator.history, num_obs, self.device)
