@@ -17,7 +17,6 @@ Meant to finish within 8 minutes on an H100, the first-run kernel compilation in
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import sys
@@ -35,31 +34,10 @@ def emit(what: str, **fields) -> None:
     print(json.dumps({"what": what, **fields, "elapsed_s": round(time.perf_counter() - T0, 1)}), flush=True)
 
 
-def env_config(backend: str, num_envs: int):
-    from mujica.env import EnvConfig
-
-    try:
-        return EnvConfig(num_envs=num_envs, ground="grid", backend=backend), False
-    except ValueError:  # ConfigError: this EnvConfig does not know the backend yet
-        return EnvConfig(num_envs=num_envs, ground="grid"), True
-
-
 def make_env(backend: str, num_envs: int, device: str):
-    """MujicaEnv on the warp backend; if EnvConfig/make_simulator do not offer 'warp' yet, the
-    simulator is swapped in for the environment's construction (as tests/test_warp_parity.py)."""
-    import mujica.env.env as env_module
-    from mujica.env import MujicaEnv
+    from mujica.env import EnvConfig, MujicaEnv
 
-    cfg, patch = env_config(backend, num_envs)
-    if backend == "warp" and patch:
-        from mujica.sim.warp import WarpSimulator
-
-        original = env_module.make_simulator
-        env_module.make_simulator = lambda _, model, n, **kw: WarpSimulator(model, n, device=device)
-        try:
-            return MujicaEnv(cfg, device=device), cfg
-        finally:
-            env_module.make_simulator = original
+    cfg = EnvConfig(num_envs=num_envs, ground="grid", backend=backend)
     return MujicaEnv(cfg, device=device), cfg
 
 
@@ -119,14 +97,14 @@ def measure_raw(num_envs: int, device: str, seconds: float) -> None:
          env_steps_equivalent=round(out["world_steps_per_s"] / 4), **{k: v for k, v in out.items() if k != "world_steps_per_s"})
 
 
-def measure_iteration(backend: str, device: str, iterations: int = 3) -> None:
+def measure_iteration(backend: str, device: str, num_envs: int, iterations: int = 3) -> None:
+    from mujica.env import MujicaEnv
     from mujica.learn.runner import P3ORunner
     from mujica.train import preset
 
-    cfg = preset("paper")
-    env_cfg, _ = env_config(backend, cfg.env.num_envs)
-    cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, ground="grid", backend=env_cfg.backend))
-    env, _ = make_env(backend, cfg.env.num_envs, device)
+    cfg = preset("paper").override(f"env.num_envs={num_envs}").override(f"env.backend={backend!r}")
+    cfg = cfg.override(f"device={device!r}")
+    env = MujicaEnv(cfg.env, device=device)
     runner = P3ORunner(env, cfg, log_dir=None, device=device)
     for i in range(iterations):  # the first one includes warm-up
         start = time.perf_counter()
@@ -146,6 +124,7 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[1024, 4096, 8192])
     parser.add_argument("--seconds", type=float, default=5.0, help="timed seconds per measurement")
     parser.add_argument("--skip", nargs="*", default=[], choices=("env", "raw", "iteration"))
+    parser.add_argument("--iteration-envs", type=int, default=4096, help="envs of the timed training iteration")
     args = parser.parse_args()
     emit("device", device=args.device, name=torch.cuda.get_device_name() if torch.cuda.is_available() else "cpu",
          torch=torch.__version__)
@@ -165,7 +144,7 @@ def main() -> None:
         for n in args.sizes:
             attempt("env_steps_per_s", measure_env, args.backend, n, args.device, args.seconds)
     if "iteration" not in args.skip:
-        attempt("train_iteration_s", measure_iteration, args.backend, args.device)
+        attempt("train_iteration_s", measure_iteration, args.backend, args.device, args.iteration_envs)
     memory = {}
     if args.device.startswith("cuda"):
         memory["torch_max_allocated"] = int(torch.cuda.max_memory_allocated())
