@@ -176,25 +176,34 @@ def bench_learn(
 
 # --- algorithm comparisons: several training processes side by side, one core each ----------------
 def _run_parallel(commands: list[list[str]], parallel: int) -> list[str]:
-    """Run `mujica ...` command lines, `parallel` at a time, each on one thread; return their last lines."""
+    """Run `mujica ...` command lines, `parallel` at a time, each on one thread; return their last lines.
+    Output goes to temporary files: a pipe nobody reads stalls a chatty process once its buffer fills."""
     import os
     import subprocess
     import sys
+    import tempfile
 
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     outputs: list[str] = [""] * len(commands)
-    running: list[tuple[int, subprocess.Popen]] = []
+    running: list[tuple[int, subprocess.Popen, object]] = []
     queue = list(enumerate(commands))
     while queue or running:
         while queue and len(running) < parallel:
             i, cmd = queue.pop(0)
-            running.append((i, subprocess.Popen([sys.executable, "-m", "mujica.cli", *cmd], env=env,
-                                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)))
-        i, proc = running.pop(0)
-        out, _ = proc.communicate()
-        if proc.returncode != 0:
-            raise RuntimeError(f"'mujica {' '.join(commands[i])}' failed with exit code {proc.returncode}")
-        outputs[i] = out.strip().splitlines()[-1] if out.strip() else ""
+            log = tempfile.TemporaryFile(mode="w+")
+            proc = subprocess.Popen([sys.executable, "-m", "mujica.cli", *cmd], env=env, stdout=log,
+                                    stderr=subprocess.DEVNULL, text=True)
+            running.append((i, proc, log))
+        time.sleep(1.0)
+        for entry in [r for r in running if r[1].poll() is not None]:
+            i, proc, log = entry
+            running.remove(entry)
+            if proc.returncode != 0:
+                raise RuntimeError(f"'mujica {' '.join(commands[i])}' failed with exit code {proc.returncode}")
+            log.seek(0)
+            lines = log.read().strip().splitlines()
+            outputs[i] = lines[-1] if lines else ""
+            log.close()
     return outputs
 
 

@@ -257,3 +257,16 @@ def test_env_terrain_agrees():
     assert e["policy_obs"] < 0.5 and e["policy_obs_mean"] < 0.02 and e["critic_obs"] < 0.5
     assert e["contact_mismatch"] < 0.2 and e["reward"] < 0.05
     assert float((cpu.base_pos - gpu.base_pos).abs().max()) < 0.02
+
+
+def test_p3o_trains_on_the_warp_backend(tmp_path):
+    """Stage-1 training runs unchanged above the simulator: one P3O iteration on the warp backend."""
+    from mujica.train import preset, train
+
+    cfg = preset("cpu")
+    for item in ("env.ground='flat'", "env.backend='warp'", "env.sim_device='cpu'", "env.num_envs=4",
+                 "num_steps_per_env=4", "iterations=1", f"log_root={str(tmp_path)!r}", "device='cpu'"):
+        cfg = cfg.override(item)
+    runner = train(cfg)
+    assert runner.iteration == 1 and type(runner.env.sim).__name__ == "WarpSimulator"
+    assert all(torch.isfinite(torch.tensor(v)) for k, v in runner.last_log.items() if k.startswith("/p3o/"))
