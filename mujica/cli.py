@@ -24,8 +24,8 @@ def _train(args) -> None:
         overrides.append(f"iterations={args.iterations}")
     if args.algo is not None:
         overrides.append(f"algo={args.algo!r}")
-    backend = args.backend or (default_backend() if default_backend() == "warp" else None)
-    if backend is not None:  # else the preset's (or --config's) backend
+    backend = args.backend or default_backend()
+    if args.backend or backend == "warp":  # else the preset's (or --config's) backend
         overrides.append(f"env.backend={backend!r}")
     for item in overrides:
         cfg = cfg.override(item)

@@ -49,7 +49,8 @@ class EstimatorPolicy:
         if len(fresh):
             self.history.reset(fresh, policy_obs[fresh])
             self._fresh[:] = False
-        out = self.estimator(self.history.data)
+        self.window = self.history.data  # (N, H, O): what the estimator read, for its training data
+        out = self.estimator(self.window)
         self.last_estimate = self.estimator.split(out)
         return self.estimator.to_features(out)
 
@@ -102,11 +103,12 @@ class P3ORunner:
     def _collect(self) -> dict[str, float]:
         env, alg, d = self.env, self.alg, self.est_data
         logs: dict[str, list[float]] = collections.defaultdict(list)
-        violations = torch.zeros(self.num_costs, device=self.device)
+        violations = torch.zeros(2, device=self.device)
+        dc, coll = env.cost_names.index("dc_motor"), env.cost_names.index("collision")
         obs = env.get_observations().to(self.device)
         for t in range(self.cfg.num_steps_per_env):
             features = self.policy.features(obs["policy"])
-            d["history"][t] = self.policy.history.data
+            d["history"][t] = self.policy.window
             d["velocity"][t], d["wheel_distance"][t] = env.base_lin_vel_b, env.wheel_ground_distance
             d["collision"][t] = env.contact.float()
             actions = alg.act(torch.cat([features, obs["policy"]], 1), obs["critic"])
@@ -121,7 +123,7 @@ class P3ORunner:
             self.policy.reset(ids)
             self._track_episodes(rewards, dones)
             costs = extras["costs"]
-            violations += torch.stack([costs[:, 0].mean() / robot.NUM_JOINTS, (costs[:, 1] > 0).float().mean()])
+            violations += torch.stack([costs[:, dc].mean() / robot.NUM_JOINTS, (costs[:, coll] > 0).float().mean()])
             for key, value in extras["log"].items():
                 logs[key].append(float(value))
         alg.compute_returns(obs["critic"])
