@@ -9,6 +9,7 @@ import torch
 
 from mujica import robot
 from mujica.env import EnvConfig, MujicaEnv
+from mujica.learn.p3o import P3OConfig
 from mujica.terrain import TerrainConfig
 
 
@@ -160,16 +161,22 @@ def bench_learn(
     eval_cfg = cfg.env.override(f"seed={cfg.env.seed + 1}")  # robots and commands the policy has not seen
     if cfg.algo == "p3o":
         policy, iterations, log_dir = runner.get_inference_policy(), runner.iteration, runner.log_dir
+        sampled = runner.get_inference_policy(sampled=True, seed=cfg.env.seed + 1)
     else:
         policy, log_dir = runner.get_inference_policy(), runner.logger.log_dir
         iterations = runner.current_learning_iteration + 1
+        torch.manual_seed(cfg.env.seed + 1)  # rsl_rl samples from torch's global generator
+        sampled = lambda obs: policy(obs, stochastic_output=True)  # noqa: E731
     result = evaluate(policy, eval_cfg, seconds=eval_seconds)
+    # the policy as trained, exploration noise included: the one whose expected cost P3O constrains
+    drawn = evaluate(sampled, eval_cfg, seconds=eval_seconds)
     return {
         "algo": cfg.algo,
         "minutes": round(trained_s / 60.0, 2),
         "iterations": iterations,
         "env_steps": iterations * cfg.num_steps_per_env * num_envs,
         **result,
+        "sampled": {k: drawn[k] for k in ("lin_vel_error", "ang_vel_error", "fall_rate", "violation_rate")},
         "log_dir": log_dir,
     }
 
@@ -276,14 +283,24 @@ def bench_compare(iterations: int = 150, seeds: int = 2, num_envs: int = 1024, l
     return result
 
 
-def bench_constraint(minutes: float = 20.0, num_envs: int = 1024, eval_seconds: float = 20.0,
+def bench_constraint(minutes: float = 30.0, num_envs: int = 1024, eval_seconds: float = 20.0, dc_limit: float = 0.01,
                      overrides: tuple[str, ...] = ()) -> dict:
     """P3O (with its constraint) against rsl_rl's PPO on flat-ground moving, the envelope on, for the
-    same wall time side by side on one core each: the evaluation's violation rates and tracking."""
-    sets = sum((["--set", x] for x in ("env.num_threads=1", *overrides)), [])
+    same wall time side by side on one core each: violation rates and tracking of both on unseen robots,
+    with the mean action (deployment) and with actions sampled as in training (what P3O constrains).
+
+    dc_limit: P3O's DC-motor limit in joints at the limit per step. 0.01 (0.06 % of joint-steps) is
+    about a fifth of what unconstrained PPO's sampled policy reaches after 30 min here (0.057): a
+    limit the baseline does not meet on its own, or the benchmark could not tell them apart."""
+    collision_limit = P3OConfig().cost_limits[1]
+    sets = ("env.num_threads=1", f"p3o.cost_limits=({dc_limit}, {collision_limit})", *overrides)
+    sets = sum((["--set", x] for x in sets), [])
     base = ["bench", "learn", "--minutes", str(minutes), "--num-envs", str(num_envs), "--eval-seconds", str(eval_seconds)]
     lines = _run_parallel([[*base, "--algo", "p3o", *sets], [*base, "--algo", "ppo", *sets]], parallel=2)
     import json
 
     p3o, ppo = (json.loads(line) for line in lines)
-    return {"p3o": p3o, "ppo": ppo, "violation_ratio": round(p3o["violation_rate"] / max(ppo["violation_rate"], 1e-9), 4)}
+    ratio = lambda a, b: round(a / max(b, 1e-9), 4)  # noqa: E731
+    return {"dc_limit": dc_limit, "p3o": p3o, "ppo": ppo,
+            "violation_ratio": ratio(p3o["violation_rate"], ppo["violation_rate"]),
+            "sampled_violation_ratio": ratio(p3o["sampled"]["violation_rate"], ppo["sampled"]["violation_rate"])}

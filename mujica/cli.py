@@ -45,7 +45,7 @@ def _bench(args) -> None:
                                      out=args.out, overrides=tuple(args.set))
     elif args.what == "constraint":
         result = bench.bench_constraint(minutes=args.minutes, num_envs=args.num_envs, eval_seconds=args.eval_seconds,
-                                        overrides=tuple(args.set))
+                                        dc_limit=args.dc_limit, overrides=tuple(args.set))
     else:
         result = bench.bench_learn(
             minutes=args.minutes, num_envs=args.num_envs, eval_seconds=args.eval_seconds, overrides=tuple(args.set),
@@ -90,6 +90,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--eval-seconds", type=float, default=20.0, help="learn: evaluation episode length")
     p.add_argument("--algo", choices=("p3o", "ppo"), help="learn: p3o (default) or rsl_rl's ppo")
     p.add_argument("--iterations", type=int, default=150, help="compare: iterations per run (the step budget)")
+    p.add_argument("--dc-limit", type=float, default=0.01,
+                   help="constraint: P3O's DC-motor limit, joints at the limit per step")
     p.add_argument("--seeds", type=int, default=2, help="compare: seeds per algorithm")
     p.add_argument("--out", default="compare.png", help="compare: the plot")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="learn: config overrides")

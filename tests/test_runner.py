@@ -45,3 +45,16 @@ def test_inference_policy_matches_the_training_actor(small_cfg):
     expected = runner.alg.policy_inference(torch.cat([features, obs["policy"]], 1))
     assert torch.allclose(actions, expected)
     assert set(policy.last_estimate) == {"velocity", "collision_logits", "wheel_distance", "latent"}
+
+
+def test_sampled_inference_policy_draws_around_the_mean_with_the_actor_std(small_cfg):
+    runner = make_runner(small_cfg)
+    runner.learn(1)
+    obs = runner.env.get_observations()
+    mean = runner.get_inference_policy()(obs)
+    draws = torch.stack([runner.get_inference_policy(sampled=True, seed=s)(obs) for s in range(200)])
+    std = runner.alg.model.std.detach()
+    assert torch.allclose(draws.mean(0), mean, atol=4 * float(std.max()) / 200 ** 0.5)
+    assert torch.allclose(draws.std(0).mean(0), std, rtol=0.2)
+    again = runner.get_inference_policy(sampled=True, seed=0)(obs)
+    assert torch.equal(again, draws[0])  # seeded: an evaluation repeats exactly

@@ -30,12 +30,17 @@ if TYPE_CHECKING:
 
 class EstimatorPolicy:
     """The deployable stage-1 policy: observation window -> estimator -> actor (mean action).
-    `reset(ids)` marks robots whose episodes restart: their window refills with the next observation."""
+    `reset(ids)` marks robots whose episodes restart: their window refills with the next observation.
+    With `std` (the actor's per-action noise) it samples as in training instead: the policy whose
+    expected costs P3O constrains, for evaluations of exactly that."""
 
-    def __init__(self, estimator, actor, actor_obs_normalizer, num_envs: int, history: int, num_obs: int, device):
+    def __init__(self, estimator, actor, actor_obs_normalizer, num_envs: int, history: int, num_obs: int, device,
+                 std: torch.Tensor | None = None, seed: int = 0):
         self.estimator, self.actor, self.normalizer = estimator, actor, actor_obs_normalizer
         self.history = ObservationHistory(num_envs, history, num_obs, device)
         self._fresh = torch.ones(num_envs, dtype=torch.bool, device=device)
+        self.std = std
+        self.generator = torch.Generator(device=device).manual_seed(seed) if std is not None else None
 
     def reset(self, env_ids: torch.Tensor) -> None:
         self._fresh[env_ids] = True
@@ -58,7 +63,11 @@ class EstimatorPolicy:
     def __call__(self, obs) -> torch.Tensor:
         policy_obs = obs["policy"]
         actor_obs = torch.cat([self.features(policy_obs), policy_obs], dim=1)
-        return self.actor(self.normalizer(actor_obs))
+        mean = self.actor(self.normalizer(actor_obs))
+        if self.std is None:
+            return mean
+        noise = torch.randn(mean.shape, generator=self.generator, device=self.generator.device)
+        return mean + self.std * noise.to(mean.device)
 
 
 class P3ORunner:
@@ -231,8 +240,11 @@ class P3ORunner:
         self.episode_lengths.clear(), self.episode_lengths.extend(lengths)
         torch.set_rng_state(state["torch_rng"])
 
-    def get_inference_policy(self, num_envs: int | None = None) -> EstimatorPolicy:
-        """A fresh deployable policy (its own observation windows) sharing this runner's networks."""
+    def get_inference_policy(self, num_envs: int | None = None, sampled: bool = False,
+                             seed: int = 0) -> EstimatorPolicy:
+        """A fresh deployable policy (its own observation windows) sharing this runner's networks;
+        `sampled`: actions drawn from the policy's distribution (its noise frozen at the current std)."""
         n, history, num_obs = self.policy.history._buf.shape
+        std = self.alg.model.std.detach().clone() if sampled else None
         return EstimatorPolicy(self.estimator.estimator, self.alg.actor, self.alg.actor_obs_normalizer,
-                               num_envs or n, history, num_obs, self.device)
+                               num_envs or n, history, num_obs, self.device, std=std, seed=seed)
