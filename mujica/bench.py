@@ -227,6 +227,37 @@ def read_scalars(log_dir: str) -> dict[str, tuple[list[int], list[float]]]:
     return out
 
 
+def plot_curves(runs: dict[str, list[dict]], tags: tuple[str, ...], steps_per_iteration: int, out: str) -> dict:
+    """One panel per tag: for each label, the mean over its runs (`read_scalars` dicts) against
+    environment steps, shaded between their min and max. Returns {(label, tag): [each run's mean of
+    its last 10 values]}; a tag a run never logged (no episode ended: tiny smoke runs) is skipped."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(tags), figsize=(5 * len(tags), 4))
+    finals = {}
+    for ax, tag in zip(axes, tags):
+        for (label, scalars), colour in zip(runs.items(), ("tab:blue", "tab:orange", "tab:green")):
+            if any(tag not in run for run in scalars):
+                continue
+            series = [run[tag] for run in scalars]
+            n = min(len(v) for _, v in series)
+            values = torch.tensor([v[:n] for _, v in series])
+            x = (torch.tensor(series[0][0][:n]) + 1) * steps_per_iteration
+            ax.plot(x, values.mean(0), color=colour, label=label)
+            ax.fill_between(x, values.min(0).values, values.max(0).values, color=colour, alpha=0.25)
+            finals[(label, tag)] = [round(float(v), 4) for v in values[:, -10:].mean(1)]
+        ax.set_title(tag)
+        ax.set_xlabel("environment steps")
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return finals
+
+
 COMPARED = ("reward/move/track_lin_vel", "reward/move/track_ang_vel", "cost/move/dc_motor", "episode/move/fall_rate")
 
 
@@ -236,11 +267,6 @@ def bench_compare(iterations: int = 150, seeds: int = 2, num_envs: int = 1024, l
     steps. Plots the per-iteration curves (mean and range over seeds) and returns the final values
     (mean of each run's last 10 iterations)."""
     import os
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     runs = {(algo, s): os.path.join(log_root, f"{algo}_seed{s}") for algo in ("p3o", "ppo") for s in range(seeds)}
     commands = []
@@ -259,32 +285,21 @@ def bench_compare(iterations: int = 150, seeds: int = 2, num_envs: int = 1024, l
         curves[key] = read_scalars(run_dir)
         with open(os.path.join(run_dir, "config.json")) as f:
             steps_per_iteration = num_envs * json.load(f)["num_steps_per_env"]
-    fig, axes = plt.subplots(1, len(COMPARED), figsize=(5 * len(COMPARED), 4))
     result = {"iterations": iterations, "seeds": seeds, "env_steps": iterations * steps_per_iteration,
               "log_root": log_root}
-    for ax, tag in zip(axes, COMPARED):
-        for algo, colour in (("p3o", "tab:blue"), ("ppo", "tab:orange")):
-            if any(tag not in curves[(algo, s)] for s in range(seeds)):
-                continue  # no episode ended in the run (only in tiny smoke runs)
-            series = [curves[(algo, s)][tag] for s in range(seeds)]
-            n = min(len(v) for _, v in series)
-            values = torch.tensor([v[:n] for _, v in series])
-            x = (torch.tensor(series[0][0][:n]) + 1) * steps_per_iteration
-            ax.plot(x, values.mean(0), color=colour, label=f"{algo}{' (kappa=0)' if algo == 'p3o' else ' (rsl_rl)'}")
-            ax.fill_between(x, values.min(0).values, values.max(0).values, color=colour, alpha=0.25)
-            final = values[:, -10:].mean(1)
-            result[f"{algo}/{tag}"] = [round(float(v), 4) for v in final]
-        ax.set_title(tag)
-        ax.set_xlabel("environment steps")
-        ax.legend()
-    fig.tight_layout()
-    fig.savefig(out, dpi=100)
+    runs_by_algo = {f"{algo} ({'kappa=0' if algo == 'p3o' else 'rsl_rl'})": [curves[(algo, s)] for s in range(seeds)]
+                    for algo in ("p3o", "ppo")}
+    finals = plot_curves(runs_by_algo, COMPARED, steps_per_iteration, out)
+    result.update({f"{label.split()[0]}/{tag}": v for (label, tag), v in finals.items()})
     result["plot"] = out
     return result
 
 
+CONSTRAINED = ("reward/move/track_lin_vel", "cost/move/dc_motor", "episode/move/fall_rate")
+
+
 def bench_constraint(minutes: float = 30.0, num_envs: int = 1024, eval_seconds: float = 20.0, dc_limit: float = 0.01,
-                     overrides: tuple[str, ...] = ()) -> dict:
+                     out: str = "constraint.png", overrides: tuple[str, ...] = ()) -> dict:
     """P3O (with its constraint) against rsl_rl's PPO on flat-ground moving, the envelope on, for the
     same wall time side by side on one core each: violation rates and tracking of both on unseen robots,
     with the mean action (deployment) and with actions sampled as in training (what P3O constrains).
@@ -299,8 +314,12 @@ def bench_constraint(minutes: float = 30.0, num_envs: int = 1024, eval_seconds: 
     lines = _run_parallel([[*base, "--algo", "p3o", *sets], [*base, "--algo", "ppo", *sets]], parallel=2)
     import json
 
+    from mujica.train import TrainConfig
+
     p3o, ppo = (json.loads(line) for line in lines)
+    runs = {f"p3o (limit {dc_limit})": [read_scalars(p3o["log_dir"])], "ppo (rsl_rl)": [read_scalars(ppo["log_dir"])]}
+    plot_curves(runs, CONSTRAINED, num_envs * TrainConfig().num_steps_per_env, out)
     ratio = lambda a, b: round(a / max(b, 1e-9), 4)  # noqa: E731
-    return {"dc_limit": dc_limit, "p3o": p3o, "ppo": ppo,
+    return {"dc_limit": dc_limit, "plot": out, "p3o": p3o, "ppo": ppo,
             "violation_ratio": ratio(p3o["violation_rate"], ppo["violation_rate"]),
             "sampled_violation_ratio": ratio(p3o["sampled"]["violation_rate"], ppo["sampled"]["violation_rate"])}

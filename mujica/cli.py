@@ -42,10 +42,11 @@ def _bench(args) -> None:
                                  backend=args.backend or default_backend())
     elif args.what == "compare":
         result = bench.bench_compare(iterations=args.iterations, seeds=args.seeds, num_envs=args.num_envs,
-                                     out=args.out, overrides=tuple(args.set))
+                                     out=args.out or "compare.png", overrides=tuple(args.set))
     elif args.what == "constraint":
         result = bench.bench_constraint(minutes=args.minutes, num_envs=args.num_envs, eval_seconds=args.eval_seconds,
-                                        dc_limit=args.dc_limit, overrides=tuple(args.set))
+                                        dc_limit=args.dc_limit, out=args.out or "constraint.png",
+                                        overrides=tuple(args.set))
     else:
         result = bench.bench_learn(
             minutes=args.minutes, num_envs=args.num_envs, eval_seconds=args.eval_seconds, overrides=tuple(args.set),
@@ -93,7 +94,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--dc-limit", type=float, default=0.01,
                    help="constraint: P3O's DC-motor limit, joints at the limit per step")
     p.add_argument("--seeds", type=int, default=2, help="compare: seeds per algorithm")
-    p.add_argument("--out", default="compare.png", help="compare: the plot")
+    p.add_argument("--out", help="compare, constraint: the plot (default compare.png, constraint.png)")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="learn: config overrides")
     p.set_defaults(func=_bench)
 
