@@ -1,12 +1,12 @@
-"""Learning checks (slow: run with `pytest -m slow`, about 30 minutes each on 2 cores).
+"""Learning checks (slow: run with `pytest -m slow`, 30 to 65 minutes each on 2 cores).
 
 The environment issue's floor: 30 minutes of training tracks commands up to 1 m/s within 0.25 m/s
 with under 5% falls; the learning issue's: the estimator beats predicting zero and chance on
-held-out robots."""
+held-out robots, and P3O's constraint cuts DC-motor violations to a third of PPO's."""
 
 import pytest
 
-from mujica.bench import bench_learn
+from mujica.bench import bench_constraint, bench_learn
 
 
 @pytest.mark.slow
@@ -25,3 +25,20 @@ def test_rsl_rl_ppo_baseline_learns_flat_ground_moving_in_30_minutes(tmp_path):
     print(result)
     assert result["lin_vel_error"] <= 0.25
     assert result["fall_rate"] < 0.05
+
+
+@pytest.mark.slow
+def test_p3o_violates_the_dc_motor_envelope_a_third_as_often_as_ppo_at_comparable_tracking(tmp_path, monkeypatch):
+    """60 minutes each, side by side on one core each, then evaluated on unseen robots (65 min in all)."""
+    monkeypatch.chdir(tmp_path)  # the runs and the plot go here
+    result = bench_constraint(minutes=60.0)
+    print(result)
+    p3o, ppo = result["p3o"], result["ppo"]
+    # the policy as trained (actions sampled): the expectation P3O's constraint bounds
+    assert result["sampled_violation_ratio"] <= 1 / 3
+    # comparable tracking: P3O's errors at most a quarter larger than PPO's, falls still rare
+    for mode_p3o, mode_ppo in ((p3o, ppo), (p3o["sampled"], ppo["sampled"])):
+        assert mode_p3o["lin_vel_error"] <= 1.25 * mode_ppo["lin_vel_error"]
+        assert mode_p3o["fall_rate"] < 0.05
+    # the mean action (deployment) saturates rarely for both; P3O's still clearly less often
+    assert result["violation_ratio"] <= 0.5
