@@ -128,7 +128,7 @@ def evaluate(policy, cfg: EnvConfig, seconds: float = 20.0, settle_s: float = 1.
         "lin_vel_error": round(lin_sum / max(count, 1.0), 4),
         "ang_vel_error": round(ang_sum / max(count, 1.0), 4),
         "fall_rate": round(float(fallen.float().mean()), 4),
-        "violation_rate": round(at_limit / max(alive_steps, 1.0), 5),
+        "violation_rate": round(at_limit / max(alive_steps, 1.0), 7),  # rare: keep the digits
         "eval_robots": env.num_envs,
         "eval_seconds": seconds,
     }
