@@ -1,6 +1,10 @@
 """Reproducer: a Go2-W with its motors off, dropped onto the terrain height field, on MuJoCo Warp and on
-CPU MuJoCo side by side (base height and contact count every 15 steps). Small grids agree roughly; on the
-full 33 x 20 grid MuJoCo Warp 4.0.0 blew up on the first step (base z 1.01 -> 2.02 -> -1.5e7).
+CPU MuJoCo side by side (base height and contact count every 15 steps). Small grids agree roughly. On the
+full 33 x 20 grid (one hfield of 168 m in x by 272 m in y, 1680 x 2720 samples) MuJoCo Warp 4.0.0 agrees
+near the height field's centre and on tiles 80 m off it along x, but blows up on the first steps on tiles
+60-132 m off it along y (base z 1.01 -> 2.02 -> -2.5e5 at tile (0, 0)); the same 132 m along y on a grid
+16 m wide (33 rows, 1 level) does not. Cause not found yet (float32 coordinates of the hfield frame, or the
+collider's subgrid on a long grid, are the suspects); one hfield geom per tile would avoid both.
 Runs on Warp's CPU device: `python benchmarks/warp_hfield_drop.py` (needs the gpu extra).
 """
 
@@ -46,4 +50,6 @@ if __name__ == "__main__":
         "small slope")
     run(T(num_levels=1, move_rows=(1, 0, 0, 0, 0, 0), recover_rows=(0,) * 6, climb_rows=0), "8 m stairs, 1 tile")
     run(T(num_levels=1), "33 rows, 1 level")
-    run(T(), "full grid")
+    # the centre, 80 m off along x, then 32-132 m off along y
+    for row, col in ((16, 10), (16, 0), (12, 10), (8, 5), (0, 10), (0, 0), (32, 19)):
+        run(T(), f"full grid, tile ({row}, {col})", row=row, col=col)
