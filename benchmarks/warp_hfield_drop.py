@@ -1,10 +1,9 @@
 """Reproducer: a Go2-W with its motors off, dropped onto the terrain height field, on MuJoCo Warp and on
-CPU MuJoCo side by side (base height and contact count every 15 steps). Small grids agree roughly. On the
-full 33 x 20 grid (one hfield of 168 m in x by 272 m in y, 1680 x 2720 samples) MuJoCo Warp 4.0.0 agrees
-near the height field's centre and on tiles 80 m off it along x, but blows up on the first steps on tiles
-60-132 m off it along y (base z 1.01 -> 2.02 -> -2.5e5 at tile (0, 0)); the same 132 m along y on a grid
-16 m wide (33 rows, 1 level) does not. Cause not found yet (float32 coordinates of the hfield frame, or the
-collider's subgrid on a long grid, are the suspects); one hfield geom per tile would avoid both.
+CPU MuJoCo side by side (base height and contact count every 15 steps). With the ground as one hfield of
+168 x 272 m (before mujica/sim/scene.py split it into 16 m hfield geoms), MuJoCo Warp 4.0.0 agreed near the
+centre and 80 m off it along x, but blew up within 2-4 steps on tiles 60-132 m off it along y (base z 1.01 ->
+2.02 -> -2.5e5 at tile (0, 0)). With 16 m chunks every tile below stays within a few cm of CPU MuJoCo over
+0.5 s; Warp still finds 14-19 contacts where CPU MuJoCo finds 22-44 (at most 4 per geom pair, mujoco_warp #847).
 Runs on Warp's CPU device: `python benchmarks/warp_hfield_drop.py` (needs the gpu extra).
 """
 

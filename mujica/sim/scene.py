@@ -16,7 +16,16 @@ from mujica.terrain import HeightMap
 HFIELD_BASE_DEPTH = 1.0  # m of solid below the lowest point: keeps deep pits closed underneath
 
 
-def build_model(terrain: HeightMap | None = None) -> mujoco.MjModel:
+HFIELD_CHUNK = 160  # samples per side of one hfield geom (16 m at 0.1 m): see build_model
+
+
+def build_model(terrain: HeightMap | None = None, chunk: int = HFIELD_CHUNK) -> mujoco.MjModel:
+    """The robot on its plane, or on `terrain` as hfield geoms of at most chunk x chunk cells.
+
+    Why chunks: MuJoCo Warp's height-field collider works in the hfield's own frame in float32 and
+    blew up for robots 60+ m from the centre of one 168 x 272 m hfield (benchmarks/warp_hfield_drop.py);
+    small hfields keep every collision near its own origin. Neighbours share their edge samples, so
+    the triangulated surface is the same as one hfield's."""
     spec = mujoco.MjSpec.from_file(robot.model_path())
     if terrain is None:
         return spec.compile()
@@ -24,19 +33,31 @@ def build_model(terrain: HeightMap | None = None) -> mujoco.MjModel:
     contype, conaffinity, friction = ground.contype, ground.conaffinity, np.array(ground.friction)
     spec.delete(ground)
     heights = terrain.heights.numpy()
+    nx, ny = heights.shape
+    origin = terrain.origin.numpy()
+    starts_x, starts_y = range(0, max(nx - 1, 1), chunk), range(0, max(ny - 1, 1), chunk)
+    for i, x0 in enumerate(starts_x):
+        for j, y0 in enumerate(starts_y):
+            part = heights[x0:min(x0 + chunk, nx - 1) + 1, y0:min(y0 + chunk, ny - 1) + 1]
+            name = "ground" if len(starts_x) * len(starts_y) == 1 else f"ground_{i}_{j}"
+            _add_hfield(spec, name, part, terrain.scale, origin + np.array([x0, y0]) * terrain.scale,
+                        contype, conaffinity, friction)
+    return spec.compile()
+
+
+def _add_hfield(spec, name: str, heights: np.ndarray, scale: float, origin: np.ndarray, contype, conaffinity,
+                friction) -> None:
+    """One hfield geom whose sample (0, 0) sits at world `origin` (x, y) and height heights[0, 0]."""
     low, high = float(heights.min()), float(heights.max())
     nx, ny = heights.shape
-    half_x, half_y = (nx - 1) * terrain.scale / 2, (ny - 1) * terrain.scale / 2
+    half_x, half_y = (nx - 1) * scale / 2, (ny - 1) * scale / 2
     # MuJoCo stores rows along y, columns along x, and normalizes the data to [0, 1] * size[2]
     spec.add_hfield(
-        name="terrain", size=[half_x, half_y, max(high - low, 1e-3), HFIELD_BASE_DEPTH],
+        name=name, size=[half_x, half_y, max(high - low, 1e-3), HFIELD_BASE_DEPTH],
         nrow=ny, ncol=nx, userdata=np.ascontiguousarray(heights.T).ravel(),
     )
-    origin = terrain.origin.numpy()
     geom = spec.worldbody.add_geom(
-        name="ground", type=mujoco.mjtGeom.mjGEOM_HFIELD,
-        pos=[origin[0] + half_x, origin[1] + half_y, low],
+        name=name, type=mujoco.mjtGeom.mjGEOM_HFIELD, pos=[origin[0] + half_x, origin[1] + half_y, low],
         contype=contype, conaffinity=conaffinity, friction=friction,
     )
-    geom.hfieldname = "terrain"
-    return spec.compile()
+    geom.hfieldname = name
