@@ -2,8 +2,9 @@
 CPU MuJoCo side by side (base height and contact count every 15 steps). With the ground as one hfield of
 168 x 272 m (before mujica/sim/scene.py split it into 16 m hfield geoms), MuJoCo Warp 4.0.0 agreed near the
 centre and 80 m off it along x, but blew up within 2-4 steps on tiles 60-132 m off it along y (base z 1.01 ->
-2.02 -> -2.5e5 at tile (0, 0)). With 16 m chunks every tile below stays within a few cm of CPU MuJoCo over
-0.5 s; Warp still finds 14-19 contacts where CPU MuJoCo finds 22-44 (at most 4 per geom pair, mujoco_warp #847).
+2.02 -> -2.5e5 at tile (0, 0)). With 16 m chunks no tile below blows up; base heights end 1.5-11 cm from CPU
+MuJoCo's after 0.5 s (the engines part from the first contact: 4-5 cm on the small slope and stairs tiles), and
+Warp finds 14-20 contacts where CPU MuJoCo finds 22-44 (at most 4 per geom pair, mujoco_warp #847).
 Runs on Warp's CPU device: `python benchmarks/warp_hfield_drop.py` (needs the gpu extra).
 """
 

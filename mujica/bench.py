@@ -227,6 +227,16 @@ def read_scalars(log_dir: str) -> dict[str, tuple[list[int], list[float]]]:
     return out
 
 
+def _steps_per_iteration(run_dir: str) -> int:
+    """Environment steps per iteration of a run, from the config.json `mujica train` wrote there."""
+    import json
+    import os
+
+    with open(os.path.join(run_dir, "config.json")) as f:
+        cfg = json.load(f)
+    return cfg["env"]["num_envs"] * cfg["num_steps_per_env"]
+
+
 def plot_curves(runs: dict[str, list[dict]], tags: tuple[str, ...], steps_per_iteration: int, out: str) -> dict:
     """One panel per tag: for each label, the mean over its runs (`read_scalars` dicts) against
     environment steps, shaded between their min and max. Returns {(label, tag): [each run's mean of
@@ -276,21 +286,19 @@ def bench_compare(iterations: int = 150, seeds: int = 2, num_envs: int = 1024, l
                 f"save_interval={iterations}", *overrides]
         commands.append(["train", "--algo", algo, "--iterations", str(iterations), *sum((["--set", x] for x in sets), [])])
     _run_parallel(commands, parallel)
-    import json
-
     curves = {}
     for key, path in runs.items():
         (run_dir,) = [os.path.join(os.path.dirname(path), d) for d in os.listdir(os.path.dirname(path))
                       if d.endswith(os.path.basename(path))]
         curves[key] = read_scalars(run_dir)
-        with open(os.path.join(run_dir, "config.json")) as f:
-            steps_per_iteration = num_envs * json.load(f)["num_steps_per_env"]
+        steps_per_iteration = _steps_per_iteration(run_dir)
     result = {"iterations": iterations, "seeds": seeds, "env_steps": iterations * steps_per_iteration,
               "log_root": log_root}
-    runs_by_algo = {f"{algo} ({'kappa=0' if algo == 'p3o' else 'rsl_rl'})": [curves[(algo, s)] for s in range(seeds)]
-                    for algo in ("p3o", "ppo")}
-    finals = plot_curves(runs_by_algo, COMPARED, steps_per_iteration, out)
-    result.update({f"{label.split()[0]}/{tag}": v for (label, tag), v in finals.items()})
+    labels = {"p3o": "p3o (kappa=0)", "ppo": "ppo (rsl_rl)"}
+    finals = plot_curves({labels[a]: [curves[(a, s)] for s in range(seeds)] for a in labels}, COMPARED,
+                         steps_per_iteration, out)
+    result.update({f"{a}/{tag}": finals[(label, tag)] for a, label in labels.items() for tag in COMPARED
+                   if (label, tag) in finals})
     result["plot"] = out
     return result
 
@@ -314,11 +322,9 @@ def bench_constraint(minutes: float = 30.0, num_envs: int = 1024, eval_seconds: 
     lines = _run_parallel([[*base, "--algo", "p3o", *sets], [*base, "--algo", "ppo", *sets]], parallel=2)
     import json
 
-    from mujica.train import TrainConfig
-
     p3o, ppo = (json.loads(line) for line in lines)
     runs = {f"p3o (limit {dc_limit})": [read_scalars(p3o["log_dir"])], "ppo (rsl_rl)": [read_scalars(ppo["log_dir"])]}
-    plot_curves(runs, CONSTRAINED, num_envs * TrainConfig().num_steps_per_env, out)
+    plot_curves(runs, CONSTRAINED, _steps_per_iteration(p3o["log_dir"]), out)
     ratio = lambda a, b: round(a / max(b, 1e-9), 4)  # noqa: E731
     return {"dc_limit": dc_limit, "plot": out, "p3o": p3o, "ppo": ppo,
             "violation_ratio": ratio(p3o["violation_rate"], ppo["violation_rate"]),

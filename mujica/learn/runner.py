@@ -66,8 +66,7 @@ class EstimatorPolicy:
         mean = self.actor(self.normalizer(actor_obs))
         if self.std is None:
             return mean
-        noise = torch.randn(mean.shape, generator=self.generator, device=self.generator.device)
-        return mean + self.std * noise.to(mean.device)
+        return mean + self.std * torch.randn(mean.shape, generator=self.generator, device=mean.device)
 
 
 class P3ORunner:

@@ -19,13 +19,13 @@ HFIELD_BASE_DEPTH = 1.0  # m of solid below the lowest point: keeps deep pits cl
 HFIELD_CHUNK = 160  # samples per side of one hfield geom (16 m at 0.1 m): see build_model
 
 
-def build_model(terrain: HeightMap | None = None, chunk: int = HFIELD_CHUNK) -> mujoco.MjModel:
-    """The robot on its plane, or on `terrain` as hfield geoms of at most chunk x chunk cells.
+def build_model(terrain: HeightMap | None = None) -> mujoco.MjModel:
+    """The robot on its plane, or on `terrain` as hfield geoms of at most HFIELD_CHUNK cells a side.
 
-    Why chunks: MuJoCo Warp's height-field collider works in the hfield's own frame in float32 and
-    blew up for robots 60+ m from the centre of one 168 x 272 m hfield (benchmarks/warp_hfield_drop.py);
-    small hfields keep every collision near its own origin. Neighbours share their edge samples, so
-    the triangulated surface is the same as one hfield's."""
+    Why chunks: with the terrain as one 168 x 272 m hfield, MuJoCo Warp 4.0.0 blew up for robots
+    landing 60+ m off its centre along y, and not with small hfields (benchmarks/warp_hfield_drop.py;
+    the cause inside the collider is not known). Neighbours share their edge samples, so the
+    triangulated surface is the same as one hfield's."""
     spec = mujoco.MjSpec.from_file(robot.model_path())
     if terrain is None:
         return spec.compile()
@@ -35,10 +35,10 @@ def build_model(terrain: HeightMap | None = None, chunk: int = HFIELD_CHUNK) -> 
     heights = terrain.heights.numpy()
     nx, ny = heights.shape
     origin = terrain.origin.numpy()
-    starts_x, starts_y = range(0, max(nx - 1, 1), chunk), range(0, max(ny - 1, 1), chunk)
+    starts_x, starts_y = range(0, max(nx - 1, 1), HFIELD_CHUNK), range(0, max(ny - 1, 1), HFIELD_CHUNK)
     for i, x0 in enumerate(starts_x):
         for j, y0 in enumerate(starts_y):
-            part = heights[x0:min(x0 + chunk, nx - 1) + 1, y0:min(y0 + chunk, ny - 1) + 1]
+            part = heights[x0:min(x0 + HFIELD_CHUNK, nx - 1) + 1, y0:min(y0 + HFIELD_CHUNK, ny - 1) + 1]
             name = "ground" if len(starts_x) * len(starts_y) == 1 else f"ground_{i}_{j}"
             _add_hfield(spec, name, part, terrain.scale, origin + np.array([x0, y0]) * terrain.scale,
                         contype, conaffinity, friction)
