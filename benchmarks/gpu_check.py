@@ -66,9 +66,50 @@ def measure_env(backend: str, num_envs: int, device: str, seconds: float) -> Non
     del env
 
 
+def raw_step_rate(model, nworld: int, seconds: float, device: str, qpos=None) -> dict:
+    """Plain mujoco_warp.step of `model` (every world at `qpos`, default qpos0; no control; the
+    simulator's contact and constraint pools) in a CUDA graph where the device has one: world steps
+    per second, the contact and constraint counts reached, and whether every world stayed finite (a
+    blown-up world has no contacts: too cheap)."""
+    import mujoco_warp as mjw
+    import numpy as np
+    import warp as wp
+
+    from mujica.sim.warp import pool_sizes
+
+    dev = wp.get_device(device)
+    nconmax, njmax = pool_sizes(model)
+    with wp.ScopedDevice(dev):
+        m = mjw.put_model(model)
+        d = mjw.make_data(model, nworld=nworld, nconmax=nconmax, njmax=njmax)
+        if qpos is not None:
+            d.qpos.assign(np.tile(np.asarray(qpos, dtype=np.float32), (nworld, 1)))
+        mjw.step(m, d)  # compile
+        graph = None
+        if dev.is_cuda:
+            with wp.ScopedCapture() as capture:
+                mjw.step(m, d)
+            graph = capture.graph
+        launch = (lambda: wp.capture_launch(graph)) if graph is not None else (lambda: mjw.step(m, d))
+        for _ in range(20):
+            launch()
+        wp.synchronize_device(dev)
+        steps, start = 0, time.perf_counter()
+        while time.perf_counter() - start < seconds:
+            for _ in range(50):
+                launch()
+            wp.synchronize_device(dev)
+            steps += 50
+        elapsed = time.perf_counter() - start
+        return {"world_steps_per_s": steps * nworld / elapsed, "steps": steps, "graph": graph is not None,
+                "nacon": int(d.nacon.numpy()[0]), "max_nefc": int(d.nefc.numpy().max()), "naconmax": int(d.naconmax),
+                "njmax": int(d.njmax), "overflow_worlds": int((d.overflow.numpy() != 0).sum()),
+                "finite_worlds": int(np.isfinite(d.qpos.numpy()).all(1).sum()),
+                "base_z_mean": float(np.nan_to_num(d.qpos.numpy()[:, 2]).mean())}
+
+
 def measure_raw(num_envs: int, device: str, seconds: float) -> None:
     from mujica.sim.scene import build_model
-    from mujica.sim.warp import raw_step_rate
     from mujica.terrain import TerrainConfig, TerrainGrid
 
     grid = TerrainGrid(TerrainConfig())
@@ -100,7 +141,7 @@ def measure_raw(num_envs: int, device: str, seconds: float) -> None:
 def measure_iteration(backend: str, device: str, num_envs: int, iterations: int = 3) -> None:
     from mujica.env import MujicaEnv
     from mujica.learn.runner import P3ORunner
-    from mujica.train import preset
+    from mujica.presets import preset
 
     cfg = preset("paper").override(f"env.num_envs={num_envs}").override(f"env.backend={backend!r}")
     cfg = cfg.override(f"device={device!r}")
@@ -115,6 +156,24 @@ def measure_iteration(backend: str, device: str, num_envs: int, iterations: int 
         emit("train_iteration_s", num_envs=cfg.env.num_envs, steps_per_env=cfg.num_steps_per_env, iteration=i,
              value=round(total, 3), collection_s=round(log["/perf/collection_s"], 3),
              learning_s=round(log["/perf/learning_s"], 3), floor=1.0)
+
+
+def peak_memory(device: str) -> dict:
+    """Peak GPU memory in bytes: torch's allocator, Warp's memory pool high-water mark, and what the
+    device holds now."""
+    dev = torch.device(device)
+    out = {"torch_max_allocated": int(torch.cuda.max_memory_allocated(dev))}
+    try:  # the torch numbers stand without Warp
+        import warp as wp
+
+        wp_dev = wp.get_device(str(dev))
+        if wp.is_mempool_enabled(wp_dev):
+            out["warp_mempool_high"] = int(wp.get_mempool_used_mem_high(wp_dev))
+    except Exception as err:
+        out["warp_error"] = f"{type(err).__name__}: {err}"
+    free, total = torch.cuda.mem_get_info(dev)
+    out["device_used_now"] = int(total - free)
+    return out
 
 
 def main() -> None:
@@ -145,16 +204,7 @@ def main() -> None:
             attempt("env_steps_per_s", measure_env, args.backend, n, args.device, args.seconds)
     if "iteration" not in args.skip:
         attempt("train_iteration_s", measure_iteration, args.backend, args.device, args.iteration_envs)
-    memory = {}
-    if args.device.startswith("cuda"):
-        memory["torch_max_allocated"] = int(torch.cuda.max_memory_allocated())
-        try:
-            from mujica.sim.warp import peak_memory
-
-            memory.update(peak_memory(args.device))
-        except Exception as err:
-            memory["warp_error"] = f"{type(err).__name__}: {err}"
-    emit("peak_memory_bytes", **memory)
+    emit("peak_memory_bytes", **(peak_memory(args.device) if args.device.startswith("cuda") else {}))
 
 
 if __name__ == "__main__":

@@ -8,9 +8,13 @@ import time
 import torch
 
 from mujica import robot
+from mujica.config import ConfigError
 from mujica.env import EnvConfig, MujicaEnv
 from mujica.learn.p3o import P3OConfig
 from mujica.terrain import TerrainConfig
+
+# the presets a benchmark trains, by its role in it
+LEARN_PRESETS = ("flat", "flat-ppo")
 
 
 def _sync() -> None:
@@ -146,38 +150,38 @@ def evaluate(policy, cfg: EnvConfig, seconds: float = 20.0, settle_s: float = 1.
 
 def bench_learn(
     minutes: float = 30.0, num_envs: int = 1024, eval_seconds: float = 20.0, log_root: str = "runs",
-    overrides: tuple[str, ...] = (), algo: str = "p3o",
+    overrides: tuple[str, ...] = (), preset_name: str = "flat",
 ) -> dict:
-    """Train flat-ground omnidirectional moving from scratch (cpu preset) for `minutes`, then evaluate."""
-    from mujica.train import preset, train_for
+    """Train a flat-ground moving preset from scratch for `minutes`, then evaluate its policy (mean
+    action, and sampled as in training) on robots and commands it has not seen."""
+    from mujica.learn.policy import load_policy
+    from mujica.presets import preset
+    from mujica.train import train
 
-    cfg = preset("cpu").override(f"env.num_envs={num_envs}").override(f"log_root={log_root!r}")
-    cfg = cfg.override("env.ground='flat'").override(f"run_name='bench_learn_{algo}'").override("iterations=1000000").override(f"algo={algo!r}")
-    for item in overrides:
+    if preset_name not in LEARN_PRESETS:
+        raise ConfigError(f"bench learn trains flat-ground moving: --preset must be one of {', '.join(LEARN_PRESETS)}")
+    cfg = preset(preset_name)
+    for item in (f"env.num_envs={num_envs}", f"log_root={log_root!r}", f"run_name='bench_learn_{preset_name}'",
+                 "iterations=1000000", *overrides):  # the time budget ends the run, not the iterations
         cfg = cfg.override(item)
     start = time.perf_counter()
-    runner = train_for(cfg, seconds=minutes * 60.0)
+    runner = train(cfg, minutes=minutes)
     trained_s = time.perf_counter() - start
     eval_cfg = cfg.env.override(f"seed={cfg.env.seed + 1}")  # robots and commands the policy has not seen
-    if cfg.algo == "p3o":
-        policy, iterations, log_dir = runner.get_inference_policy(), runner.iteration, runner.log_dir
-        sampled = runner.get_inference_policy(sampled=True, seed=cfg.env.seed + 1)
-    else:
-        policy, log_dir = runner.get_inference_policy(), runner.logger.log_dir
-        iterations = runner.current_learning_iteration + 1
-        torch.manual_seed(cfg.env.seed + 1)  # rsl_rl samples from torch's global generator
-        sampled = lambda obs: policy(obs, stochastic_output=True)  # noqa: E731
+    policy = load_policy(runner.last_checkpoint, num_envs=eval_cfg.num_envs)
     result = evaluate(policy, eval_cfg, seconds=eval_seconds)
     # the policy as trained, exploration noise included: the one whose expected cost P3O constrains
+    sampled = load_policy(runner.last_checkpoint, num_envs=eval_cfg.num_envs, sampled=True, seed=cfg.env.seed + 1)
     drawn = evaluate(sampled, eval_cfg, seconds=eval_seconds)
     return {
+        "preset": preset_name,
         "algo": cfg.algo,
         "minutes": round(trained_s / 60.0, 2),
-        "iterations": iterations,
-        "env_steps": iterations * cfg.num_steps_per_env * num_envs,
+        "iterations": runner.iteration,
+        "env_steps": runner.iteration * cfg.num_steps_per_env * num_envs,
         **result,
         "sampled": {k: drawn[k] for k in ("lin_vel_error", "ang_vel_error", "fall_rate", "violation_rate")},
-        "log_dir": log_dir,
+        "log_dir": runner.log_dir,
     }
 
 
@@ -192,25 +196,33 @@ def _run_parallel(commands: list[list[str]], parallel: int) -> list[str]:
 
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     outputs: list[str] = [""] * len(commands)
-    running: list[tuple[int, subprocess.Popen, object]] = []
+    running: list[tuple[int, subprocess.Popen, object, object]] = []
     queue = list(enumerate(commands))
-    while queue or running:
-        while queue and len(running) < parallel:
-            i, cmd = queue.pop(0)
-            log = tempfile.TemporaryFile(mode="w+")
-            proc = subprocess.Popen([sys.executable, "-m", "mujica.cli", *cmd], env=env, stdout=log,
-                                    stderr=subprocess.DEVNULL, text=True)
-            running.append((i, proc, log))
-        time.sleep(1.0)
-        for entry in [r for r in running if r[1].poll() is not None]:
-            i, proc, log = entry
-            running.remove(entry)
-            if proc.returncode != 0:
-                raise RuntimeError(f"'mujica {' '.join(commands[i])}' failed with exit code {proc.returncode}")
-            log.seek(0)
-            lines = log.read().strip().splitlines()
-            outputs[i] = lines[-1] if lines else ""
-            log.close()
+    try:
+        while queue or running:
+            while queue and len(running) < parallel:
+                i, cmd = queue.pop(0)
+                out, err = tempfile.TemporaryFile(mode="w+"), tempfile.TemporaryFile(mode="w+")
+                proc = subprocess.Popen([sys.executable, "-m", "mujica.cli", *cmd], env=env, stdout=out,
+                                        stderr=err, text=True)
+                running.append((i, proc, out, err))
+            time.sleep(1.0)
+            for entry in [r for r in running if r[1].poll() is not None]:
+                i, proc, out, err = entry
+                running.remove(entry)
+                if proc.returncode != 0:
+                    err.seek(0)
+                    tail = [line for line in err.read().strip().splitlines() if line.strip()][-5:]
+                    raise RuntimeError(f"'mujica {' '.join(commands[i])}' failed with exit code {proc.returncode}:\n"
+                                       + "\n".join(tail))
+                out.seek(0)
+                lines = out.read().strip().splitlines()
+                outputs[i] = lines[-1] if lines else ""
+                out.close(), err.close()
+    finally:  # a failure stops its siblings: their results would be half a comparison
+        for _, proc, *_ in running:
+            proc.terminate()
+            proc.wait()
     return outputs
 
 
@@ -271,25 +283,27 @@ def plot_curves(runs: dict[str, list[dict]], tags: tuple[str, ...], steps_per_it
 COMPARED = ("reward/move/track_lin_vel", "reward/move/track_ang_vel", "cost/move/dc_motor", "episode/move/fall_rate")
 
 
+COMPARE_PRESETS = {"p3o": "flat-kappa0", "ppo": "flat-ppo"}
+
+
 def bench_compare(iterations: int = 150, seeds: int = 2, num_envs: int = 1024, log_root: str = "runs/compare",
                   out: str = "compare.png", overrides: tuple[str, ...] = (), parallel: int = 2) -> dict:
-    """Our P3O with kappa = 0 against rsl_rl's PPO on flat-ground moving: same environment, seeds and
-    steps. Plots the per-iteration curves (mean and range over seeds) and returns the final values
-    (mean of each run's last 10 iterations)."""
-    import os
+    """Our P3O with kappa = 0 against rsl_rl's PPO on flat-ground moving (presets flat-kappa0 and
+    flat-ppo): same environment, seeds and steps. Plots the per-iteration curves (mean and range
+    over seeds) and returns the final values (mean of each run's last 10 iterations)."""
+    import json
 
-    runs = {(algo, s): os.path.join(log_root, f"{algo}_seed{s}") for algo in ("p3o", "ppo") for s in range(seeds)}
+    keys = [(algo, s) for algo in COMPARE_PRESETS for s in range(seeds)]
     commands = []
-    for (algo, s), path in runs.items():
-        sets = [f"env.seed={s}", f"env.num_envs={num_envs}", "env.num_threads=1", "env.ground='flat'", "p3o.kappa=0.0",
-                f"log_root={os.path.dirname(path)!r}", f"run_name={os.path.basename(path)!r}",
+    for algo, s in keys:
+        sets = [f"env.seed={s}", "env.num_threads=1", f"log_root={log_root!r}", f"run_name='{algo}_seed{s}'",
                 f"save_interval={iterations}", *overrides]
-        commands.append(["train", "--algo", algo, "--iterations", str(iterations), *sum((["--set", x] for x in sets), [])])
-    _run_parallel(commands, parallel)
+        commands.append(["train", "--preset", COMPARE_PRESETS[algo], "--num-envs", str(num_envs),
+                         "--iterations", str(iterations), *sum((["--set", x] for x in sets), [])])
+    lines = _run_parallel(commands, parallel)
     curves = {}
-    for key, path in runs.items():
-        (run_dir,) = [os.path.join(os.path.dirname(path), d) for d in os.listdir(os.path.dirname(path))
-                      if d.endswith(os.path.basename(path))]
+    for key, line in zip(keys, lines):
+        run_dir = json.loads(line)["run_dir"]  # `mujica train` ends with its run folder
         curves[key] = read_scalars(run_dir)
         steps_per_iteration = _steps_per_iteration(run_dir)
     result = {"iterations": iterations, "seeds": seeds, "env_steps": iterations * steps_per_iteration,
@@ -312,14 +326,13 @@ def bench_constraint(minutes: float = 30.0, num_envs: int = 1024, eval_seconds: 
     same wall time side by side on one core each: violation rates and tracking of both on unseen robots,
     with the mean action (deployment) and with actions sampled as in training (what P3O constrains).
 
-    dc_limit: P3O's DC-motor limit in joints at the limit per step. 0.01 (0.06 % of joint-steps) is
-    about a fifth of what unconstrained PPO's sampled policy reaches after 30 min here (0.057): a
-    limit the baseline does not meet on its own, or the benchmark could not tell them apart."""
+    dc_limit: P3O's DC-motor limit in joints at the limit per step: one the baseline does not meet on
+    its own, or the benchmark could not tell them apart (docs/decisions.md)."""
     collision_limit = P3OConfig().cost_limits[1]
     sets = ("env.num_threads=1", f"p3o.cost_limits=({dc_limit}, {collision_limit})", *overrides)
     sets = sum((["--set", x] for x in sets), [])
     base = ["bench", "learn", "--minutes", str(minutes), "--num-envs", str(num_envs), "--eval-seconds", str(eval_seconds)]
-    lines = _run_parallel([[*base, "--algo", "p3o", *sets], [*base, "--algo", "ppo", *sets]], parallel=2)
+    lines = _run_parallel([[*base, "--preset", "flat", *sets], [*base, "--preset", "flat-ppo", *sets]], parallel=2)
     import json
 
     p3o, ppo = (json.loads(line) for line in lines)

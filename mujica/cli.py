@@ -1,4 +1,4 @@
-"""The `mujica` command: train | bench | terrain."""
+"""The `mujica` command: train | presets | bench | terrain. Thin: parse, check, build from presets, run."""
 
 from __future__ import annotations
 
@@ -6,35 +6,88 @@ import argparse
 import json
 import sys
 
-from mujica.config import ConfigError
+from mujica.config import ConfigError, check_output_file
+
+
+def _positive(kind):
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not value > 0 or value != value or value == float("inf"):
+            raise argparse.ArgumentTypeError(f"must be > 0 and finite, got {text}")
+        return value
+    return parse
+
+
+# flags of `mujica train` that a resume may not change: the run's own configuration is used
+_FIXED_ON_RESUME = {"preset": "--preset", "config": "--config", "num_envs": "--num-envs", "backend": "--backend",
+                    "set": "--set"}
 
 
 def _train(args) -> None:
-    from mujica.sim import default_backend
-    from mujica.train import TrainConfig, preset, train
+    from mujica.train import summary, train
 
-    cfg = preset(args.preset)
+    if args.resume is not None:
+        given = [flag for attr, flag in _FIXED_ON_RESUME.items() if getattr(args, attr)]
+        if given:
+            raise ConfigError(f"{given[0]} cannot be used with --resume: a resume continues the run with its own "
+                              f"configuration (only --iterations and --minutes may be given)")
+        runner = train(resume=args.resume, iterations=args.iterations, minutes=args.minutes)
+    else:
+        runner = train(_train_config(args), iterations=args.iterations, minutes=args.minutes)
+    for line in summary(runner):
+        print(line)
+    print(json.dumps({"run_dir": runner.log_dir, "iteration": runner.iteration, "checkpoint": runner.last_checkpoint}))
+
+
+def _train_config(args):
+    from mujica.learn.config import TrainConfig
+    from mujica.presets import preset
+    from mujica.sim import default_backend
+
+    cfg = preset(args.preset or "cpu")
     if args.config:
-        with open(args.config) as f:
-            cfg = TrainConfig.from_dict(json.load(f))
+        cfg = TrainConfig.from_dict(_read_json(args.config))
     overrides = list(args.set)
     if args.num_envs is not None:
         overrides.append(f"env.num_envs={args.num_envs}")
-    if args.iterations is not None:
-        overrides.append(f"iterations={args.iterations}")
-    if args.algo is not None:
-        overrides.append(f"algo={args.algo!r}")
     backend = args.backend or default_backend()
     if args.backend or backend == "warp":  # else the preset's (or --config's) backend
         overrides.append(f"env.backend={backend!r}")
     for item in overrides:
         cfg = cfg.override(item)
-    train(cfg, resume=args.resume)
+    return cfg
+
+
+def _read_json(path: str) -> dict:
+    try:
+        with open(path) as f:
+            data = json.load(f)
+    except OSError as err:
+        raise ConfigError(f"--config '{path}': {err.strerror}") from None
+    except json.JSONDecodeError as err:
+        raise ConfigError(f"--config '{path}' is not JSON: {err}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"--config '{path}' must hold a JSON object (a TrainConfig), got {type(data).__name__}")
+    return data
+
+
+def _presets(args) -> None:
+    from mujica.presets import PRESETS
+
+    width = max(len(name) for name in PRESETS)
+    for name, p in PRESETS.items():
+        print(f"{name:<{width}}  {p.summary}")
 
 
 def _bench(args) -> None:
     from mujica import bench
 
+    if args.what in ("compare", "constraint"):
+        out = args.out or f"{args.what}.png"
+        check_output_file(out, "--out", (".png",))
     if args.what == "env":
         from mujica.sim import default_backend
 
@@ -42,16 +95,13 @@ def _bench(args) -> None:
                                  backend=args.backend or default_backend())
     elif args.what == "compare":
         result = bench.bench_compare(iterations=args.iterations, seeds=args.seeds, num_envs=args.num_envs,
-                                     out=args.out or "compare.png", overrides=tuple(args.set))
+                                     out=out, overrides=tuple(args.set))
     elif args.what == "constraint":
         result = bench.bench_constraint(minutes=args.minutes, num_envs=args.num_envs, eval_seconds=args.eval_seconds,
-                                        dc_limit=args.dc_limit, out=args.out or "constraint.png",
-                                        overrides=tuple(args.set))
+                                        dc_limit=args.dc_limit, out=out, overrides=tuple(args.set))
     else:
-        result = bench.bench_learn(
-            minutes=args.minutes, num_envs=args.num_envs, eval_seconds=args.eval_seconds, overrides=tuple(args.set),
-            algo=args.algo or "p3o",
-        )
+        result = bench.bench_learn(minutes=args.minutes, num_envs=args.num_envs, eval_seconds=args.eval_seconds,
+                                   overrides=tuple(args.set), preset_name=args.preset or "flat")
     print(json.dumps(result))
 
 
@@ -59,6 +109,7 @@ def _terrain(args) -> None:
     from mujica.preview import terrain_preview
     from mujica.terrain import TerrainConfig
 
+    check_output_file(args.out, "--out", (".png",))
     cfg = TerrainConfig()
     for item in args.set:
         cfg = cfg.override(item)
@@ -68,32 +119,36 @@ def _terrain(args) -> None:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="mujica", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
+    positive_int, positive_float = _positive(int), _positive(float)
 
     p = sub.add_parser("train", help="train the stage-1 policy")
-    p.add_argument("--preset", default="cpu", help="cpu (default) or paper")
+    p.add_argument("--preset", help="a named configuration (mujica presets lists them; default cpu)")
     p.add_argument("--config", help="a JSON TrainConfig (as written to a run's config.json)")
-    p.add_argument("--num-envs", type=int)
-    p.add_argument("--iterations", type=int)
-    p.add_argument("--resume", help="a run directory or checkpoint to continue")
-    p.add_argument("--algo", choices=("p3o", "ppo"), help="p3o with the estimator (default), or rsl_rl's PPO baseline")
+    p.add_argument("--num-envs", type=positive_int)
+    p.add_argument("--iterations", type=positive_int, help="total iterations (a resume may raise it)")
+    p.add_argument("--minutes", type=positive_float, help="wall-time budget; the last iteration is checkpointed")
+    p.add_argument("--resume", help="a run folder (its newest checkpoint) or a checkpoint file to continue")
     p.add_argument("--backend", choices=("cpu", "warp"), help="physics (default: warp when CUDA is available, else cpu)")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="e.g. env.rewards.move.action_rate=-0.02")
     p.set_defaults(func=_train)
 
+    p = sub.add_parser("presets", help="list the named training configurations")
+    p.set_defaults(func=_presets)
+
     p = sub.add_parser("bench", help="measure the environment or a learning run")
     p.add_argument("what", choices=("env", "learn", "compare", "constraint"),
                    help="compare: P3O (kappa=0) vs rsl_rl PPO curves; constraint: violation rates of both")
-    p.add_argument("--num-envs", type=int, default=1024)
-    p.add_argument("--seconds", type=float, default=10.0, help="env: time for each of the two measurements")
+    p.add_argument("--num-envs", type=positive_int, default=1024)
+    p.add_argument("--seconds", type=positive_float, default=10.0, help="env: time for each of the two measurements")
     p.add_argument("--terrain", choices=("flat", "grid"), default="flat", help="env: flat ground or the terrain grid")
     p.add_argument("--backend", choices=("cpu", "warp"), help="env: physics (default: warp when CUDA is available)")
-    p.add_argument("--minutes", type=float, default=30.0, help="learn: training budget")
-    p.add_argument("--eval-seconds", type=float, default=20.0, help="learn: evaluation episode length")
-    p.add_argument("--algo", choices=("p3o", "ppo"), help="learn: p3o (default) or rsl_rl's ppo")
-    p.add_argument("--iterations", type=int, default=150, help="compare: iterations per run (the step budget)")
-    p.add_argument("--dc-limit", type=float, default=0.01,
+    p.add_argument("--minutes", type=positive_float, default=30.0, help="learn, constraint: training budget")
+    p.add_argument("--eval-seconds", type=positive_float, default=20.0, help="learn: evaluation episode length")
+    p.add_argument("--preset", help="learn: the preset trained (default flat; flat-ppo for rsl_rl's PPO)")
+    p.add_argument("--iterations", type=positive_int, default=150, help="compare: iterations per run (the step budget)")
+    p.add_argument("--dc-limit", type=positive_float, default=0.01,
                    help="constraint: P3O's DC-motor limit, joints at the limit per step")
-    p.add_argument("--seeds", type=int, default=2, help="compare: seeds per algorithm")
+    p.add_argument("--seeds", type=positive_int, default=2, help="compare: seeds per algorithm")
     p.add_argument("--out", help="compare, constraint: the plot (default compare.png, constraint.png)")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="learn: config overrides")
     p.set_defaults(func=_bench)
@@ -105,10 +160,19 @@ def main(argv: list[str] | None = None) -> None:
     p.set_defaults(func=_terrain)
 
     args = parser.parse_args(argv)
+    from mujica.learn.checkpoint import CheckpointError
+    from mujica.learn.runner import TrainingDiverged
+
     try:
         args.func(args)
+    except CheckpointError as err:
+        sys.exit(f"mujica: {err}")
     except ConfigError as err:
         sys.exit(f"mujica: config error: {err}")
+    except TrainingDiverged as err:
+        sys.exit(f"mujica: {err}")
+    except KeyboardInterrupt:
+        sys.exit("mujica: stopped at once; the last periodic checkpoint is in the run folder")
 
 
 if __name__ == "__main__":

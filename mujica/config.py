@@ -10,6 +10,9 @@ from __future__ import annotations
 
 import ast
 import dataclasses
+import math
+import os
+import re
 import typing
 from typing import Any
 
@@ -18,9 +21,23 @@ class ConfigError(ValueError):
     """A config field is unknown, of the wrong type or out of range."""
 
 
-def param(default: Any, *, ge=None, gt=None, le=None, lt=None, choices=None, doc: str = "") -> Any:
-    """A config field with bounds, checked when the config is built."""
+_DEVICE = re.compile(r"^(auto|cpu|cuda(:\d+)?)$")
+
+
+def check_device_name(name: str, field: str) -> None:
+    """Refuse what is not a device name. Whether this machine has it is checked when a run starts:
+    a checkpoint trained on a GPU must still load here."""
+    if not _DEVICE.match(name):
+        raise ConfigError(f"config field '{field}' = {name!r}: not a device (auto, cpu, cuda or cuda:N)")
+
+
+def param(default: Any, *, ge=None, gt=None, le=None, lt=None, choices=None, nonempty: bool = False,
+          doc: str = "") -> Any:
+    """A config field with bounds (for a tuple: on each value; `nonempty`: at least one value),
+    checked when the config is built."""
     meta = {k: v for k, v in dict(ge=ge, gt=gt, le=le, lt=lt, choices=choices, doc=doc).items() if v is not None}
+    if nonempty:
+        meta["nonempty"] = True
     if isinstance(default, (list, dict, set)):
         raise TypeError("use a tuple or a nested Config for container defaults")
     if isinstance(default, Config):
@@ -53,9 +70,13 @@ def _check_value(name: str, value: Any, hint: Any, meta: dict) -> Any:
         if args and args[-1] is not Ellipsis and len(args) != len(value):
             raise ConfigError(f"config field '{name}' must have {len(args)} values, got {len(value)}")
     items = value if isinstance(value, tuple) else (value,)
+    if meta.get("nonempty") and not items:
+        raise ConfigError(f"config field '{name}' must hold at least one value, got {value!r}")
     for v in items:
         if not isinstance(v, (int, float)) or isinstance(v, bool):
             continue
+        if not math.isfinite(v):  # a NaN passes every comparison below: refuse it by name
+            raise ConfigError(f"config field '{name}' = {value!r} must be finite")
         for key, ok, word in (
             ("ge", lambda v, b: v >= b, ">="),
             ("gt", lambda v, b: v > b, ">"),
@@ -127,3 +148,27 @@ class Config:
             raise ConfigError(f"unknown config field '{path.strip()}' in override '{assignment}'")
         node[keys[-1]] = value
         return type(self).from_dict(data)
+
+
+def check_output_dir(path: str, what: str) -> None:
+    """Refuse a folder that cannot be made or written, before any work: `what` names the option."""
+    if not path:
+        raise ConfigError(f"{what}: no folder given")
+    probe = os.path.abspath(path)
+    while not os.path.exists(probe):
+        probe = os.path.dirname(probe)
+    if not os.path.isdir(probe):
+        raise ConfigError(f"{what} '{path}': '{probe}' is a file, not a folder")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise ConfigError(f"{what} '{path}': '{probe}' is not writable")
+
+
+def check_output_file(path: str, what: str, suffixes: tuple[str, ...] = ()) -> None:
+    """Refuse an output file that could not be written (its folder, a folder in its place, its type)."""
+    if not path or path.endswith(os.sep):
+        raise ConfigError(f"{what} '{path}': a file name is needed")
+    if os.path.isdir(path):
+        raise ConfigError(f"{what} '{path}' is a folder, not a file")
+    if suffixes and not path.lower().endswith(suffixes):
+        raise ConfigError(f"{what} '{path}': must end in {' or '.join(suffixes)}")
+    check_output_dir(os.path.dirname(os.path.abspath(path)), what)

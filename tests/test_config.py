@@ -4,7 +4,8 @@ import pytest
 
 from mujica.config import ConfigError
 from mujica.env import EnvConfig
-from mujica.train import TrainConfig, preset
+from mujica.learn.config import TrainConfig
+from mujica.presets import preset
 
 
 def test_unknown_field_named():

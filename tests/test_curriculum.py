@@ -8,7 +8,8 @@ from mujica.env.curriculum import Curriculum, CurriculumConfig
 def make(num_envs=6, levels=20):
     skills = ["move", "climb", "recover"]
     terrains = ["stairs_up", "pit", "rough"]
-    cur = Curriculum(CurriculumConfig(), skills, terrains, num_envs, levels, torch.Generator().manual_seed(0))
+    cur = Curriculum(CurriculumConfig(), skills, terrains, num_envs, levels, torch.Generator().manual_seed(0),
+                     [False, False, True])  # recovery is promoted by ending at its goal
     cur.levels[:] = 5
     return cur
 
@@ -20,7 +21,8 @@ def outcome(cur, ids, distance, commanded, survived, recovered):
 
 
 def test_rows_assigned_evenly_and_start_easy():
-    cur = Curriculum(CurriculumConfig(), ["move", "recover"], ["rough", "rough"], 100, 20, torch.Generator())
+    cur = Curriculum(CurriculumConfig(), ["move", "recover"], ["rough", "rough"], 100, 20, torch.Generator(),
+                     [False, True])
     assert torch.bincount(cur.rows).tolist() == [50, 50]
     assert int(cur.levels.max()) < 5
 

@@ -8,7 +8,7 @@ import torch
 from mujica import robot
 from mujica.env import EnvConfig, MujicaEnv
 from mujica.env import rewards as terms
-from mujica.env.env import NUM_CRITIC_OBS, NUM_POLICY_OBS
+from mujica.env.observations import NUM_CRITIC_OBS, NUM_POLICY_OBS
 from mujica.sim import ResetState
 
 
@@ -237,3 +237,25 @@ def test_terminal_observations_are_the_ending_episodes_last(small_cfg):
     assert torch.allclose(terminal[:, 83], (base_before[:, 2] - 0.5) * scale, atol=0.06)  # 6 mm of settling
     assert torch.allclose(obs["critic"][:, 83], torch.full((8,), (small_cfg.init.base_height - 0.5) * scale), atol=1e-4)
     assert float((terminal[:, 83] - obs["critic"][:, 83]).abs().min()) > 0.05
+
+
+def test_skill_assignment_and_the_indicator_can_change_at_any_step(small_cfg):
+    from mujica.env.skills import RECOVER, SKILLS
+
+    env = MujicaEnv(small_cfg)  # flat ground: every robot moves
+    assert torch.all(env.zeta == 0.0) and not bool(env.starts_in_air.any())
+    skills = torch.tensor([0, RECOVER] * 4)
+    env.assign_skills(skills)
+    env.reset_envs(torch.arange(8))
+    recover = skills == RECOVER
+    assert torch.all(env.zeta[recover] == -1.0) and torch.all(env.zeta[~recover] == 0.0)
+    assert torch.all(env.base_pos[recover, 2] > 0.7) and torch.all(env.base_pos[~recover, 2] < 0.5)  # dropped
+    assert torch.all(env.commands[recover] == 0) and torch.all(env.max_episode_steps[recover] == 300)
+    assert torch.all(env._cost_mask[recover, env.cost_names.index("collision")] == 0)
+    obs, *_ = env.step(torch.zeros(8, 16))
+    assert torch.all(env.passive[recover]) and not bool(env.passive[~recover].any())
+    # the selector's choice: the observed indicator changes, the task does not
+    env.set_skill_indicator(torch.tensor([0, 1]), 1.0)
+    obs, *_ = env.step(torch.zeros(8, 16))
+    assert obs["policy"][:2, -1].tolist() == [1.0, 1.0] and obs["policy"][2:, -1].tolist() == [0.0, -1.0] * 3
+    assert SKILLS[int(env.skill[1])] == "recover" and bool(env.passive[1])

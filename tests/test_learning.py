@@ -11,7 +11,7 @@ from mujica.bench import bench_constraint, bench_learn
 
 @pytest.mark.slow
 def test_p3o_with_the_estimator_learns_flat_ground_moving_in_30_minutes(tmp_path):
-    result = bench_learn(minutes=30.0, log_root=str(tmp_path), algo="p3o")
+    result = bench_learn(minutes=30.0, log_root=str(tmp_path), preset_name="flat")
     print(result)
     assert result["lin_vel_error"] <= 0.25
     assert result["fall_rate"] < 0.05
@@ -21,7 +21,7 @@ def test_p3o_with_the_estimator_learns_flat_ground_moving_in_30_minutes(tmp_path
 
 @pytest.mark.slow
 def test_rsl_rl_ppo_baseline_learns_flat_ground_moving_in_30_minutes(tmp_path):
-    result = bench_learn(minutes=30.0, log_root=str(tmp_path), algo="ppo")
+    result = bench_learn(minutes=30.0, log_root=str(tmp_path), preset_name="flat-ppo")
     print(result)
     assert result["lin_vel_error"] <= 0.25
     assert result["fall_rate"] < 0.05

@@ -5,7 +5,7 @@ import torch
 
 from mujica.env import MujicaEnv
 from mujica.learn.runner import P3ORunner
-from mujica.train import preset
+from mujica.presets import preset
 
 
 def make_runner(small_cfg, **env):

@@ -1,13 +1,18 @@
 """The mujoco.batch simulator: resets, per-environment parameters, divergence handling."""
 
+import dataclasses
+import importlib.util
 import math
+from pathlib import Path
 
+import mujoco
 import pytest
 import torch
 
 from mujica import robot
 from mujica.motor import Motor, MotorConfig
 from mujica.sim import ResetState, make_simulator
+from mujica.sim.layout import layout
 
 
 def standing_state(n: int, height: float = 0.42) -> ResetState:
@@ -123,3 +128,61 @@ def test_per_env_params(sim):
     # the heavier robot presses harder on the ground
     hold(sim, 200)
     assert float(sim.contact_force[1, -4:].sum()) > float(sim.contact_force[0, -4:].sum()) + 10.0
+
+
+def swapped_actuators_model() -> mujoco.MjModel:
+    """The Go2-W with FR_thigh and FR_calf's motors listed the other way round."""
+    xml = Path(robot.model_path()).read_text()
+    thigh = '<motor name="FR_thigh" joint="FR_thigh_joint" ctrlrange="-23.7 23.7"/>'
+    calf = '<motor name="FR_calf" joint="FR_calf_joint" ctrlrange="-35.55 35.55"/>'
+    assert xml.count(thigh) == 1 and xml.count(calf) == 1
+    xml = xml.replace(thigh, "@").replace(calf, thigh).replace("@", calf)
+    return mujoco.MjModel.from_xml_string(xml)
+
+
+def test_actuators_out_of_sdk_order_are_refused():
+    model = swapped_actuators_model()
+    message = r"actuators must be listed in SDK joint order .*'FR_hip', 'FR_calf', 'FR_thigh', 'FL_hip'"
+    with pytest.raises(ValueError, match=message):
+        layout(model)
+    with pytest.raises(ValueError, match=message):
+        make_simulator("cpu", model, 1, num_threads=1)
+    if importlib.util.find_spec("mujoco_warp"):  # refused before the model goes on the device
+        with pytest.raises(ValueError, match=message):
+            make_simulator("warp", model, 1, device="cpu")
+    # names in order, but two motors drive each other's joint
+    xml = Path(robot.model_path()).read_text()
+    xml = xml.replace('"FR_hip" joint="FR_hip_joint"', '"FR_hip" joint="FL_hip_joint"', 1)
+    xml = xml.replace('"FL_hip" joint="FL_hip_joint"', '"FL_hip" joint="FR_hip_joint"', 1)
+    with pytest.raises(ValueError, match=r"must drive the joints .* got \['FL_hip_joint', 'FR_thigh_joint'"):
+        layout(mujoco.MjModel.from_xml_string(xml))
+
+
+def test_layout_tables_and_both_backends_hold_them():
+    model = mujoco.MjModel.from_xml_path(robot.model_path())
+    lay = layout(model)
+    # the MJCF's tree lists each leg's wheel after its calf: the tables put the joints in SDK order
+    qpos_joint = {int(model.jnt_qposadr[j]): model.joint(j).name for j in range(model.njnt)}
+    dof_joint = {int(model.jnt_dofadr[j]): model.joint(j).name for j in range(model.njnt)}
+    assert [qpos_joint[a] for a in lay.qpos_adr] == [dof_joint[a] for a in lay.dof_adr] == list(robot.JOINTS)
+    assert [model.body(i).name for i in lay.segment_bodies] == list(robot.SEGMENTS)
+    assert lay.base_body == model.body("base").id and lay.nominal_base_mass == pytest.approx(6.921)
+    adr_sensor = {int(model.sensor_adr[i]): model.sensor(i).name for i in range(model.nsensor)}
+    assert [adr_sensor[a] for a in lay.contact_found] == [f"contact_{name}" for name in robot.SEGMENTS]
+    # each contact sensor holds found, then the net force (3)
+    assert all(force == (found + 1, found + 2, found + 3) for found, force in zip(lay.contact_found, lay.contact_force))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        lay.base_body = 0
+    assert not lay.nominal_friction.flags.writeable  # and the model's own array is untouched
+    assert model.geom_friction.flags.writeable
+
+    sims = [make_simulator("cpu", model, 2, num_threads=1)]
+    if importlib.util.find_spec("mujoco_warp"):
+        sims.append(make_simulator("warp", model, 2, device="cpu"))
+    for sim in sims:
+        for field in dataclasses.fields(lay):
+            ours, theirs = getattr(lay, field.name), getattr(sim.layout, field.name)
+            assert (ours == theirs).all() if hasattr(ours, "shape") else ours == theirs, field.name
+        for field in dataclasses.fields(sim._ix):
+            expected = torch.tensor(getattr(lay, field.name))
+            assert torch.equal(getattr(sim._ix, field.name).cpu(), expected), field.name

@@ -9,7 +9,10 @@ import torch
 
 from mujica import cli
 from mujica.config import ConfigError
-from mujica.train import TrainConfig, latest_checkpoint, preset, train
+from mujica.learn.checkpoint import latest_checkpoint
+from mujica.learn.config import TrainConfig
+from mujica.presets import preset
+from mujica.train import prepare, train
 
 
 def tiny(tmp_path, **over) -> TrainConfig:
@@ -36,8 +39,8 @@ def test_p3o_resume_gives_the_same_next_iteration_as_an_uninterrupted_run(tmp_pa
     cfg = tiny(tmp_path, save_interval=1)  # on the grid: all three skills
     straight = train(cfg)
     run_dir = straight.log_dir
-    files = sorted(os.path.basename(f) for f in glob.glob(os.path.join(run_dir, "model_*.pt")))
-    assert files == ["model_1.pt", "model_2.pt", "model_3.pt"] and not glob.glob(os.path.join(run_dir, "*.tmp"))
+    files = sorted(os.path.basename(f) for f in glob.glob(os.path.join(run_dir, "*.pt")))
+    assert files == ["model_1.pt", "model_2.pt", "model_3.pt", "policy.pt"] and not glob.glob(os.path.join(run_dir, "*.tmp"))
     assert glob.glob(os.path.join(run_dir, "events.out.tfevents.*"))
     # a run killed after iteration 2, resumed: iteration 3 is the same, bit for bit
     os.remove(os.path.join(run_dir, "model_3.pt"))
@@ -61,7 +64,7 @@ def test_p3o_checkpoint_from_another_config_refused(tmp_path):
     with pytest.raises(ConfigError, match="algo"):
         train(tiny(tmp_path, algo="ppo"), resume=runner.log_dir)
     ppo = train(tiny(tmp_path, algo="ppo"))
-    with pytest.raises(ConfigError, match="not a P3O"):
+    with pytest.raises(ConfigError, match="algo='ppo' -> 'p3o'"):
         train(tiny(tmp_path), resume=ppo.logger.log_dir)
 
 
@@ -75,7 +78,7 @@ def test_p3o_logs_costs_estimator_and_kappa(tmp_path):
     assert 0.0 <= log["/violation/dc_motor"] <= 1.0 and log["/p3o/kappa"] == runner.cfg.p3o.kappa
 
 
-def test_ppo_baseline_writes_whole_checkpoints_and_resumes(tmp_path):
+def test_ppo_baseline_writes_whole_checkpoints_and_resumes_from_them(tmp_path):
     cfg = tiny(tmp_path, algo="ppo")
     runner = train(cfg)
     run_dir = runner.logger.log_dir
@@ -83,18 +86,23 @@ def test_ppo_baseline_writes_whole_checkpoints_and_resumes(tmp_path):
     assert files == ["model_0.pt", "model_2.pt"]
     assert not glob.glob(os.path.join(run_dir, "*.tmp"))
     assert glob.glob(os.path.join(run_dir, "events.out.tfevents.*"))  # TensorBoard log
-    state = torch.load(latest_checkpoint(run_dir), weights_only=False)
-    assert state["iter"] == 2 and "optimizer_state_dict" in state and "env_rng" in state["mujica"]
+    path, state, header = latest_checkpoint(run_dir)
+    assert state["iter"] == 2 and header["iteration"] == 3 and "optimizer_state_dict" in state
+    assert header["budget"]["env_steps"] == 3 * 8 * 16 and header["budget"]["wall_s"] > 0
     # the actor's observation normalizer travels with it
     assert any("obs_normalizer" in k for k in state["actor_state_dict"])
 
-    longer = cfg.override("iterations=5")
-    resumed = train(longer, resume=run_dir)
-    assert resumed.current_learning_iteration == 4
-    assert os.path.exists(os.path.join(run_dir, "model_4.pt"))
-    for key, value in state["actor_state_dict"].items():  # it learned on from the checkpoint
-        if key.endswith("weight"):
-            assert not torch.equal(value, resumed.alg.get_policy().state_dict()[key])
+    # resumed: exactly the checkpoint's networks, optimizer and random state, before any new step
+    resumed, log_dir, branched = prepare(resume=run_dir, iterations=5)
+    assert log_dir == run_dir and branched is None and resumed.iteration == 3
+    for key, value in state["actor_state_dict"].items():
+        assert torch.equal(value, resumed.alg.actor.state_dict()[key]), key
+    assert torch.equal(torch.get_rng_state(), state["rng"]["torch"])
+    assert resumed.alg.optimizer.state_dict()["state"][0]["step"] == state["optimizer_state_dict"]["state"][0]["step"]
+    longer = train(resume=run_dir, iterations=5)
+    assert longer.current_learning_iteration == 4 and longer.iteration == 5
+    _, after, header = latest_checkpoint(run_dir)
+    assert after["iter"] == 4 and header["budget"]["env_steps"] == 5 * 8 * 16
 
 
 def test_foreign_checkpoint_refused(tmp_path):
@@ -116,10 +124,13 @@ def test_cli_bench_env_prints_json(capsys):
 
 
 def test_presets_train_all_three_skills_on_the_grid():
-    for name in ("cpu", "paper"):
+    for name in ("cpu", "paper", "ppo"):
         cfg = preset(name)
-        assert cfg.env.ground == "grid" and cfg.algo == "p3o"
+        assert cfg.env.ground == "grid" and cfg.algo == ("ppo" if name == "ppo" else "p3o")
     assert preset("paper").env.num_envs == 4096 and preset("paper").iterations == 30000
+    assert preset("ppo").to_dict() == preset("cpu").override("algo='ppo'").to_dict()
+    with pytest.raises(ConfigError, match="unknown preset 'bogus' .*cpu, paper, ppo"):
+        preset("bogus")
 
 
 def test_cli_config_error_is_clear(tmp_path):

@@ -19,7 +19,7 @@
 <mujoco model="go2w">
   <compiler angle="radian" autolimits="true"/>
   <!-- solver iterations capped: Newton converges in a few on these contacts; the caps only bound
-       the rare hard step (14% faster stepping, measured with 1024 copies on 2 cores) -->
+       the rare hard step (mujica's docs/decisions.md) -->
   <option timestep="0.005" integrator="implicitfast" cone="pyramidal" iterations="10" ls_iterations="10"/>
 
   <default>

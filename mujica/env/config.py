@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 from mujica import robot
-from mujica.config import Config, ConfigError, nested, param
+from mujica.config import Config, ConfigError, check_device_name, nested, param
 from mujica.env.curriculum import CurriculumConfig
 from mujica.motor import MotorConfig
 from mujica.terrain import TerrainConfig
@@ -62,9 +62,9 @@ class MoveRewards(Config):
     joint_torques: float = param(-1e-4, le=0, doc="Isaac Lab Go2: energy, between anymal's 1e-5 and 2e-4")
     joint_acc: float = param(-2.5e-7, le=0, doc="legged_gym, legs only: smooth joints")
     action_rate: float = param(-0.01, le=0, doc="legged_gym: smooth actions")
-    leg_pose: float = param(0.0, le=0, doc="off: even a small pull to the default pose slowed lateral stepping")
-    wheel_air_time: float = param(1.0, ge=0, doc="legged_gym's feet_air_time on the wheels: without it lateral "
-                                  "commands were not learned in 10 min (error 0.35 vs 0.09 m/s)")
+    leg_pose: float = param(0.0, le=0, doc="off: a pull to the default pose slows lateral stepping (docs/decisions.md)")
+    wheel_air_time: float = param(1.0, ge=0, doc="legged_gym's feet_air_time on the wheels: lateral commands are "
+                                  "met by stepping, which this rewards (docs/decisions.md)")
     termination: float = param(-50.0, le=0, doc="-1 per fall after dt scaling: no dying early to end penalties")
 
 
@@ -235,6 +235,7 @@ class EnvConfig(Config):
     curriculum: CurriculumConfig = nested(CurriculumConfig)
 
     def validate(self) -> None:
+        check_device_name(self.sim_device, "EnvConfig.sim_device")
         unknown = [s for s in self.terminate_on_contact if s not in robot.SEGMENTS]
         if unknown:
             raise ConfigError(

@@ -5,8 +5,8 @@ Moving and climbing go up when the robot tracked its command for long enough and
 it covered at least `promote_distance` of the tile size (legged_gym: half a tile, i.e. it left the
 tile's centre and crossed into rougher ground) and survived at least `promote_time` of the episode.
 They go down when the distance covered was below `demote_ratio` of what the command asked for.
-Recovery goes up when the episode ended standing (mujica/env/skills.py `standing`: upright, near the
-standing posture), and down otherwise. Past the top level a robot goes to a random level, as Isaac Lab does, so the hardest
+Rows whose skill is promoted by its goal (recovery: mujica/env/skills.py `standing`, upright near the
+standing posture) go up when the episode ended at the goal, and down otherwise. Past the top level a robot goes to a random level, as Isaac Lab does, so the hardest
 tiles stay populated without everything piling up there.
 """
 
@@ -30,7 +30,7 @@ class CurriculumConfig(Config):
 
 class Curriculum:
     def __init__(self, cfg: CurriculumConfig, row_skills: list[str], row_terrains: list[str], num_envs: int,
-                 num_levels: int, generator: torch.Generator):
+                 num_levels: int, generator: torch.Generator, row_by_goal: list[bool]):
         self.cfg = cfg
         self.num_levels = num_levels
         self.generator = generator
@@ -39,19 +39,19 @@ class Curriculum:
         self.rows = torch.arange(num_envs) % len(row_skills)
         top = min(cfg.max_init_level, num_levels) if cfg.enabled else num_levels
         self.levels = torch.randint(0, top, (num_envs,), generator=generator)
-        self.is_recovery = torch.tensor([s == "recover" for s in row_skills])[self.rows]
+        self.by_goal = torch.tensor(row_by_goal)[self.rows]  # promoted by ending at the goal, not by distance
 
     def update(self, env_ids: torch.Tensor, distance: torch.Tensor, commanded_distance: torch.Tensor,
-               survived_fraction: torch.Tensor, tile_size: float, recovered: torch.Tensor) -> None:
+               survived_fraction: torch.Tensor, tile_size: float, at_goal: torch.Tensor) -> None:
         """Move the robots env_ids whose episodes just ended; every argument has one entry per robot."""
         if not self.cfg.enabled or len(env_ids) == 0:
             return
         c = self.cfg
-        recovery = self.is_recovery[env_ids]
+        by_goal = self.by_goal[env_ids]
         tracked = (distance >= c.promote_distance * tile_size) & (survived_fraction >= c.promote_time)
         lagged = distance < c.demote_ratio * commanded_distance
-        up = torch.where(recovery, recovered, tracked)
-        down = torch.where(recovery, ~recovered, lagged & ~tracked)
+        up = torch.where(by_goal, at_goal, tracked)
+        down = torch.where(by_goal, ~at_goal, lagged & ~tracked)
         levels = self.levels[env_ids] + up.long() - down.long()
         past_top = levels >= self.num_levels
         random_levels = torch.randint(0, self.num_levels, (len(env_ids),), generator=self.generator)

@@ -22,21 +22,15 @@ from mujica import robot
 from mujica.env import rewards as terms
 from mujica import rotations
 from mujica.env.config import EnvConfig
+from mujica.env import observations
 from mujica.env.curriculum import Curriculum
 from mujica.env.randomization import DomainRandomizer
-from mujica.env.skills import CLIMB, MOVE, RECOVER, SKILLS, SuccessTracker, standing
+from mujica.env.skills import BY_NAME, REGISTRY, SKILLS, SuccessTracker, per_robot
 from mujica.motor import Motor
 from mujica.sim import ResetState, make_simulator
 from mujica.sim.scene import build_model
-from mujica.terrain import FlatGround, TerrainGrid, pit_depth
+from mujica.terrain import FlatGround, TerrainGrid
 
-# The privileged height scan: legged_gym's 17 x 11 grid, 0.1 m spacing, yaw-aligned around the
-# base (x in [-0.8, 0.8], y in [-0.5, 0.5]): 187 points.
-SCAN_X = torch.linspace(-0.8, 0.8, 17)
-SCAN_Y = torch.linspace(-0.5, 0.5, 11)
-SCAN_POINTS = torch.stack(torch.meshgrid(SCAN_X, SCAN_Y, indexing="ij"), -1).reshape(-1, 2)
-NUM_POLICY_OBS = 3 + 3 + 3 + 16 + 16 + 16 + 1  # paper Eq. 2: 58
-NUM_CRITIC_OBS = NUM_POLICY_OBS + 3 + len(robot.SEGMENTS) + 4 + len(SCAN_POINTS)  # Eq. 3: 270
 # Where a recovery robot is dropped, the ground is sampled over a leg's reach (0.6 m) around it.
 _REACH = torch.linspace(-0.6, 0.6, 5)
 DROP_CLEARANCE_POINTS = torch.stack(torch.meshgrid(_REACH, _REACH, indexing="ij"), -1).reshape(-1, 2)
@@ -73,40 +67,25 @@ class MujicaEnv(VecEnv):
         if cfg.ground == "grid":
             self.terrain.map.to(self.device)
             skills, kinds = zip(*self.terrain.rows)
+            by_goal = [BY_NAME[s].curriculum == "goal" for s in skills]
             self.curriculum = Curriculum(cfg.curriculum, list(skills), list(kinds), cfg.num_envs,
-                                         len(self.terrain.levels), self.generator)
+                                         len(self.terrain.levels), self.generator, by_goal)
             row_skill = torch.tensor([SKILLS.index(s) for s in skills])
-            self.skill = row_skill[self.curriculum.rows]
+            skill = row_skill[self.curriculum.rows]  # training: a robot's skill is its terrain row's
         else:
             self.curriculum = None
-            self.skill = torch.full((cfg.num_envs,), SKILLS.index(cfg.flat_skill))
-        self._scan_offsets = SCAN_POINTS.to(self.device)
+            skill = torch.full((cfg.num_envs,), SKILLS.index(cfg.flat_skill))
         self._drop_offsets = DROP_CLEARANCE_POINTS.to(self.device)
         self._down = torch.tensor([0.0, 0.0, -1.0]).expand(cfg.num_envs, 3)
-        self._command_scale = torch.tensor(cfg.obs.command_scale)
         self.dt = self.sim.dt * cfg.decimation  # policy period, 0.02 s
-        skill_cfgs = [getattr(cfg.skills, s) for s in SKILLS]
-        self.is_skill = {s: self.skill == i for i, s in enumerate(SKILLS)}
-        self.zeta = torch.tensor([c.indicator for c in skill_cfgs])[self.skill][:, None]
-        self.max_episode_steps = torch.tensor([round(c.episode_length_s / self.dt) for c in skill_cfgs])[self.skill]
-        self.max_episode_length = int(self.max_episode_steps.max())
-        self.fall_steps = round(cfg.skills.recover.free_fall_s / self.dt)
         self.motor = Motor(cfg.motor, cfg.num_envs, self.device)
         self.randomizer = DomainRandomizer(cfg.randomization, self.sim, self.dt, self.generator)
-        self.success = SuccessTracker(cfg.skills, self.skill, self.dt)
+        self.success = SuccessTracker(cfg.skills, skill, self.dt)
         self.default_joint_pos = torch.tensor(robot.DEFAULT_JOINT_POS)
-        self._obs_mask = torch.ones(robot.NUM_JOINTS)
-        self._obs_mask[list(robot.WHEEL_IDS)] = 0.0  # a wheel's angle is unbounded and says nothing
         self._trunk = [robot.SEGMENTS.index(s) for s in cfg.terminate_on_contact]
-        # per skill, its reward terms with a non-zero weight
-        self.skill_rewards = {
-            s: {f.name: w for f in dataclasses.fields(c) if (w := getattr(c, f.name)) != 0.0}
-            for s, c in ((s, getattr(cfg.rewards, s)) for s in SKILLS)
-        }
+        self.skill_rewards = {s.name: s.reward_weights(cfg.rewards) for s in REGISTRY}
         self.cost_names = tuple(terms.COSTS)
-        self._cost_mask = torch.stack(
-            [torch.isin(self.skill, torch.tensor([SKILLS.index(s) for s in terms.COST_SKILLS[c]])) for c in self.cost_names], 1
-        ).float()
+        self.assign_skills(skill)
 
         n = self.num_envs
         self.episode_length_buf = torch.zeros(n, dtype=torch.long)
@@ -135,6 +114,31 @@ class MujicaEnv(VecEnv):
         self.reset_envs(torch.arange(n))
         self._obs = self._observations()
 
+    # --- skill assignment ------------------------------------------------------------------
+    def assign_skills(self, skill: torch.Tensor) -> None:
+        """Give every robot a skill (indices into skills.REGISTRY): its episodes, commands, rewards,
+        costs, termination and success follow it from its next reset on. Training assigns by terrain
+        row; evaluation by its task. The indicator zeta is reset to each skill's own value."""
+        cfg = self.cfg
+        self.skill = skill.to(self.device).long()
+        self.is_skill = {s.name: self.skill == i for i, s in enumerate(REGISTRY)}
+        self.zeta = per_robot(self.skill, [s.config(cfg.skills).indicator for s in REGISTRY])[:, None]
+        self.max_episode_steps = per_robot(self.skill, [round(s.config(cfg.skills).episode_length_s / self.dt)
+                                                        for s in REGISTRY])
+        self.max_episode_length = int(self.max_episode_steps.max())
+        self.passive_steps = per_robot(self.skill, [round(s.passive_s(cfg.skills) / self.dt) for s in REGISTRY])
+        self.terminates_on_trunk = per_robot(self.skill, [s.terminates_on_trunk_contact for s in REGISTRY])
+        self.starts_in_air = per_robot(self.skill, [s.start == "drop" for s in REGISTRY])
+        self._cost_mask = torch.stack(
+            [per_robot(self.skill, [c in s.costs for s in REGISTRY]) for c in self.cost_names], 1).float()
+        self.success.assign(self.skill)
+
+    def set_skill_indicator(self, env_ids: torch.Tensor, value: torch.Tensor | float) -> None:
+        """Set the indicator zeta the policy observes for env_ids, at any step (the stage-2 selector's
+        choice); the robots' tasks (rewards, commands, episodes) stay as assigned. Observations
+        already returned are not changed: the next step's carry it."""
+        self.zeta[env_ids.to(self.device), 0] = torch.as_tensor(value, dtype=self.zeta.dtype, device=self.device)
+
     # --- VecEnv ----------------------------------------------------------------------------
     def get_observations(self) -> TensorDict:
         return self._obs
@@ -149,7 +153,7 @@ class MujicaEnv(VecEnv):
         self.actions = actions.to(torch.float32).clamp(-cfg.clip_actions, cfg.clip_actions)
         self.last_joint_vel = self.joint_vel
         # recovery robots fall with their motors off for the first seconds
-        self.passive = self.is_skill["recover"] & (self.episode_length_buf < self.fall_steps) & cfg.skills.recover.passive_fall
+        self.passive = self.episode_length_buf < self.passive_steps
         active = ~self.passive[:, None]
         target = self.motor.targets(self.actions)
         self.randomizer.step()
@@ -164,7 +168,7 @@ class MujicaEnv(VecEnv):
         self.episode_length_buf += 1
         self._track_air_time()
 
-        self.terminated = (self.trunk_contact & ~self.is_skill["recover"]) | diverged
+        self.terminated = (self.trunk_contact & self.terminates_on_trunk) | diverged
         time_outs = (self.episode_length_buf >= self.max_episode_steps) & ~self.terminated
         reward = self._rewards()
         costs = torch.stack([terms.COSTS[name](self) for name in self.cost_names], 1) * self._cost_mask
@@ -191,7 +195,7 @@ class MujicaEnv(VecEnv):
         self.command_timer -= self.dt
         self._resample_commands((self.command_timer <= 0).nonzero().flatten())
         self.reset_envs(done_ids)
-        self._update_climb_commands()
+        self._follow_commands()
         self._obs = self._observations()
         return self._obs, reward, dones.long(), extras
 
@@ -236,8 +240,9 @@ class MujicaEnv(VecEnv):
         self.wheel_air_time = torch.where(touching, 0.0, self.last_wheel_air_time)
 
     def reset_envs(self, env_ids: torch.Tensor) -> None:
-        """Start new episodes for env_ids. Moving and climbing: on the ground, random yaw, posture near
-        the default, small velocities. Recovery: in the air, any orientation, any leg posture."""
+        """Start new episodes for env_ids, as each robot's skill starts: "standing" on the ground,
+        random yaw, posture near the default, small velocities; "drop" in the air, any orientation,
+        any leg posture (the drop's heights and spread are in the recovery skill's config)."""
         with self._on_device():
             self._reset_envs(env_ids.to(self.device))
 
@@ -247,7 +252,8 @@ class MujicaEnv(VecEnv):
             return
         init, rec = self.cfg.init, self.cfg.skills.recover
         u = lambda *shape: 2.0 * torch.rand(*shape, generator=self.generator) - 1.0  # noqa: E731
-        recover = self.skill[env_ids] == RECOVER
+        # every draw is made for all n robots, whatever their start: the random stream stays the same
+        recover = self.starts_in_air[env_ids]
         joint_pos = self.default_joint_pos.expand(n, -1) + init.joint_pos_noise * u(n, robot.NUM_JOINTS)
         lo, hi = torch.tensor(robot.LEG_JOINT_RANGES).unbind(1)
         fallen = lo + (hi - lo) * torch.rand(n, robot.NUM_LEG_JOINTS, generator=self.generator)
@@ -256,11 +262,12 @@ class MujicaEnv(VecEnv):
         base_pos = torch.zeros(n, 3)
         if self.curriculum is not None:
             rows, levels = self.curriculum.rows[env_ids], self.curriculum.levels[env_ids]
-            # recovery robots land anywhere on the tile, on its terrain, not only the flat centre
+            # dropped robots land anywhere on the tile, on its terrain, not only the flat centre
             spread = torch.where(recover, rec.spawn_spread, init.spawn_noise)[:, None]
             base_pos[:, :2] = self.terrain.tile_origin(rows, levels) + spread * u(n, 2)
-            depth = torch.tensor([pit_depth(l) for l in self.terrain.levels])[levels]
-            self.pit_depth[env_ids] = torch.where(self.skill[env_ids] == CLIMB, depth, 0.0)
+        for i, skill in enumerate(REGISTRY):
+            if skill.on_reset is not None:
+                skill.on_reset(self, env_ids, self.skill[env_ids] == i)
         ground = self.terrain.height(base_pos[:, :2])
         # recovery: clear of the highest ground within a leg's reach, whatever the orientation
         reach = self.terrain.height(base_pos[:, None, :2] + self._drop_offsets).amax(1)
@@ -292,38 +299,26 @@ class MujicaEnv(VecEnv):
         self._read_state()
 
     def _resample_commands(self, env_ids: torch.Tensor) -> None:
-        """Moving: (vx, vy, wz) in the configured ranges. Climbing: a speed towards a wall in a random
-        world direction, wz = 0. Recovery: zero."""
+        """New commands for env_ids from each robot's skill's sampler (skills.REGISTRY)."""
         n = len(env_ids)
         if n == 0:
             return
-        c = self.cfg.commands
-        lo = torch.tensor([c.lin_vel_x[0], c.lin_vel_y[0], c.ang_vel_z[0]])
-        hi = torch.tensor([c.lin_vel_x[1], c.lin_vel_y[1], c.ang_vel_z[1]])
-        cmd = lo + (hi - lo) * torch.rand(n, 3, generator=self.generator)
-        speed = cmd[:, :2].norm(dim=1, keepdim=True)
-        cmd[:, :2] *= (speed >= c.zero_below).float() * (c.max_lin_speed / speed.clamp(min=c.max_lin_speed))
         skill = self.skill[env_ids]
-        cmd[skill != MOVE] = 0.0
-        climb_lo, climb_hi = self.cfg.skills.climb.speed
-        heading = 2.0 * torch.pi * torch.rand(n, generator=self.generator)
-        climb_speed = climb_lo + (climb_hi - climb_lo) * torch.rand(n, generator=self.generator)
-        velocity_w = torch.stack([torch.cos(heading), torch.sin(heading)], 1) * climb_speed[:, None]
-        self.climb_velocity_w[env_ids] = torch.where((skill == CLIMB)[:, None], velocity_w, 0.0)
-        self.commands[env_ids] = cmd
-        self.command_timer[env_ids] = c.resample_time_s
-        self._update_climb_commands()
+        commands = torch.zeros(n, 3)
+        for i, s in enumerate(REGISTRY):
+            mine = skill == i
+            commands = torch.where(mine[:, None], s.commands(self, env_ids, mine), commands)
+        self.commands[env_ids] = commands
+        self.command_timer[env_ids] = self.cfg.commands.resample_time_s
+        self._follow_commands()
 
-    def _update_climb_commands(self) -> None:
-        """Climbing commands are fixed in the world: the body-frame command follows the robot's yaw."""
-        ids = self.is_skill["climb"].nonzero().flatten()
-        if len(ids) == 0:
-            return
-        heading = rotations.yaw(self.base_quat[ids])
-        cos, sin = torch.cos(heading), torch.sin(heading)
-        vx, vy = self.climb_velocity_w[ids].unbind(1)
-        self.commands[ids, 0] = cos * vx + sin * vy
-        self.commands[ids, 1] = -sin * vx + cos * vy
+    def _follow_commands(self) -> None:
+        """Per-step command updates of the skills that have one (climbing's world-fixed direction)."""
+        for i, s in enumerate(REGISTRY):
+            if s.follow_commands is not None:
+                ids = (self.skill == i).nonzero().flatten()
+                if len(ids):
+                    s.follow_commands(self, ids)
 
     def _update_curriculum(self, env_ids: torch.Tensor) -> None:
         """Level changes for the robots whose episodes just ended (before they respawn)."""
@@ -335,7 +330,7 @@ class MujicaEnv(VecEnv):
             commanded_distance=self.commanded_distance[env_ids],
             survived_fraction=self.episode_length_buf[env_ids].float() / self.max_episode_steps[env_ids],
             tile_size=self.cfg.terrain.tile_size,
-            recovered=standing(self)[env_ids],
+            at_goal=self.success.goal(self)[env_ids],
         )
 
     # --- observations ----------------------------------------------------------------------
@@ -346,43 +341,19 @@ class MujicaEnv(VecEnv):
         exact = {
             "ang_vel": at(self.base_ang_vel_b),
             "gravity": at(self.projected_gravity),
-            "joint_pos": (at(self.joint_pos) - self.default_joint_pos) * self._obs_mask,
+            "joint_pos": observations.relative_joint_pos(at(self.joint_pos)),
             "joint_vel": at(self.joint_vel),
         }
-        noisy = exact
-        if o.noise:
-            levels = {"ang_vel": o.ang_vel_noise, "gravity": o.gravity_noise,
-                      "joint_pos": o.joint_pos_noise, "joint_vel": o.joint_vel_noise}
-            noisy = {
-                k: v + levels[k] * (2.0 * torch.rand(v.shape, generator=self.generator) - 1.0) for k, v in exact.items()
-            }
-            noisy["joint_pos"] = noisy["joint_pos"] * self._obs_mask
-        cmd_scale = self._command_scale
-        commands, actions, zeta = at(self.commands), at(self.actions), at(self.zeta)
-
-        def policy_obs(x: dict) -> torch.Tensor:
-            return torch.cat([
-                x["ang_vel"] * o.ang_vel_scale, x["gravity"], commands * cmd_scale,
-                x["joint_pos"] * o.joint_pos_scale, x["joint_vel"] * o.joint_vel_scale, actions, zeta,
-            ], 1)
-
+        noisy = observations.add_noise(o, self.generator, **exact) if o.noise else exact
+        rest = {"commands": at(self.commands), "actions": at(self.actions), "skill_indicator": at(self.zeta)}
+        policy = observations.policy_observation(o, **noisy, **rest)
         base_pos = at(self.base_pos)
-        heights = base_pos[:, None, 2] - 0.5 - self.terrain.height(self._scan_points(base_pos, at(self.base_quat)))
-        critic = torch.cat([
-            policy_obs(exact), at(self.base_lin_vel_b) * o.lin_vel_scale, at(self.contact).float(),
-            at(self.wheel_ground_distance) * o.wheel_distance_scale, heights.clamp(-1.0, 1.0) * o.height_scale,
-        ], 1)
-        policy = policy_obs(noisy).clamp(-o.clip, o.clip)
-        return TensorDict({"policy": policy, "critic": critic.clamp(-o.clip, o.clip)}, batch_size=[len(base_pos)])
-
-    def _scan_points(self, base_pos: torch.Tensor, base_quat: torch.Tensor) -> torch.Tensor:
-        """World (x, y) of the 187 scan points, (N, 187, 2), rotated by the base's yaw only."""
-        heading = rotations.yaw(base_quat)
-        cos, sin = torch.cos(heading)[:, None], torch.sin(heading)[:, None]
-        px, py = self._scan_offsets[:, 0], self._scan_offsets[:, 1]
-        x = base_pos[:, None, 0] + cos * px - sin * py
-        y = base_pos[:, None, 1] + sin * px + cos * py
-        return torch.stack([x, y], -1)
+        ground = self.terrain.height(observations.scan_points(base_pos, at(self.base_quat)))
+        critic = observations.privileged_observation(
+            o, observations.policy_observation(o, **exact, **rest, clip=False), lin_vel=at(self.base_lin_vel_b),
+            contact=at(self.contact), wheel_distance=at(self.wheel_ground_distance), base_height=base_pos[:, 2],
+            ground_at_scan=ground)
+        return TensorDict({"policy": policy, "critic": critic}, batch_size=[len(base_pos)])
 
     # --- checkpoints -----------------------------------------------------------------------
     _PARTS = ("randomizer", "success", "curriculum", "motor")  # objects whose tensors evolve with the env

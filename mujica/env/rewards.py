@@ -3,7 +3,7 @@
 Each reward takes the env and returns (N,) per-step values for every robot; a skill's reward config
 (`RewardConfig.move`, `.climb`, `.recover`) holds a weight of the same name for each term that skill
 uses, and the environment applies it to that skill's robots only. Costs are the paper's constraints
-(Table I), per step, unweighted: P3O uses them; `COST_SKILLS` says which skills each applies to.
+(Table I), per step, unweighted: P3O uses them; each skill (mujica/env/skills.py) lists the costs it pays.
 """
 
 from __future__ import annotations
@@ -116,5 +116,4 @@ def collision(env: "MujicaEnv") -> torch.Tensor:
     return env.contact[:, ids].sum(1).float()
 
 
-COSTS = {f.__name__: f for f in (dc_motor, collision)}
-COST_SKILLS = {"dc_motor": ("move", "climb", "recover"), "collision": ("move", "climb")}  # paper Table I
+COSTS = {f.__name__: f for f in (dc_motor, collision)}  # which skills pay which: skills.REGISTRY (paper Table I)

@@ -29,11 +29,11 @@ class EstimatorConfig(Config):
     to keep the update cheap on 2 CPU cores."""
 
     history: int = param(6, ge=1, doc="paper: H = 6 past observations")
-    frame_dims: tuple[int, ...] = param((64,), doc="per-frame MLP before the GRU; small, HIM-like")
-    gru_hidden: int = param(64, ge=1, doc="GRU width: at 128 the GRU alone took 0.4 s of rollout and "
-                            "1.7 s of update per 1024 x 24 iteration on 2 cores")
+    frame_dims: tuple[int, ...] = param((64,), ge=1, nonempty=True, doc="per-frame MLP before the GRU; small, HIM-like")
+    gru_hidden: int = param(64, ge=1, doc="GRU width: 64 keeps the rollout and update cheap on 2 cores "
+                            "(docs/decisions.md)")
     latent_dim: int = param(16, ge=1, doc="size L of e_hat / e_t; HIM uses 16")
-    reference_dims: tuple[int, ...] = param((64,), doc="reference encoder MLP; one layer is enough for one frame")
+    reference_dims: tuple[int, ...] = param((64,), ge=1, nonempty=True, doc="reference encoder MLP; one layer is enough for one frame")
     num_prototypes: int = param(32, ge=1, doc="SwAV prototypes K; HIM uses 32")
     temperature: float = param(0.1, gt=0, doc="SwAV softmax temperature (Caron et al. 2020)")
     sinkhorn_epsilon: float = param(0.05, gt=0, doc="SwAV: entropic smoothing of the codes")

@@ -69,9 +69,8 @@ class P3OConfig(PPOConfig):
     )
     cost_limits: tuple[float, ...] = param(
         (0.02, 0.05), ge=0,
-        doc="per-step cost rates d_i, one per cost: 0.02 joints at the limit per step (0.13 % of joint-steps; "
-            "the paper reaches < 3.5 % with its constraint, our unconstrained flat-ground policy sat near 0.8 %) "
-            "and 0.05 leg contacts per step",
+        doc="per-step cost rates d_i, one per cost: 0.02 joints at the limit per step (0.13 % of joint-steps, "
+            "under the paper's < 3.5 %) and 0.05 leg contacts per step (docs/decisions.md)",
     )
     normalize_advantage: bool = param(True, doc="centre and scale reward and cost advantages over the batch")
 
@@ -321,6 +320,11 @@ class P3O:
                 cost_value_loss = self._value_loss(cost_values, mb["cost_values"], mb["cost_returns"]).sum()
                 loss = (policy_loss + cfg.value_loss_coef * value_loss
                         + cfg.cost_value_loss_coef * cost_value_loss - cfg.entropy_coef * entropy)
+                if not torch.isfinite(loss):  # stop before the step: NaN weights would poison every later update
+                    parts = {"surrogate": info["surrogate"], "penalty": info["penalty"], "value_loss": value_loss,
+                             "cost_value_loss": cost_value_loss, "entropy": entropy}
+                    bad = [k for k, v in parts.items() if not torch.isfinite(v)]
+                    raise FloatingPointError(f"non-finite {', '.join(bad)} in the update")
 
                 self.optimizer.zero_grad()
                 loss.backward()

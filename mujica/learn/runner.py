@@ -5,13 +5,17 @@ critics read the privileged observation), update the estimator on the rollout, u
 and every `save_interval` iterations write a checkpoint. A checkpoint holds everything that evolves
 (networks, optimizers, normalizers, the environment with its simulation, curriculum and timers, the
 observation windows, every random generator), so `resume` continues exactly where it stopped.
+A run whose robots all diverge, or whose losses or weights become non-finite, stops with
+`TrainingDiverged` instead of training on.
 """
 
 from __future__ import annotations
 
 import collections
+import math
 import os
 import time
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import torch
@@ -19,58 +23,22 @@ from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 from mujica import robot
-from mujica.config import ConfigError
-from mujica.env import MujicaEnv
-from mujica.learn.estimator import EstimatorLearner, ObservationHistory
+from mujica.learn import checkpoint
+from mujica.learn.config import TrainConfig
+from mujica.learn.estimator import EstimatorLearner
 from mujica.learn.p3o import P3O
+from mujica.learn.policy import Policy, policy_spec
 
 if TYPE_CHECKING:
-    from mujica.train import TrainConfig
+    from mujica.env.env import MujicaEnv
 
 
-class EstimatorPolicy:
-    """The deployable stage-1 policy: observation window -> estimator -> actor (mean action).
-    `reset(ids)` marks robots whose episodes restart: their window refills with the next observation.
-    With `std` (the actor's per-action noise) it samples as in training instead: the policy whose
-    expected costs P3O constrains, for evaluations of exactly that."""
-
-    def __init__(self, estimator, actor, actor_obs_normalizer, num_envs: int, history: int, num_obs: int, device,
-                 std: torch.Tensor | None = None, seed: int = 0):
-        self.estimator, self.actor, self.normalizer = estimator, actor, actor_obs_normalizer
-        self.history = ObservationHistory(num_envs, history, num_obs, device)
-        self._fresh = torch.ones(num_envs, dtype=torch.bool, device=device)
-        self.std = std
-        self.generator = torch.Generator(device=device).manual_seed(seed) if std is not None else None
-
-    def reset(self, env_ids: torch.Tensor) -> None:
-        self._fresh[env_ids] = True
-
-    @torch.no_grad()
-    def features(self, policy_obs: torch.Tensor) -> torch.Tensor:
-        """Push o_t, then the estimator's f_t (N, F) from the window; `last_estimate` keeps its
-        parts (velocity, collision logits, wheel distances, latent)."""
-        self.history.push(policy_obs)
-        fresh = self._fresh.nonzero().flatten()
-        if len(fresh):
-            self.history.reset(fresh, policy_obs[fresh])
-            self._fresh[:] = False
-        self.window = self.history.data  # (N, H, O): what the estimator read, for its training data
-        out = self.estimator(self.window)
-        self.last_estimate = self.estimator.split(out)
-        return self.estimator.to_features(out)
-
-    @torch.no_grad()
-    def __call__(self, obs) -> torch.Tensor:
-        policy_obs = obs["policy"]
-        actor_obs = torch.cat([self.features(policy_obs), policy_obs], dim=1)
-        mean = self.actor(self.normalizer(actor_obs))
-        if self.std is None:
-            return mean
-        return mean + self.std * torch.randn(mean.shape, generator=self.generator, device=mean.device)
+class TrainingDiverged(RuntimeError):
+    """Training cannot go on: every robot's simulation failed, or a loss or weight is not finite."""
 
 
 class P3ORunner:
-    def __init__(self, env: MujicaEnv, cfg: "TrainConfig", log_dir: str | None, device: str = "cpu"):
+    def __init__(self, env: "MujicaEnv", cfg: TrainConfig, log_dir: str | None, device: str = "cpu"):
         self.env, self.cfg, self.log_dir = env, cfg, log_dir
         self.device = torch.device(device)
         n, steps = env.num_envs, cfg.num_steps_per_env
@@ -86,8 +54,9 @@ class P3ORunner:
                        cfg.actor_hidden_dims, cfg.critic_hidden_dims, cfg.init_noise_std, n, steps, device,
                        generator=torch.Generator(device=self.device).manual_seed(seed + 2),
                        cost_critic_hidden_dims=cfg.cost_critic_hidden_dims)
-        self.policy = EstimatorPolicy(self.estimator.estimator, self.alg.actor, self.alg.actor_obs_normalizer, n,
-                                      cfg.estimator.history, num_obs, self.device)
+        self.spec = policy_spec(cfg.env, algo="p3o", actor_hidden_dims=cfg.actor_hidden_dims, estimator=cfg.estimator)
+        self.policy = Policy(self.alg.actor, self.alg.actor_obs_normalizer, self.estimator.estimator, n, num_obs,
+                             cfg.estimator.history, self.device, spec=self.spec)
         z = lambda *shape: torch.zeros(steps, n, *shape, device=self.device)  # noqa: E731
         # what the estimator learns from, per rollout step: its window, o_{t+1} and the true state at t
         self.est_data = {
@@ -100,7 +69,9 @@ class P3ORunner:
         self.episode_lengths = collections.deque(maxlen=200)
         self._return = torch.zeros(n, device=self.device)
         self._length = torch.zeros(n, device=self.device)
-        self.writer = SummaryWriter(log_dir, flush_secs=10) if log_dir else None
+        self.writer: SummaryWriter | None = None  # made when training starts: a refused run writes nothing
+        self.wall_s = 0.0  # training time over all sessions of this run, for the budget
+        self.last_checkpoint: str | None = None
         # episodes start at random points of their length (as rsl_rl's init_at_random_ep_len), so
         # resets spread out instead of all robots timing out together; a resume restores the real ones
         fraction = torch.rand(n, generator=env.generator)
@@ -121,6 +92,8 @@ class P3ORunner:
             d["collision"][t] = env.contact.float()
             actions = alg.act(torch.cat([features, obs["policy"]], 1), obs["critic"])
             obs, rewards, dones, extras = env.step(actions)
+            if bool(extras["diverged"].all()):
+                self._diverged(f"every robot's simulation failed at rollout step {t}")
             obs = obs.to(self.device)
             ids, terminal = extras["terminal_ids"], extras["terminal_obs"]
             alg.process_env_step(rewards, extras["costs"], dones, extras["time_outs"], terminal["critic"], ids)
@@ -156,29 +129,62 @@ class P3ORunner:
         return self.estimator.update(flat["history"], flat["next_obs"], flat["velocity"], flat["collision"],
                                      flat["wheel_distance"], flat["valid"])
 
-    def learn(self, num_iterations: int, deadline: float | None = None) -> None:
-        """Run until `num_iterations` in total are done (or time.monotonic() passes `deadline`)."""
+    def learn(self, num_iterations: int, should_stop: Callable[[], bool] | None = None) -> bool:
+        """Run until `num_iterations` in total are done, or until `should_stop()` (asked after each
+        iteration) says so; either way the last iteration is checkpointed. True when stopped early."""
         cfg = self.cfg
+        if self.log_dir and self.writer is None:
+            self.writer = SummaryWriter(self.log_dir, flush_secs=10)
         bar = tqdm(total=num_iterations, initial=self.iteration, desc="stage 1 (P3O)", unit="it", mininterval=2.0)
-        while self.iteration < num_iterations:
-            start = time.perf_counter()
-            logs = self._collect()
-            collected = time.perf_counter()
-            est = self._update_estimator()
-            ppo = self.alg.update()
-            learned = time.perf_counter()
-            self._log(logs, est, ppo, collected - start, learned - collected)
-            bar.set_postfix(reward=f"{self._mean(self.episode_returns):.2f}",
-                            dc=f"{logs['/violation/dc_motor']:.4f}", coll=f"{logs['/violation/collision']:.3f}",
-                            v_err=f"{est['velocity_error']:.3f}", refresh=False)
-            bar.update(1)
-            self.iteration += 1
-            out_of_time = deadline is not None and time.monotonic() >= deadline
-            if self.log_dir and (self.iteration % cfg.save_interval == 0 or self.iteration == num_iterations or out_of_time):
-                self.save(os.path.join(self.log_dir, f"model_{self.iteration}.pt"))
-            if out_of_time:
-                break
-        bar.close()
+        stopped = False
+        try:
+            while self.iteration < num_iterations:
+                start = time.perf_counter()
+                logs = self._collect()
+                collected = time.perf_counter()
+                est = self._update_estimator()
+                try:
+                    ppo = self.alg.update()
+                except FloatingPointError as err:
+                    self._diverged(str(err))
+                learned = time.perf_counter()
+                self._check_finite(ppo)
+                self.wall_s += learned - start
+                self._log(logs, est, ppo, collected - start, learned - collected)
+                bar.set_postfix(reward=f"{self._mean(self.episode_returns):.2f}",
+                                dc=f"{logs['/violation/dc_motor']:.4f}", coll=f"{logs['/violation/collision']:.3f}",
+                                v_err=f"{est['velocity_error']:.3f}", refresh=False)
+                bar.update(1)
+                self.iteration += 1
+                stopped = should_stop is not None and should_stop()
+                if self.log_dir and (self.iteration % cfg.save_interval == 0 or self.iteration == num_iterations or stopped):
+                    self.save(os.path.join(self.log_dir, f"model_{self.iteration}.pt"))
+                if stopped:
+                    break
+        finally:
+            bar.close()
+            if self.writer is not None:
+                self.writer.flush()
+        return stopped
+
+    def _diverged(self, what: str) -> None:
+        last = self.last_checkpoint or "none yet (no checkpoint was saved in this run)"
+        raise TrainingDiverged(f"training stopped in iteration {self.iteration + 1}: {what}; the last good "
+                               f"checkpoint is {last}")
+
+    def _check_finite(self, ppo: dict) -> None:
+        """Losses and every learned weight finite, or stop: an update on NaN poisons everything after."""
+        bad = [k for k, v in ppo.items() if not math.isfinite(v)]
+        named = [*self.alg.model.named_parameters(), *self.estimator.estimator.named_parameters(prefix="estimator")]
+        bad += [name for name, p in named if not bool(torch.isfinite(p).all())]
+        if bad:
+            self._diverged(f"non-finite {', '.join(bad[:3])}")
+
+    learn_until = learn  # the name both runners share (rsl_rl's runner has its own `learn`)
+
+    @property
+    def train_cfg(self) -> TrainConfig:
+        return self.cfg
 
     @staticmethod
     def _mean(values) -> float:
@@ -215,18 +221,21 @@ class P3ORunner:
             "torch_rng": torch.get_rng_state(),
         }
 
+    def budget(self) -> dict:
+        steps = self.iteration * self.cfg.num_steps_per_env * self.env.num_envs
+        return checkpoint.budget(self.iteration, steps, self.wall_s)
+
     def save(self, path: str) -> None:
-        tmp = f"{path}.tmp"
-        torch.save(self.state_dict(), tmp)
-        os.replace(tmp, path)  # atomic: a reader sees the old file or the whole new one
+        state = {**self.state_dict(), "wall_s": self.wall_s}
+        checkpoint.save_checkpoint(path, state, algo="p3o", config=self.cfg.to_dict(), iteration=self.iteration,
+                                   budget=self.budget())
+        self.last_checkpoint = path
 
     def load(self, path: str) -> None:
-        from mujica.train import TrainConfig, check_compatible
-
-        state = torch.load(path, weights_only=False, map_location=self.device)  # our own file
-        if "p3o" not in state:
-            raise ConfigError(f"checkpoint '{path}' is not a P3O stage-1 checkpoint (written by --algo ppo?)")
-        check_compatible(TrainConfig.from_dict(state["config"]), self.cfg, path)
+        state, header = checkpoint.load_checkpoint(path, map_location=self.device)
+        if header["algo"] != "p3o":
+            raise checkpoint.CheckpointError(f"checkpoint '{path}' was trained with algo={header['algo']}, not p3o")
+        checkpoint.check_compatible(header["config"], self.cfg.to_dict(), path)
         self.iteration = state["iteration"]
         self.alg.load_state_dict(state["p3o"])
         self.alg.generator.set_state(state["p3o_generator"])
@@ -238,12 +247,15 @@ class P3ORunner:
         self.episode_returns.clear(), self.episode_returns.extend(returns)
         self.episode_lengths.clear(), self.episode_lengths.extend(lengths)
         torch.set_rng_state(state["torch_rng"])
+        self.wall_s = state["wall_s"]
+        self.last_checkpoint = path
 
-    def get_inference_policy(self, num_envs: int | None = None, sampled: bool = False,
-                             seed: int = 0) -> EstimatorPolicy:
+    def get_inference_policy(self, num_envs: int | None = None, sampled: bool = False, seed: int = 0) -> Policy:
         """A fresh deployable policy (its own observation windows) sharing this runner's networks;
         `sampled`: actions drawn from the policy's distribution (its noise frozen at the current std)."""
         n, history, num_obs = self.policy.history._buf.shape
-        std = self.alg.model.std.detach().clone() if sampled else None
-        return EstimatorPolicy(self.estimator.estimator, self.alg.actor, self.alg.actor_obs_normalizer,
-                               num_envs or n, history, num_obs, self.device, std=std, seed=seed)
+        policy = Policy(self.alg.actor, self.alg.actor_obs_normalizer, self.estimator.estimator, num_envs or n,
+                        num_obs, history, self.device, noise_std=self.alg.model.std.detach().clone(), sampled=sampled,
+                        seed=seed, spec=self.spec)
+        policy.budget = self.budget()
+        return policy

@@ -17,6 +17,7 @@ from mujoco import batch as mjbatch
 from mujica import robot
 from mujica import rotations
 from mujica.sim.base import ResetState
+from mujica.sim.layout import layout
 
 # MuJoCo resets a simulation by itself on these warnings: we treat them as failures too.
 _DIVERGENCE_WARNINGS = (
@@ -45,21 +46,12 @@ class BatchSimulator:
         self.num_envs = num_envs
         self.device = torch.device("cpu")
         self.dt = float(m.opt.timestep)
+        self.layout = layout(m)  # first: a model in the wrong order is refused before the batch is made
         self.batch = mjbatch.Batch(m, num_envs, num_threads or os.cpu_count() or 1)
         self.diverged_total = 0
 
-        jids = [m.joint(name).id for name in robot.JOINTS]
-        self._qadr = torch.tensor([int(m.jnt_qposadr[j]) for j in jids])
-        self._dadr = torch.tensor([int(m.jnt_dofadr[j]) for j in jids])
-        actuators = [m.actuator(name).id for name in (j.removesuffix("_joint") for j in robot.JOINTS)]
-        if actuators != list(range(robot.NUM_JOINTS)):
-            raise ValueError("the MJCF's actuators must be listed in SDK joint order")
-        self._segment_bodies = torch.tensor([m.body(name).id for name in robot.SEGMENTS])
-        sensor_adr = [int(m.sensor_adr[m.sensor(f"contact_{name}").id]) for name in robot.SEGMENTS]
-        # each contact sensor: found, then the net force (3)
-        self._found_idx = torch.tensor(sensor_adr)
-        self._force_idx = torch.tensor([[a + 1, a + 2, a + 3] for a in sensor_adr])
-        self._base_body = m.body("base").id
+        self._ix = self.layout.indices(self.device)
+        self._base_body = self.layout.base_body
 
         b = self.batch
         # state rows hold the components in mjtState order: time, qpos, qvel, ...
@@ -67,7 +59,7 @@ class BatchSimulator:
         qvel_offset = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_TIME | mujoco.mjtState.mjSTATE_QPOS)
         # joint positions and velocities gathered from the state rows in one indexing op
         self._state = _view(b.state)
-        self._joint_state_idx = torch.cat([self._qadr + qpos_offset, self._dadr + qvel_offset])
+        self._joint_state_idx = torch.cat([self._ix.qpos_adr + qpos_offset, self._ix.dof_adr + qvel_offset])
         self._qpos = _view(b.bind("qpos"))
         self._qvel = _view(b.bind("qvel"))
         self._ctrl = _view(b.bind("ctrl"))
@@ -83,9 +75,9 @@ class BatchSimulator:
         self._friction = _view(b.expand("geom_friction"))
         self._body_mass = _view(b.expand("body_mass"))
         self._body_ipos = _view(b.expand("body_ipos"))
-        self._nominal_friction = torch.from_numpy(m.geom_friction.copy())
-        self._nominal_base_mass = float(m.body_mass[self._base_body])
-        self._nominal_base_ipos = torch.from_numpy(m.body_ipos[self._base_body].copy())
+        self._nominal_friction = torch.tensor(self.layout.nominal_friction)  # float64, as the batch's
+        self._nominal_base_mass = self.layout.nominal_base_mass
+        self._nominal_base_ipos = torch.tensor(self.layout.nominal_base_com)
         self.motor_gain = torch.ones(num_envs, robot.NUM_JOINTS)
 
         b.reset()  # keyframe-free defaults; the environment resets every robot before use
@@ -93,11 +85,11 @@ class BatchSimulator:
     # --- state -------------------------------------------------------------------------------
     @property
     def joint_pos(self) -> torch.Tensor:
-        return self._qpos[:, self._qadr].float()
+        return self._qpos[:, self._ix.qpos_adr].float()
 
     @property
     def joint_vel(self) -> torch.Tensor:
-        return self._qvel[:, self._dadr].float()
+        return self._qvel[:, self._ix.dof_adr].float()
 
     def joint_state(self) -> tuple[torch.Tensor, torch.Tensor]:
         """(joint_pos, joint_vel) at once: what the motor model reads every substep."""
@@ -130,15 +122,15 @@ class BatchSimulator:
 
     @property
     def segment_pos(self) -> torch.Tensor:
-        return self._xpos[:, self._segment_bodies].float()
+        return self._xpos[:, self._ix.segment_bodies].float()
 
     @property
     def contact(self) -> torch.Tensor:
-        return self._sensordata[:, self._found_idx] > 0
+        return self._sensordata[:, self._ix.contact_found] > 0
 
     @property
     def contact_force(self) -> torch.Tensor:
-        return torch.linalg.vector_norm(self._sensordata[:, self._force_idx], dim=-1).float()
+        return torch.linalg.vector_norm(self._sensordata[:, self._ix.contact_force], dim=-1).float()
 
     @property
     def applied_torque(self) -> torch.Tensor:
@@ -180,11 +172,11 @@ class BatchSimulator:
         qpos = self._qpos[rows]
         qpos[:, 0:3] = state.base_pos.double()
         qpos[:, 3:7] = state.base_quat.double()
-        qpos[:, self._qadr] = state.joint_pos.double()
+        qpos[:, self._ix.qpos_adr] = state.joint_pos.double()
         qvel = torch.zeros(len(rows), self.model.nv, dtype=torch.float64)
         qvel[:, 0:3] = state.base_lin_vel.double()
         qvel[:, 3:6] = state.base_ang_vel.double()
-        qvel[:, self._dadr] = state.joint_vel.double()
+        qvel[:, self._ix.dof_adr] = state.joint_vel.double()
         self._qpos[rows] = qpos
         self._qvel[rows] = qvel
         self._torque[rows] = 0.0

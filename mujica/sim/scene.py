@@ -22,9 +22,8 @@ HFIELD_CHUNK = 160  # samples per side of one hfield geom (16 m at 0.1 m): see b
 def build_model(terrain: HeightMap | None = None) -> mujoco.MjModel:
     """The robot on its plane, or on `terrain` as hfield geoms of at most HFIELD_CHUNK cells a side.
 
-    Why chunks: with the terrain as one 168 x 272 m hfield, MuJoCo Warp 4.0.0 blew up for robots
-    landing 60+ m off its centre along y, and not with small hfields (benchmarks/warp_hfield_drop.py;
-    the cause inside the collider is not known). Neighbours share their edge samples, so the
+    Why chunks: MuJoCo Warp blew up far from one large hfield's centre and not on small ones
+    (docs/decisions.md, benchmarks/warp_hfield_drop.py). Neighbours share their edge samples, so the
     triangulated surface is the same as one hfield's."""
     spec = mujoco.MjSpec.from_file(robot.model_path())
     if terrain is None:

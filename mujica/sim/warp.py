@@ -13,7 +13,7 @@ Warp computes in float32 (the CPU backend in float64): trajectories agree closel
 On CUDA, the substep (one `mujoco_warp.step`) is captured in a CUDA graph and replayed; the
 solver's iteration loop is a conditional graph node there, so the step never waits on the host.
 Warp work is issued on torch's current stream, so torch and Warp operations stay in order without
-synchronizing. This is the only module that imports warp or mujoco_warp.
+synchronizing. This is the only module of mujica that imports warp or mujoco_warp.
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ import warp as wp
 from mujica import robot
 from mujica import rotations
 from mujica.sim.base import ResetState
+from mujica.sim.layout import layout
 
 MAX_JOINT_SPEED = 1e3  # rad/s; beyond this a state is treated as diverged (as on CPU)
 MAX_ACCELERATION = 1e10  # MuJoCo's mjMAXVAL: its CPU BADQACC check, applied per world here
@@ -41,6 +42,14 @@ _BATCHED_FIELDS = (
 
 def default_device() -> str:
     return "cuda:0" if torch.cuda.is_available() and wp.is_cuda_available() else "cpu"
+
+
+def pool_sizes(model: mujoco.MjModel, nconmax: int | None = None, njmax: int | None = None) -> tuple[int, int]:
+    """(nconmax, njmax), defaults filled in, for make_data."""
+    # a height field brings many more contacts per geom pair (one per prism) than a plane
+    nconmax = nconmax or (64 if model.nhfield > 0 else 32)
+    njmax = njmax or (4 * nconmax + 32)  # pyramidal condim 3: 4 rows a contact, plus joint limits
+    return nconmax, njmax
 
 
 class WarpSimulator:
@@ -76,28 +85,17 @@ class WarpSimulator:
         # Warp follows torch's current stream, so a torch write (ctrl) is seen by the next step
         self._stream = wp.stream_from_torch(self.device) if self.device.type == "cuda" else None
 
-        # a height field brings many more contacts per geom pair (one per prism) than a plane
-        terrain = m.nhfield > 0
-        nconmax = nconmax or (64 if terrain else 32)
-        njmax = njmax or (4 * nconmax + 32)  # pyramidal condim 3: 4 rows a contact, plus joint limits
+        nconmax, njmax = pool_sizes(m, nconmax, njmax)
+        self.layout = layout(m)  # first: a model in the wrong order is refused before it goes on the device
         with self._scope():
             self.m = mjw.put_model(m, batch_sizes={name: num_envs for name in _BATCHED_FIELDS})
             self.d = mjw.make_data(m, nworld=num_envs, nconmax=nconmax, njmax=njmax)
 
-        jids = [m.joint(name).id for name in robot.JOINTS]
         dev = self.device
-        self._qadr = torch.tensor([int(m.jnt_qposadr[j]) for j in jids], device=dev)
-        self._dadr = torch.tensor([int(m.jnt_dofadr[j]) for j in jids], device=dev)
-        actuators = [m.actuator(name).id for name in (j.removesuffix("_joint") for j in robot.JOINTS)]
-        if actuators != list(range(robot.NUM_JOINTS)):
-            raise ValueError("the MJCF's actuators must be listed in SDK joint order")
-        self._segment_bodies = torch.tensor([m.body(name).id for name in robot.SEGMENTS], device=dev)
-        # MuJoCo Warp computes the MJCF's contact sensors (found, net force): the same flags and
-        # forces as on CPU, with no contact bookkeeping of ours
-        sensor_adr = [int(m.sensor_adr[m.sensor(f"contact_{name}").id]) for name in robot.SEGMENTS]
-        self._found_idx = torch.tensor(sensor_adr, device=dev)
-        self._force_idx = torch.tensor([[a + 1, a + 2, a + 3] for a in sensor_adr], device=dev)
-        self._base_body = m.body("base").id
+        # the contact indices read the MJCF's contact sensors, which MuJoCo Warp computes (found, net
+        # force): the same flags and forces as on CPU, with no contact bookkeeping of ours
+        self._ix = self.layout.indices(dev)
+        self._base_body = self.layout.base_body
 
         d = self.d
         self._qpos = wp.to_torch(d.qpos)  # (N, nq)
@@ -119,9 +117,9 @@ class WarpSimulator:
         self._friction = wp.to_torch(self.m.geom_friction)  # (N, ngeom, 3)
         self._body_mass = wp.to_torch(self.m.body_mass)  # (N, nbody)
         self._body_ipos = wp.to_torch(self.m.body_ipos)  # (N, nbody, 3)
-        self._nominal_friction = torch.as_tensor(m.geom_friction, dtype=torch.float32, device=dev).clone()
-        self._nominal_base_mass = float(m.body_mass[self._base_body])
-        self._nominal_base_ipos = torch.as_tensor(m.body_ipos[self._base_body], dtype=torch.float32, device=dev).clone()
+        self._nominal_friction = torch.tensor(self.layout.nominal_friction, dtype=torch.float32, device=dev)
+        self._nominal_base_mass = self.layout.nominal_base_mass
+        self._nominal_base_ipos = torch.tensor(self.layout.nominal_base_com, dtype=torch.float32, device=dev)
         self.motor_gain = torch.ones(num_envs, robot.NUM_JOINTS, device=dev)
         self._torque = torch.zeros(num_envs, robot.NUM_JOINTS, device=dev)
         self._failed = torch.zeros(num_envs, dtype=torch.bool, device=dev)
@@ -166,14 +164,14 @@ class WarpSimulator:
     # --- state -------------------------------------------------------------------------------
     @property
     def joint_pos(self) -> torch.Tensor:
-        return self._qpos[:, self._qadr]
+        return self._qpos[:, self._ix.qpos_adr]
 
     @property
     def joint_vel(self) -> torch.Tensor:
-        return self._qvel[:, self._dadr]
+        return self._qvel[:, self._ix.dof_adr]
 
     def joint_state(self) -> tuple[torch.Tensor, torch.Tensor]:
-        return self._qpos[:, self._qadr], self._qvel[:, self._dadr]
+        return self._qpos[:, self._ix.qpos_adr], self._qvel[:, self._ix.dof_adr]
 
     @property
     def base_pos(self) -> torch.Tensor:
@@ -201,15 +199,15 @@ class WarpSimulator:
 
     @property
     def segment_pos(self) -> torch.Tensor:
-        return self._xpos[:, self._segment_bodies]
+        return self._xpos[:, self._ix.segment_bodies]
 
     @property
     def contact(self) -> torch.Tensor:
-        return self._sensordata[:, self._found_idx] > 0
+        return self._sensordata[:, self._ix.contact_found] > 0
 
     @property
     def contact_force(self) -> torch.Tensor:
-        return torch.linalg.vector_norm(self._sensordata[:, self._force_idx], dim=-1)
+        return torch.linalg.vector_norm(self._sensordata[:, self._ix.contact_force], dim=-1)
 
     @property
     def applied_torque(self) -> torch.Tensor:
@@ -273,11 +271,11 @@ class WarpSimulator:
             qpos = self._qpos[rows]
             qpos[:, 0:3] = f32(state.base_pos)
             qpos[:, 3:7] = f32(state.base_quat)
-            qpos[:, self._qadr] = f32(state.joint_pos)
+            qpos[:, self._ix.qpos_adr] = f32(state.joint_pos)
             qvel = torch.zeros(len(rows), self.model.nv, device=self.device)
             qvel[:, 0:3] = f32(state.base_lin_vel)
             qvel[:, 3:6] = f32(state.base_ang_vel)
-            qvel[:, self._dadr] = f32(state.joint_vel)
+            qvel[:, self._ix.dof_adr] = f32(state.joint_vel)
             self._qpos[rows] = qpos
             self._qvel[rows] = qvel
         self._torque = self._torque.clone()
@@ -338,58 +336,3 @@ class WarpSimulator:
         if base_mass_offset is not None or base_com_offset is not None:
             self._set_const()
 
-
-# --- measurement helpers (benchmarks/gpu_check.py), so that nothing else imports warp ------------
-def raw_step_rate(model: mujoco.MjModel, nworld: int, seconds: float = 3.0, device: str | None = None,
-                  nconmax: int | None = None, njmax: int | None = None, qpos=None) -> dict:
-    """Plain mujoco_warp.step of `model` (every world at `qpos`, default qpos0; no control) in a CUDA
-    graph where the device has one: world steps per second, the contact and constraint counts
-    reached, and whether every world stayed finite (a blown-up world has no contacts: too cheap)."""
-    import time
-
-    import numpy as np
-
-    dev = wp.get_device(device or default_device())
-    terrain = model.nhfield > 0
-    nconmax = nconmax or (64 if terrain else 32)
-    njmax = njmax or (4 * nconmax + 32)
-    with wp.ScopedDevice(dev):
-        m = mjw.put_model(model)
-        d = mjw.make_data(model, nworld=nworld, nconmax=nconmax, njmax=njmax)
-        if qpos is not None:
-            d.qpos.assign(np.tile(np.asarray(qpos, dtype=np.float32), (nworld, 1)))
-        mjw.step(m, d)  # compile
-        graph = None
-        if dev.is_cuda:
-            with wp.ScopedCapture() as capture:
-                mjw.step(m, d)
-            graph = capture.graph
-        launch = (lambda: wp.capture_launch(graph)) if graph is not None else (lambda: mjw.step(m, d))
-        for _ in range(20):
-            launch()
-        wp.synchronize_device(dev)
-        steps, start = 0, time.perf_counter()
-        while time.perf_counter() - start < seconds:
-            for _ in range(50):
-                launch()
-            wp.synchronize_device(dev)
-            steps += 50
-        elapsed = time.perf_counter() - start
-        return {"world_steps_per_s": steps * nworld / elapsed, "steps": steps, "graph": graph is not None,
-                "nacon": int(d.nacon.numpy()[0]), "max_nefc": int(d.nefc.numpy().max()), "naconmax": int(d.naconmax),
-                "njmax": int(d.njmax), "overflow_worlds": int((d.overflow.numpy() != 0).sum()),
-                "finite_worlds": int(np.isfinite(d.qpos.numpy()).all(1).sum()),
-                "base_z_mean": float(np.nan_to_num(d.qpos.numpy()[:, 2]).mean())}
-
-
-def peak_memory(device: str | torch.device | None = None) -> dict:
-    """Warp's memory pool high-water mark on the device (bytes), beside torch's own."""
-    dev = wp.get_device(str(device or default_device()))
-    if not dev.is_cuda:
-        return {}
-    out = {"torch_max_allocated": int(torch.cuda.max_memory_allocated(dev.ordinal))}
-    if wp.is_mempool_enabled(dev):
-        out["warp_mempool_high"] = int(wp.get_mempool_used_mem_high(dev))
-    free, total = torch.cuda.mem_get_info(dev.ordinal)
-    out["device_used_now"] = int(total - free)
-    return out

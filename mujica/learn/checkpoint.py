@@ -1,0 +1,162 @@
+"""Training checkpoints: one atomic save, one load, one compatibility check, and discovery.
+
+Every checkpoint, P3O's or the rsl_rl baseline's, carries a `mujica_checkpoint` header: the schema
+version, the algorithm, the run's whole TrainConfig, the iterations done and the training budget
+(environment steps, wall time, machine, code revision). Only files named model_<N>.pt with that
+header count as checkpoints.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import platform
+import re
+import subprocess
+
+import torch
+
+from mujica.config import ConfigError
+
+SCHEMA = 1
+HEADER = "mujica_checkpoint"
+# what each schema changed, for the message that refuses an older file
+CHANGES = {
+    0: "checkpoints before schema 1 had no header (config, budget, schema) and are not read any more; "
+       "retrain, or load the policy with the mujica version that wrote it",
+}
+_NAME = re.compile(r"^model_(\d+)\.pt$")
+
+
+class CheckpointError(ConfigError):
+    """A checkpoint is missing, unreadable, foreign, of another schema or does not fit the run."""
+
+
+def atomic_save(obj, path: str) -> None:
+    """Write `obj` with torch.save so that `path` holds the old file or the whole new one, on disk
+    (fsync) before the rename, so a crash or power cut cannot leave half a file behind."""
+    tmp = f"{path}.tmp"
+    with open(tmp, "wb") as f:
+        torch.save(obj, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    folder = os.open(os.path.dirname(os.path.abspath(path)), os.O_RDONLY)
+    try:
+        os.fsync(folder)  # the rename itself is on disk
+    finally:
+        os.close(folder)
+
+
+@functools.lru_cache(maxsize=1)
+def code_revision() -> str:
+    """The git commit of the mujica source, '+dirty' when it has uncommitted changes; 'unknown'
+    outside a git checkout (an installed wheel)."""
+    where = os.path.dirname(os.path.abspath(__file__))
+    try:
+        rev = subprocess.run(["git", "-C", where, "rev-parse", "HEAD"], capture_output=True, text=True,
+                             timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", where, "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return rev + ("+dirty" if dirty else "")
+
+
+def machine() -> dict:
+    """Where a run trained: host, CPU, cores, accelerator, torch."""
+    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
+    return {"host": platform.node(), "cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
+            "gpu": gpu, "torch": torch.__version__, "python": platform.python_version()}
+
+
+def budget(iterations: int, env_steps: int, wall_s: float) -> dict:
+    """The training budget a checkpoint or policy file records."""
+    from mujica import __version__
+
+    return {"iterations": int(iterations), "env_steps": int(env_steps), "wall_s": round(float(wall_s), 1),
+            "machine": machine(), "code_revision": code_revision(), "mujica_version": __version__}
+
+
+def save_checkpoint(path: str, state: dict, *, algo: str, config: dict, iteration: int, budget: dict) -> None:
+    """Atomically write a training checkpoint: `state` (the algorithm's own) plus the header."""
+    state = {**state, HEADER: {"schema": SCHEMA, "algo": algo, "config": config, "iteration": int(iteration),
+                               "budget": budget}}
+    atomic_save(state, path)
+
+
+def load_checkpoint(path: str, map_location=None) -> tuple[dict, dict]:
+    """(state, header) of a checkpoint; CheckpointError with one line saying why it cannot be used."""
+    if not os.path.isfile(path):
+        raise CheckpointError(f"no checkpoint file '{path}'")
+    try:
+        state = torch.load(path, weights_only=False, map_location=map_location)  # our own files only
+    except Exception as err:  # torch raises many kinds for a truncated or foreign file
+        raise CheckpointError(f"checkpoint '{path}' cannot be read ({type(err).__name__}: {err})") from err
+    if not isinstance(state, dict):
+        raise CheckpointError(f"'{path}' is not a mujica checkpoint")
+    header = state.get(HEADER)
+    if header is None:
+        if "p3o" in state or "mujica" in state:  # the layouts written before the header existed
+            raise CheckpointError(f"checkpoint '{path}' is of schema 0, this mujica reads {SCHEMA}: {CHANGES[0]}")
+        raise CheckpointError(f"'{path}' was not written by mujica train")
+    if header["schema"] != SCHEMA:
+        why = CHANGES.get(header["schema"], "written by a newer mujica: update this one")
+        raise CheckpointError(f"checkpoint '{path}' is of schema {header['schema']}, this mujica reads {SCHEMA}: {why}")
+    return state, header
+
+
+def checkpoint_files(run_dir: str) -> list[tuple[int, str]]:
+    """(iteration, path) of the files in run_dir named as mujica names checkpoints, oldest first."""
+    found = []
+    for name in os.listdir(run_dir):
+        match = _NAME.match(name)
+        if match and os.path.isfile(os.path.join(run_dir, name)):
+            found.append((int(match.group(1)), os.path.join(run_dir, name)))
+    return sorted(found)
+
+
+def latest_checkpoint(run_dir: str, map_location=None) -> tuple[str, dict, dict]:
+    """(path, state, header) of the newest checkpoint of a run. If the newest cannot be used, say so
+    and name the one before it (the user decides: nothing resumes from an older file silently)."""
+    if not os.path.isdir(run_dir):
+        raise CheckpointError(f"no run folder '{run_dir}'")
+    files = checkpoint_files(run_dir)
+    if not files:
+        raise CheckpointError(f"no checkpoint (model_<N>.pt) in '{run_dir}'")
+    path = files[-1][1]
+    try:
+        state, header = load_checkpoint(path, map_location)
+    except CheckpointError as err:
+        older = f"; the one before it is '{files[-2][1]}': pass it to --resume" if len(files) > 1 else ""
+        raise CheckpointError(f"the newest checkpoint cannot be used: {err}{older}") from err
+    return path, state, header
+
+
+def config_differences(saved: dict, current: dict, prefix: str = "") -> list[str]:
+    """Dotted names of the fields whose values differ between two config dicts."""
+    out = []
+    for key in sorted(set(saved) | set(current)):
+        a, b = saved.get(key), current.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += config_differences(a, b, f"{prefix}{key}.")
+        elif a != b:
+            out.append(f"{prefix}{key}")
+    return out
+
+
+def check_compatible(saved: dict, current: dict, path: str, may_change: tuple[str, ...] = ("iterations",)) -> None:
+    """A resume continues the run as it was configured: refuse a config that changes anything
+    else, naming the fields."""
+    changed = [f for f in config_differences(saved, current) if f not in may_change]
+    if changed:
+        shown = ", ".join(f"{f}={_get(saved, f)!r} -> {_get(current, f)!r}" for f in changed[:3])
+        more = f" and {len(changed) - 3} more" if len(changed) > 3 else ""
+        raise CheckpointError(f"checkpoint '{path}' cannot be resumed with another configuration: {shown}{more} "
+                              f"(a resume takes the run's own configuration; only {', '.join(may_change)} may change)")
+
+
+def _get(config: dict, dotted: str):
+    for key in dotted.split("."):
+        config = config.get(key) if isinstance(config, dict) else None
+    return config

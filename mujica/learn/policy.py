@@ -1,0 +1,199 @@
+"""The deployable stage-1 policy, on its own: estimator + actor + the actor's observation normalizer,
+the observation window, the skill indicator input.
+
+`Policy` is what training rolls out with, and what evaluation, the skill selector, export and a
+shipped policy use. `save_policy` writes a policy-only file (networks, normalizer, the observation
+and action specification, the training budget, a schema version); `load_policy` reads that file or
+a training checkpoint of either algorithm, building no environment, runner or simulator.
+"""
+
+from __future__ import annotations
+
+import os
+
+import torch
+from rsl_rl.modules import MLP, EmpiricalNormalization
+
+from mujica import robot
+from mujica.config import ConfigError
+from mujica.env import observations
+from mujica.env.config import EnvConfig
+from mujica.learn.checkpoint import CheckpointError, atomic_save, load_checkpoint
+from mujica.learn.estimator import EstimatorConfig, ObservationHistory, StateEstimator
+
+POLICY_FORMAT = "mujica-policy"
+POLICY_SCHEMA = 1
+# what each schema changed, for the message that refuses an older file
+POLICY_CHANGES: dict[int, str] = {}
+
+
+class Policy:
+    """Observations (N, 58) -> mean actions (N, 16), or with `sampled` actions drawn around the mean
+    with `noise_std` (the actor's trained per-action noise): the policy whose expected costs P3O
+    constrains.
+
+    With an estimator, the last `history` observations of each robot feed it (newest last) and its
+    features f_t go to the actor beside o_t; `reset(ids)` marks robots whose episodes restart, so
+    their window refills with their next observation. `last_estimate` holds the estimator's parts
+    (velocity, collision logits, wheel distances, latent) after each call."""
+
+    def __init__(self, actor: torch.nn.Module, normalizer: torch.nn.Module, estimator: StateEstimator | None = None,
+                 num_envs: int = 1, num_obs: int = observations.NUM_POLICY_OBS, history: int = 1,
+                 device: str | torch.device = "cpu", noise_std: torch.Tensor | None = None, sampled: bool = False,
+                 seed: int = 0, spec: dict | None = None):
+        if sampled and noise_std is None:
+            raise ValueError("a sampled policy needs its noise_std")
+        self.actor, self.normalizer, self.estimator = actor, normalizer, estimator
+        self.device = torch.device(device)
+        self.num_obs, self.spec = num_obs, spec or {}
+        self.history = ObservationHistory(num_envs, history if estimator is not None else 1, num_obs, self.device)
+        self._fresh = torch.ones(num_envs, dtype=torch.bool, device=self.device)
+        self.noise_std = noise_std
+        self.std = noise_std if sampled else None
+        self.generator = torch.Generator(device=self.device).manual_seed(seed) if sampled else None
+        self.budget: dict = {}
+        self.last_estimate: dict[str, torch.Tensor] | None = None
+
+    @property
+    def num_envs(self) -> int:
+        return len(self._fresh)
+
+    def reset(self, env_ids: torch.Tensor | None = None) -> None:
+        """Robots (all when None) whose next observation starts a new episode."""
+        if env_ids is None:
+            self._fresh[:] = True
+        else:
+            self._fresh[env_ids] = True
+
+    @torch.no_grad()
+    def features(self, policy_obs: torch.Tensor) -> torch.Tensor:
+        """Push o_t, then the estimator's f_t (N, F) from the window."""
+        self.history.push(policy_obs)
+        fresh = self._fresh.nonzero().flatten()
+        if len(fresh):
+            self.history.reset(fresh, policy_obs[fresh])
+            self._fresh[:] = False
+        self.window = self.history.data  # (N, H, O): what the estimator read, for its training data
+        out = self.estimator(self.window)
+        self.last_estimate = self.estimator.split(out)
+        return self.estimator.to_features(out)
+
+    @torch.no_grad()
+    def __call__(self, obs, skill_indicator: torch.Tensor | float | None = None) -> torch.Tensor:
+        """`obs`: the policy observation (N, 58), or a mapping holding it under "policy";
+        `skill_indicator`: overrides zeta (the observation's last value), per robot or for all."""
+        policy_obs = obs["policy"] if not isinstance(obs, torch.Tensor) else obs
+        policy_obs = policy_obs.to(self.device)
+        if policy_obs.shape[1:] != (self.num_obs,) or len(policy_obs) != self.num_envs:
+            raise ValueError(f"observations must be ({self.num_envs}, {self.num_obs}), got {tuple(policy_obs.shape)}")
+        if skill_indicator is not None:
+            policy_obs = policy_obs.clone()
+            policy_obs[:, observations.INDICATOR_INDEX] = torch.as_tensor(skill_indicator, device=self.device).flatten()
+        actor_obs = policy_obs if self.estimator is None else torch.cat([self.features(policy_obs), policy_obs], 1)
+        mean = self.actor(self.normalizer(actor_obs))
+        if self.std is None:
+            return mean
+        return mean + self.std * torch.randn(mean.shape, generator=self.generator, device=mean.device)
+
+
+# --- the specification a policy file carries ------------------------------------------------------
+def policy_spec(env: EnvConfig, *, algo: str, actor_hidden_dims, estimator: EstimatorConfig | None) -> dict:
+    """Everything a deploy loop needs to feed the policy and use its actions, from the run's config."""
+    m, s = env.motor, env.skills
+    return {
+        "algo": algo,
+        "observation": {"terms": [list(t) for t in observations.POLICY_TERMS], "size": observations.NUM_POLICY_OBS,
+                        "scales": env.obs.to_dict(), "history": estimator.history if estimator else 1},
+        "action": {"size": robot.NUM_JOINTS, "joint_order": list(robot.JOINTS),
+                   "default_joint_pos": list(robot.DEFAULT_JOINT_POS), "clip": env.clip_actions,
+                   "leg_action_scale": m.leg_action_scale, "wheel_action_scale": m.wheel_action_scale,
+                   "kp": m.kp, "kd": m.kd, "wheel_kd": m.wheel_kd,
+                   "legs": "position target = default + scale * action", "wheels": "velocity target = scale * action"},
+        "motor": {**m.to_dict(), "peak_torque": list(robot.PEAK_TORQUE), "no_load_speed": list(robot.NO_LOAD_SPEED)},
+        "control_dt": env.decimation * 0.005,
+        "skill_indicators": {"move": s.move.indicator, "climb": s.climb.indicator, "recover": s.recover.indicator},
+        "actor_hidden_dims": list(actor_hidden_dims),
+        "estimator": estimator.to_dict() if estimator else None,
+    }
+
+
+def save_policy(path: str, policy: Policy, budget: dict) -> None:
+    """Write the policy-only file: networks, normalizer, noise std, specification, budget."""
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise ConfigError(f"cannot write the policy '{path}': no folder '{folder}'")
+    atomic_save({
+        "format": POLICY_FORMAT, "schema": POLICY_SCHEMA, "spec": policy.spec, "budget": budget,
+        "actor": policy.actor.state_dict(), "normalizer": policy.normalizer.state_dict(),
+        "estimator": policy.estimator.state_dict() if policy.estimator is not None else None,
+        "noise_std": policy.noise_std if policy.noise_std is not None else torch.ones(0),
+    }, path)
+
+
+# --- loading ----------------------------------------------------------------------------------------
+def _build(spec: dict, actor_state: dict, normalizer_state: dict, estimator_state: dict | None, std: torch.Tensor,
+           num_envs: int, device: str, sampled: bool, seed: int) -> Policy:
+    if sampled and std.numel() == 0:
+        raise CheckpointError("this policy was saved without its noise std: it cannot be sampled")
+    est_cfg = EstimatorConfig.from_dict(spec["estimator"]) if spec["estimator"] else None
+    num_obs = spec["observation"]["size"]
+    estimator = None
+    num_in = num_obs
+    if est_cfg is not None:
+        estimator = StateEstimator(num_obs, est_cfg, num_segments=len(robot.SEGMENTS), num_wheels=4)
+        estimator.load_state_dict(estimator_state)
+        estimator.to(device).eval()
+        num_in += estimator.num_features
+    actor = MLP(num_in, spec["action"]["size"], tuple(spec["actor_hidden_dims"]), "elu")
+    actor.load_state_dict(actor_state)
+    normalizer = EmpiricalNormalization(num_in)
+    normalizer.load_state_dict(normalizer_state)
+    actor.to(device).eval(), normalizer.to(device).eval()
+    return Policy(actor, normalizer, estimator, num_envs, num_obs, spec["observation"]["history"], device,
+                  noise_std=std.to(device) if std.numel() else None, sampled=sampled, seed=seed, spec=spec)
+
+
+def _from_checkpoint(state: dict, header: dict) -> tuple[dict, dict, dict, dict | None, torch.Tensor]:
+    """(spec, actor, normalizer, estimator, std) of a training checkpoint of either algorithm."""
+    from mujica.learn.config import TrainConfig
+
+    cfg = TrainConfig.from_dict(header["config"])
+    if header["algo"] == "p3o":
+        model = state["p3o"]["model"]
+        spec = policy_spec(cfg.env, algo="p3o", actor_hidden_dims=cfg.actor_hidden_dims, estimator=cfg.estimator)
+        actor = {k.removeprefix("actor."): v for k, v in model.items() if k.startswith("actor.")}
+        normalizer = {k.removeprefix("actor_obs_normalizer."): v for k, v in model.items()
+                      if k.startswith("actor_obs_normalizer.")}
+        return spec, actor, normalizer, state["estimator"]["estimator"], model["log_std"].exp()
+    # rsl_rl's MLPModel: obs_normalizer, mlp, distribution (a Gaussian whose mean is the MLP's output)
+    model = state["actor_state_dict"]
+    spec = policy_spec(cfg.env, algo="ppo", actor_hidden_dims=cfg.actor_hidden_dims, estimator=None)
+    actor = {k.removeprefix("mlp."): v for k, v in model.items() if k.startswith("mlp.")}
+    normalizer = {k.removeprefix("obs_normalizer."): v for k, v in model.items() if k.startswith("obs_normalizer.")}
+    std = model["distribution.std_param"] if "distribution.std_param" in model else model["distribution.log_std_param"].exp()
+    return spec, actor, normalizer, None, std
+
+
+def load_policy(path: str, num_envs: int = 1, device: str = "cpu", sampled: bool = False, seed: int = 0) -> Policy:
+    """A `Policy` for `num_envs` robots from a policy file or a training checkpoint (P3O or PPO).
+    sampled: actions drawn around the mean with the trained noise std, seeded by `seed`."""
+    if not os.path.isfile(path):
+        raise CheckpointError(f"no policy file '{path}'")
+    try:
+        state = torch.load(path, weights_only=False, map_location=device)  # our own files only
+    except Exception as err:
+        raise CheckpointError(f"'{path}' cannot be read ({type(err).__name__}: {err})") from err
+    if isinstance(state, dict) and state.get("format") == POLICY_FORMAT:
+        if state["schema"] != POLICY_SCHEMA:
+            why = POLICY_CHANGES.get(state["schema"], "written by a newer mujica: update this one")
+            raise CheckpointError(f"policy '{path}' is of schema {state['schema']}, this mujica reads "
+                                  f"{POLICY_SCHEMA}: {why}")
+        parts = (state["spec"], state["actor"], state["normalizer"], state["estimator"], state["noise_std"])
+        budget = state["budget"]
+    else:
+        state, header = load_checkpoint(path, map_location=device)
+        parts = _from_checkpoint(state, header)
+        budget = header["budget"]
+    policy = _build(*parts, num_envs=num_envs, device=device, sampled=sampled, seed=seed)
+    policy.budget = budget
+    return policy

@@ -1,0 +1,127 @@
+"""The policy on its own: load_policy from a checkpoint of each algorithm or a policy file, in a
+process that never builds (nor imports) the environment; save_policy round trips; schemas."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from mujica.env import observations
+from mujica.learn.checkpoint import CheckpointError
+from mujica.learn.policy import load_policy, save_policy
+from mujica.presets import preset
+from mujica.train import train
+
+TINY = ("env.num_envs=16", "env.num_threads=1", "num_steps_per_env=8", "iterations=2", "save_interval=1",
+        "device='cpu'", "env.terrain.num_levels=2", "env.terrain.move_rows=(1, 0, 0, 0, 0, 0)",
+        "env.terrain.recover_rows=(1, 0, 0, 0, 0, 0)", "env.terrain.climb_rows=1")
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """{algo: runner} of two-iteration runs of the cpu and ppo presets."""
+    out = {}
+    for name, algo in (("cpu", "p3o"), ("ppo", "ppo")):
+        cfg = preset(name)
+        for item in (*TINY, f"log_root={str(tmp_path_factory.mktemp(algo))!r}"):
+            cfg = cfg.override(item)
+        out[algo] = train(cfg)
+    return out
+
+
+@pytest.mark.parametrize("algo", ["p3o", "ppo"])
+def test_load_policy_acts_in_a_process_that_never_imports_the_environment(runs, algo):
+    code = (
+        "import sys, torch\n"
+        "from mujica.learn.policy import load_policy\n"
+        f"policy = load_policy({runs[algo].last_checkpoint!r})\n"
+        "actions = policy(torch.zeros(1, 58))\n"
+        "assert actions.shape == (1, 16) and torch.isfinite(actions).all()\n"
+        "loaded = [m for m in sys.modules if m.startswith(('mujica.env.env', 'mujica.sim', 'mujoco', 'mujica.learn.runner'))]\n"
+        "assert not loaded, loaded\n"
+        "print(policy.spec['algo'], policy.budget['env_steps'])\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split() == [algo, str(2 * 8 * 16)]
+
+
+def test_a_p3o_checkpoint_loads_as_the_runners_own_policy(runs):
+    runner = runs["p3o"]
+    obs = runner.env.get_observations()
+    expected = runner.get_inference_policy()
+    loaded = load_policy(runner.last_checkpoint, num_envs=runner.env.num_envs)
+    for _ in range(3):  # windows fill the same way
+        obs_step = obs["policy"] + 0.1 * torch.randn_like(obs["policy"])
+        assert torch.equal(loaded(obs_step), expected(obs_step))
+    assert loaded.estimator is not None and loaded.history._buf.shape == (16, 6, 58)
+    assert set(loaded.last_estimate) == {"velocity", "collision_logits", "wheel_distance", "latent"}
+
+
+def test_a_ppo_checkpoint_loads_as_rsl_rls_own_policy(runs):
+    runner = runs["ppo"]
+    obs = runner.env.get_observations()
+    rsl = runner.get_inference_policy()
+    loaded = load_policy(runner.last_checkpoint, num_envs=runner.env.num_envs)
+    assert torch.allclose(loaded(obs), rsl(obs), atol=1e-6) and loaded.estimator is None
+
+
+def test_sampled_policies_draw_with_the_trained_std(runs):
+    path = runs["p3o"].last_checkpoint
+    mean = load_policy(path, num_envs=400)(torch.zeros(400, 58))
+    drawn = load_policy(path, num_envs=400, sampled=True, seed=3)(torch.zeros(400, 58))
+    std = runs["p3o"].alg.model.std.detach()
+    assert torch.allclose((drawn - mean).std(0), std, rtol=0.2)
+    again = load_policy(path, num_envs=400, sampled=True, seed=3)(torch.zeros(400, 58))
+    assert torch.equal(drawn, again)
+
+
+def test_policy_files_round_trip_with_spec_and_budget(runs, tmp_path):
+    run_dir = runs["p3o"].log_dir
+    shipped = os.path.join(run_dir, "policy.pt")  # written at the end of every run
+    policy = load_policy(shipped, num_envs=2)
+    spec = policy.spec
+    assert spec["observation"]["size"] == observations.NUM_POLICY_OBS == 58
+    assert [t[0] for t in spec["observation"]["terms"]][-1] == "skill_indicator"
+    assert spec["action"]["joint_order"][0] == "FR_hip_joint" and spec["control_dt"] == pytest.approx(0.02)
+    assert spec["skill_indicators"] == {"move": 0.0, "climb": 1.0, "recover": -1.0}
+    assert policy.budget["iterations"] == 2 and policy.budget["code_revision"]
+    assert set(policy.budget["machine"]) >= {"host", "cpu", "cores", "torch"}
+    obs = torch.randn(2, 58)
+    from_checkpoint = load_policy(runs["p3o"].last_checkpoint, num_envs=2)
+    assert torch.equal(policy(obs), from_checkpoint(obs))
+    # the file is small: networks only, no environment or optimizer state
+    assert os.path.getsize(shipped) < os.path.getsize(runs["p3o"].last_checkpoint) / 3
+    copy = str(tmp_path / "again.pt")
+    save_policy(copy, policy, policy.budget)
+    assert torch.equal(load_policy(copy, num_envs=2)(obs), from_checkpoint(obs))
+
+
+def test_the_skill_indicator_input_and_shapes(runs):
+    policy = load_policy(runs["p3o"].last_checkpoint, num_envs=3)
+    obs = torch.randn(3, 58)
+    with_zeta = obs.clone()
+    with_zeta[:, -1] = 1.0
+    assert torch.equal(policy(obs, skill_indicator=1.0),
+                       load_policy(runs["p3o"].last_checkpoint, num_envs=3)(with_zeta))
+    with pytest.raises(ValueError, match=r"observations must be \(3, 58\)"):
+        policy(torch.zeros(3, 57))
+
+
+def test_older_schemas_and_foreign_files_are_refused_saying_what_changed(runs, tmp_path):
+    state = torch.load(os.path.join(runs["p3o"].log_dir, "policy.pt"), weights_only=False)
+    state["schema"] = 0
+    torch.save(state, tmp_path / "old_policy.pt")
+    with pytest.raises(CheckpointError, match="policy '.*old_policy.pt' is of schema 0, this mujica reads 1"):
+        load_policy(str(tmp_path / "old_policy.pt"))
+    checkpoint = torch.load(runs["p3o"].last_checkpoint, weights_only=False)
+    del checkpoint["mujica_checkpoint"]  # the layout before schema 1
+    torch.save(checkpoint, tmp_path / "model_2.pt")
+    with pytest.raises(CheckpointError, match="schema 0, this mujica reads 1: checkpoints before schema 1 had no header"):
+        load_policy(str(tmp_path / "model_2.pt"))
+    torch.save({"something": 1}, tmp_path / "foreign.pt")
+    with pytest.raises(CheckpointError, match="not written by mujica train"):
+        load_policy(str(tmp_path / "foreign.pt"))
+    with pytest.raises(CheckpointError, match="no policy file"):
+        load_policy(str(tmp_path / "missing.pt"))
