@@ -259,3 +259,17 @@ def test_skill_assignment_and_the_indicator_can_change_at_any_step(small_cfg):
     obs, *_ = env.step(torch.zeros(8, 16))
     assert obs["policy"][:2, -1].tolist() == [1.0, 1.0] and obs["policy"][2:, -1].tolist() == [0.0, -1.0] * 3
     assert SKILLS[int(env.skill[1])] == "recover" and bool(env.passive[1])
+
+
+def test_a_diverged_robot_keeps_its_curriculum_level(small_cfg):
+    """A failed simulation respawns at the origin: that 'distance covered' must not promote it."""
+    from tests.test_skills import mixed_grid
+
+    env = MujicaEnv(mixed_grid(small_cfg).override("curriculum.promote_distance=0.01"))
+    move = env.is_skill["move"].nonzero().flatten()
+    env.curriculum.levels[:] = 0
+    env.episode_length_buf[move] = env.max_episode_steps[move] - 1  # the episodes end with this step
+    env.sim._qvel[int(move[0]), 6:] = 5e4  # the first moving robot diverges, the others time out
+    _, _, dones, extras = env.step(torch.zeros(env.num_envs, 16))
+    assert bool(extras["diverged"][move[0]]) and torch.all(dones[move] == 1)
+    assert int(env.curriculum.levels[move[0]]) == 0

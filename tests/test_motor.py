@@ -1,5 +1,7 @@
 """The DC-motor envelope, checked against MuJoCo's own <dcmotor>, and the PD law."""
 
+import math
+
 import mujoco
 import pytest
 import torch
@@ -20,8 +22,18 @@ def limits_at(speed: float, joint: int, q: float = 0.0, **kw):
 def test_shape_and_order():
     lo, hi = torque_limits(torch.zeros(5, 16), torch.zeros(5, 16))
     assert lo.shape == hi.shape == (5, 16)
-    assert hi[0, robot.HIP_IDS[0]] == pytest.approx(23.7)
-    assert hi[0, robot.WHEEL_IDS[0]] == pytest.approx(23.7)
+    # SDK order: FR, FL, RR, RL x (hip, thigh, calf), then 4 wheels. Only the calves (2, 5, 8, 11)
+    # have a 35.55 N*m peak (scaled by their angle: 34.93 cos(-1.5 + 1.5945) at the standing pose)
+    # and a 20.07 rad/s no-load speed; every other joint 23.7 N*m and 30.1 rad/s.
+    q = torch.tensor([[0.0, 0.8, -1.5] * 4 + [0.0] * 4])
+    calf = 34.93 * math.cos(-1.5 + 1.5945)  # 34.77 N*m
+    _, hi = torque_limits(q, torch.zeros(1, 16))
+    assert hi[0].tolist() == pytest.approx([calf if j in (2, 5, 8, 11) else 23.7 for j in range(16)], rel=1e-5)
+    # at 25 rad/s: 2 x 23.7 x (1 - 25 / 30.1) = 8.03 N*m left; a calf is past its no-load speed and brakes
+    _, hi = torque_limits(q, torch.full((1, 16), 25.0))
+    fast = [2 * calf * (1 - 25 / 20.07) if j in (2, 5, 8, 11) else 2 * 23.7 * (1 - 25 / 30.1) for j in range(16)]
+    assert hi[0].tolist() == pytest.approx(fast, rel=1e-5)
+    assert float(hi[0, 2]) < 0 < float(hi[0, 1])
 
 
 @pytest.mark.parametrize("joint", [0, 1, 12])

@@ -192,10 +192,29 @@ def run_bandit(kappa, updates=50, num_envs=64, num_steps=4, seed=0):
 def test_bandit_learns_reward_and_a_large_kappa_meets_the_limit():
     r0, r1, free_cost, info = run_bandit(kappa=0.0)
     assert r1 > r0 + 0.5 and r1 > -0.2
-    assert free_cost > 0.8 and info["penalty"] == 0.0
+    # far over the 0.05 limit, the gate is open in every minibatch, yet kappa 0 adds no penalty
+    assert free_cost > 0.8 and info["gate_active_0"] == 1.0 and info["penalty"] == 0.0
     _, _, held_cost, info = run_bandit(kappa=5.0)
     assert held_cost < 0.25 and held_cost < free_cost - 0.5
-    assert info["kappa"] == 5.0 and 0.0 <= info["gate_active_0"] <= 1.0
+    assert info["kappa"] == 5.0 and (info["penalty"] > 0.0) == (info["gate_active_0"] > 0.0)
+    assert info["gate_active_0"] * 4 == round(info["gate_active_0"] * 4)  # a fraction of 2 epochs x 2 minibatches
+    # the same kappas and limit on a constructed batch: ratios 1.1, 0.9, 1.3 (clipped to 1.2), 0.7 (0.8)
+    lp = torch.tensor([1.1, 0.9, 1.3, 0.7]).log()
+    adv, cadv = torch.tensor([1.0, -1.0, 0.5, 2.0]), torch.tensor([[0.2], [-0.2], [0.1], [-0.1]])
+    # L_R = mean max(-A r, -A clip(r)) = mean(-1.1, 0.9, -0.6, -1.4) = -0.55
+    # L_C = mean max(A_C r, A_C clip(r)) = mean(0.22, -0.18, 0.13, -0.07) = 0.025
+    for mean_cost, gate, penalty in ((0.3, True, 5 * (0.025 + 0.25)),  # over the limit: open
+                                     (0.04, True, 5 * (0.025 - 0.01)),  # under it, opened by L_C alone
+                                     (0.01, False, 0.0)):  # L_C + excess = 0.025 - 0.04 < 0: closed
+        total, parts = loss(lp, adv, cadv, [mean_cost], kappa=5.0, limits=(0.05,))
+        assert parts["surrogate"].item() == pytest.approx(-0.55)
+        assert parts["cost_surrogate"].item() == pytest.approx(0.025)
+        assert parts["gate_active"].item() == gate
+        assert parts["penalty"].item() == pytest.approx(penalty, abs=1e-7)
+        assert total.item() == pytest.approx(-0.55 + penalty, abs=1e-6)
+        total, parts = loss(lp, adv, cadv, [mean_cost], kappa=0.0, limits=(0.05,))
+        assert parts["gate_active"].item() == gate and parts["penalty"].item() == 0.0
+        assert torch.equal(total, ppo_loss(lp, torch.zeros(4), adv)) and total.item() == pytest.approx(-0.55)
     expected = {"surrogate_loss", "value_loss", "cost_value_loss", "cost_surrogate_0", "penalty", "gate_active_0",
                 "entropy", "kl", "learning_rate", "mean_cost_0", "kappa"}
     assert set(info) == expected

@@ -78,14 +78,22 @@ def test_rewards_and_costs_reach_only_their_skills(mixed):
     assert torch.all(sums["move/track_lin_vel"][~move] == 0) and torch.all(sums["move/track_lin_vel"][move] > 0)
     assert torch.all(sums["climb/track_lin_vel"][env.skill != CLIMB] == 0)
     assert "track_ang_vel" not in env.skill_rewards["climb"]  # climbing does not track wz
-    # the step reward is exactly the sum of the skill's own weighted terms
+    # the step reward is exactly the sum of the skill's own terms, each weight x dt x its value,
+    # with the weights read from the skill's reward config (not from the env's own table)
     env.passive[:] = False
+    assert not bool(env.diverged.any())
+    values = {name: fn(env) for name, fn in terms.REWARDS.items()}
+    weights = {s: env.cfg.rewards.to_dict()[s] for s in SKILLS}
     before = {k: v.clone() for k, v in sums.items()}
     reward = env._rewards()
     for i in range(env.num_envs):
         s = SKILLS[int(env.skill[i])]
-        own = sum(float(sums[f"{s}/{n}"][i] - before[f"{s}/{n}"][i]) for n in env.skill_rewards[s])
-        assert float(reward[i]) == pytest.approx(own, abs=1e-6)
+        own = sum(w * env.dt * float(values[n][i]) for n, w in weights[s].items())
+        assert float(reward[i]) == pytest.approx(own, rel=1e-5, abs=1e-7)
+        for n, w in weights[s].items():
+            if w != 0.0:
+                term = float(sums[f"{s}/{n}"][i] - before[f"{s}/{n}"][i])
+                assert term == pytest.approx(w * env.dt * float(values[n][i]), rel=1e-5, abs=1e-8), (i, n)
         for other in SKILLS:
             if other != s:
                 assert all(float(sums[f"{other}/{n}"][i] - before[f"{other}/{n}"][i]) == 0 for n in env.skill_rewards[other])
@@ -139,7 +147,7 @@ def test_climbing_command_points_to_a_fixed_world_direction(mixed):
     turned = torch.tensor([0.7, -1.2, 2.5])
     env.sim.reset(ids, _standing_state(env, ids, turned))
     env._read_state()
-    env._update_climb_commands()
+    env._follow_commands()
     c, s = torch.cos(turned), torch.sin(turned)
     vx, vy = env.commands[ids, 0], env.commands[ids, 1]
     world = torch.stack([c * vx - s * vy, s * vx + c * vy], 1)  # the command back in the world frame

@@ -255,13 +255,16 @@ def test_env_terrain_agrees():
     # joint velocities (x 0.05 in the observation) carry the contact differences most; the
     # collision cost counts non-wheel contacts, which flicker differently (see the module doc)
     assert e["policy_obs"] < 0.5 and e["policy_obs_mean"] < 0.02 and e["critic_obs"] < 0.5
-    assert e["contact_mismatch"] < 0.2 and e["reward"] < 0.05
+    # rewards: worst difference measured 0.0114 (reproducible; contact flicker on the slope), while a
+    # step's reward here is 0.008 on average and 0.033 at most: 0.02, not 0.05, which no reward reaches
+    assert e["contact_mismatch"] < 0.2 and e["reward"] < 0.02
     assert float((cpu.base_pos - gpu.base_pos).abs().max()) < 0.02
 
 
 def test_p3o_trains_on_the_warp_backend(tmp_path):
     """Stage-1 training runs unchanged above the simulator: one P3O iteration on the warp backend."""
-    from mujica.train import preset, train
+    from mujica.presets import preset
+    from mujica.train import train
 
     cfg = preset("cpu")
     for item in ("env.ground='flat'", "env.backend='warp'", "env.sim_device='cpu'", "env.num_envs=4",

@@ -191,7 +191,7 @@ class MujicaEnv(VecEnv):
         extras = {"time_outs": time_outs, "costs": costs, "success": success, "diverged": diverged,
                   "terminal_ids": done_ids, "terminal_obs": terminal,
                   "log": self._episode_log(done_ids, diverged, time_outs, success)}
-        self._update_curriculum(done_ids)
+        self._update_curriculum(done_ids[~diverged[done_ids]])  # a failed simulation's position says nothing
         self.command_timer -= self.dt
         self._resample_commands((self.command_timer <= 0).nonzero().flatten())
         self.reset_envs(done_ids)
