@@ -50,8 +50,9 @@ def _rates(steps: dict, num_envs: int, seconds: float, rounds: int = 5) -> dict:
 
 def bench_env(num_envs: int = 1024, seconds: float = 10.0, terrain: str = "flat",
               terrain_cfg: TerrainConfig | None = None, backend: str = "cpu") -> dict:
-    """Full environment step (PD at 200 Hz, envelope, observations, rewards, resets) with random
-    actions, against raw mujoco.batch stepping of the same simulations with constant controls.
+    """Full environment step (the model's DC motors over 4 substeps, observations, rewards, costs,
+    resets) with random actions, against raw stepping of the same simulations, the same one physics
+    call per policy step with constant motor targets.
     terrain: 'flat' or 'grid' (the full curriculum grid). On the grid, a flat-ground environment is
     stepped in the same alternating slices, and the result adds its rate and grid_vs_flat."""
     cfg = EnvConfig(num_envs=num_envs, ground=terrain, terrain=terrain_cfg or TerrainConfig(), backend=backend)
@@ -62,8 +63,8 @@ def bench_env(num_envs: int = 1024, seconds: float = 10.0, terrain: str = "flat"
         batch = env.sim.batch
         raw = lambda: batch.step(nstep=cfg.decimation)  # noqa: E731
     else:
-        hold = env.sim.applied_torque.clone()
-        raw = lambda: [env.sim.step(hold) for _ in range(cfg.decimation)]  # noqa: E731
+        hold = env.motor.targets(torch.zeros(num_envs, env.num_actions, device=env.device))
+        raw = lambda: env.sim.step(hold, cfg.decimation)  # noqa: E731
     steps = {"env": lambda: env.step(actions), "raw": raw}
     if terrain != "flat":
         flat = MujicaEnv(EnvConfig(num_envs=num_envs, backend=backend))

@@ -3,6 +3,13 @@
 Pure tensor functions of batched joint state (N, 16) in SDK order, so the same code serves the
 simulation, the DC-motor constraint of P3O and the deploy safety layer.
 
+The simulated motors are MuJoCo's own `<dcmotor>` actuators in the MJCF (position mode for the legs,
+velocity mode for the wheels): the PD law runs inside every physics substep, the voltage limit with
+back-EMF gives this envelope, the current limit its flat part. `actuator_constants` is the one place
+their parameters come from; tests hold the MJCF to it and the model's torques to `Motor` point by
+point. `Motor` keeps the per-robot parameters current (randomized gains, motors off during a passive
+fall, the calf's angle-dependent limit) and reads back where the last substep sat on the envelope.
+
 The envelope is a DC motor's: below the knee speed the driver's current limit holds the torque at
 its peak; above it the back-EMF eats the voltage headroom and the torque falls linearly to zero at
 the no-load speed. That is the line tau_stall * (1 - qd / w0) with tau_stall = peak * w0 / (w0 - knee),
@@ -30,6 +37,11 @@ from mujica.config import Config, param
 CALF_COS_AMPLITUDE = 34.93
 CALF_COS_CENTER = -1.5945
 CALF_MIN_FACTOR = 0.1  # keeps some torque if the calf is ever pushed past its joint range
+# V; the envelope depends only on stall torque and no-load speed, so any positive voltage gives the
+# same torques (back-EMF constant K = V / w0, winding resistance R = K V / stall)
+NOMINAL_VOLTAGE = 24.0
+# gainprm slots of MuJoCo's dcmotor (te = 0): R, K, -, -, kp, ki, kd, Vmax
+GAIN_R, GAIN_K, GAIN_KP, GAIN_KD, GAIN_VMAX = 0, 1, 4, 6, 7
 
 
 @dataclasses.dataclass
@@ -79,6 +91,40 @@ def torque_limits(
     return tau_min, tau_max
 
 
+def model_peak_torque() -> tuple[float, ...]:
+    """The MJCF's fixed current limits: the calves' at the default calf angle (the mid-range value
+    the plain model holds; `Motor.write` follows the calf angle every policy step)."""
+    calf = float(calf_factor(torch.tensor(robot.DEFAULT_LEG_POSE[2]))) * robot.PEAK_TORQUE[robot.CALF_IDS[0]]
+    return tuple(calf if i in robot.CALF_IDS else p for i, p in enumerate(robot.PEAK_TORQUE))
+
+
+def actuator_constants(cfg: MotorConfig) -> dict[str, tuple[float, ...]]:
+    """Per actuator (SDK order): the dcmotor's R, K, kp, kd, Vmax and current-limit torque `peak`.
+    envelope=False (the ablation) leaves the voltage unclamped: only the constant peak cap remains."""
+    peak = model_peak_torque() if cfg.envelope else robot.PEAK_TORQUE
+    legs = robot.NUM_LEG_JOINTS
+    out: dict[str, list[float]] = {k: [] for k in ("R", "K", "kp", "kd", "vmax", "peak")}
+    for i in range(robot.NUM_JOINTS):
+        stall = peak[i] / (1.0 - cfg.knee_fraction)
+        k = NOMINAL_VOLTAGE / robot.NO_LOAD_SPEED[i]
+        out["R"].append(k * NOMINAL_VOLTAGE / stall)
+        out["K"].append(k)
+        out["kp"].append(cfg.kp if i < legs else 0.0)
+        out["kd"].append(cfg.kd if i < legs else cfg.wheel_kd)
+        out["vmax"].append(NOMINAL_VOLTAGE if cfg.envelope else 0.0)
+        out["peak"].append(peak[i])
+    return {k: tuple(v) for k, v in out.items()}
+
+
+def configure_actuators(model, cfg: MotorConfig) -> None:
+    """Write `cfg`'s motor constants into a compiled MjModel's dcmotor actuators (SDK order)."""
+    c = actuator_constants(cfg)
+    for i in range(robot.NUM_JOINTS):
+        g = model.actuator_gainprm[i]
+        g[GAIN_R], g[GAIN_K], g[GAIN_KP], g[GAIN_KD], g[GAIN_VMAX] = c["R"][i], c["K"][i], c["kp"][i], c["kd"][i], c["vmax"][i]
+        model.actuator_forcerange[i] = (-c["peak"][i], c["peak"][i])
+
+
 class MotorOutput(NamedTuple):
     desired: torch.Tensor  # PD torque before the envelope, (N, 16)
     applied: torch.Tensor  # torque sent to the simulator, (N, 16)
@@ -86,7 +132,8 @@ class MotorOutput(NamedTuple):
 
 
 class Motor:
-    """Actions -> joint torques for N robots: PD per substep, then the envelope."""
+    """Actions -> actuator targets for N robots, the per-robot parameters of the model's dcmotors,
+    and (`__call__`) the reference law they implement: PD, then the envelope."""
 
     def __init__(self, cfg: MotorConfig, num_envs: int, device: torch.device | str = "cpu"):
         self.cfg = cfg
@@ -97,6 +144,36 @@ class Motor:
         # legs: damping on velocity; wheels: the velocity loop's gain
         self.kd = torch.where(self.is_leg, cfg.kd, cfg.wheel_kd)
         self.scale = torch.where(self.is_leg, cfg.leg_action_scale, cfg.wheel_action_scale)
+        c = actuator_constants(cfg)
+        calf = list(robot.CALF_IDS)
+        self._calf = calf
+        # the calves' winding resistance at full peak (factor 1): R scales as 1 / factor
+        self._calf_r_full = torch.tensor([c["R"][i] * c["peak"][i] / robot.PEAK_TORQUE[i] for i in calf], device=device)
+        self._calf_peak = robot.PEAK_TORQUE[robot.CALF_IDS[0]]
+
+    def write(self, sim, gain: torch.Tensor, active: torch.Tensor, q: torch.Tensor) -> None:
+        """Before a policy step: per robot, the randomized gains (zero, with no voltage limit, while
+        its motors are off: a passive fall) and, with the envelope, the calves' limit at their current angle (held over
+        the step's substeps; docs/decisions.md measures what that changes)."""
+        g = (gain * active[:, None]).to(sim.actuator_gainprm.dtype)
+        sim.actuator_gainprm[:, :, GAIN_KP] = self.kp.to(g.dtype) * g
+        sim.actuator_gainprm[:, :, GAIN_KD] = self.kd.to(g.dtype) * g
+        # off is off: without a voltage limit the back-EMF bias cancels exactly (no braking past w0)
+        vmax = NOMINAL_VOLTAGE if self.cfg.envelope else 0.0
+        sim.actuator_gainprm[:, :, GAIN_VMAX] = (active.to(g.dtype) * vmax)[:, None]
+        if self.cfg.envelope:
+            factor = calf_factor(q[:, self._calf]).to(g.dtype)
+            sim.actuator_gainprm[:, self._calf, GAIN_R] = self._calf_r_full.to(g.dtype) / factor
+            limit = self._calf_peak * factor
+            sim.actuator_forcerange[:, self._calf, 0] = -limit
+            sim.actuator_forcerange[:, self._calf, 1] = limit
+
+    def saturation(self, target: torch.Tensor, q: torch.Tensor, qd: torch.Tensor,
+                   gain: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(desired PD torque, at the envelope) of the state a substep's force was computed from."""
+        desired = self.desired_torque(target, q, qd, gain)
+        lo, hi = torque_limits(q, qd, self.cfg.knee_fraction, envelope=True)
+        return desired, (desired >= hi) | (desired <= lo)
 
     def targets(self, action: torch.Tensor) -> torch.Tensor:
         """Position targets for the legs (rad), velocity targets for the wheels (rad/s)."""

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from mujica import robot
-from mujica.motor import Motor, MotorConfig
+from mujica.motor import Motor, MotorConfig, actuator_constants, configure_actuators
 from mujica.sim import ResetState, make_simulator
 
 
@@ -54,9 +54,23 @@ def test_wheels_are_continuous_and_sized(model):
         assert geom.size[0] == pytest.approx(robot.WHEEL_RADIUS)
 
 
-def test_effort_limits(model):
-    limits = [model.actuator(i).ctrlrange[1] for i in range(model.nu)]
-    assert limits == pytest.approx(list(robot.PEAK_TORQUE))
+def test_the_mjcf_motors_are_the_codes(model):
+    """The file and mujica.motor cannot disagree: every dcmotor constant as actuator_constants says."""
+    c = actuator_constants(MotorConfig())
+    assert list(model.actuator_gaintype) == [mujoco.mjtGain.mjGAIN_DCMOTOR] * 16
+    assert list(model.actuator_ctrlspec) == [1] * 12 + [2] * 4  # legs: position input, wheels: velocity
+    g = model.actuator_gainprm
+    for key, slot in (("R", 0), ("K", 1), ("kp", 4), ("kd", 6), ("vmax", 7)):
+        assert list(g[:, slot]) == pytest.approx(list(c[key]), rel=1e-8), key
+    assert list(model.actuator_forcerange[:, 1]) == pytest.approx(list(c["peak"]), rel=1e-8)
+    # the calves hold the limit at the default calf angle, the others their URDF effort limit
+    assert [c["peak"][i] for i in robot.CALF_IDS] == pytest.approx([34.774] * 4, abs=1e-3)
+    assert [c["peak"][i] for i in robot.HIP_IDS + robot.THIGH_IDS + robot.WHEEL_IDS] == [23.7] * 12
+    # a config with other gains changes the model, not the file
+    other = mujoco.MjModel.from_xml_path(robot.model_path())
+    configure_actuators(other, MotorConfig(kp=25.0, envelope=False))
+    assert list(other.actuator_gainprm[:12, 4]) == [25.0] * 12 and list(other.actuator_gainprm[:, 7]) == [0.0] * 16
+    assert list(other.actuator_forcerange[:, 1]) == pytest.approx(list(robot.PEAK_TORQUE))
 
 
 def test_segments_and_imu_exist(model):
@@ -78,15 +92,16 @@ def test_stands_at_default_pose():
     """Held at the default pose by a stiff PD (Kp 80, Kd 2, wheels braked), the robot settles
     standing on its four wheels at about 0.39 m, level."""
     n = 1
-    sim = make_simulator("cpu", robot.model_path(), n, num_threads=1)
     pose = torch.tensor([robot.DEFAULT_JOINT_POS])
+    model_cfg = MotorConfig(kp=80.0, kd=2.0)
+    model = mujoco.MjModel.from_xml_path(robot.model_path())
+    configure_actuators(model, model_cfg)
+    sim = make_simulator("cpu", model, n, num_threads=1)
     sim.reset(torch.arange(n), ResetState(
         torch.tensor([[0.0, 0.0, 0.42]]), torch.tensor([[1.0, 0, 0, 0]]), pose,
         torch.zeros(n, 16), torch.zeros(n, 3), torch.zeros(n, 3)))
-    motor = Motor(MotorConfig(kp=80.0, kd=2.0), n)
-    target = motor.targets(torch.zeros(n, 16))
-    for _ in range(600):  # 3 s
-        sim.step(motor(target, sim.joint_pos, sim.joint_vel, sim.motor_gain).applied)
+    target = Motor(model_cfg, n).targets(torch.zeros(n, 16))
+    sim.step(target, 600)  # 3 s, the model's own motors
     assert 0.37 < float(sim.base_pos[0, 2]) < 0.42
     wheel_contacts = sim.contact[0, list(robot.SEGMENT_GROUPS["wheel"])]
     assert bool(wheel_contacts.all())

@@ -138,3 +138,32 @@ def test_applied_is_clipped_and_limit_flagged():
     out = off(target, q2, qd2, torch.ones(1, 16))
     assert float(out.applied[0, 1]) == pytest.approx(float(out.desired[0, 1]))
     assert bool(out.at_limit[0, 1])  # still counted against the envelope (paper's ablation metric)
+
+
+def test_the_models_dc_motors_give_the_reference_torque_point_by_point():
+    """MuJoCo's <dcmotor>s of the MJCF, with mujica.motor's per-robot parameters (randomized gains,
+    motors off, the calf's limit at its angle), against Motor's PD-then-envelope law: over random
+    joint angles, speeds in [-45, 45] rad/s and position errors in [-1, 1] rad, every joint."""
+    from mujica.sim import ResetState, make_simulator
+
+    n = 600
+    g = torch.Generator().manual_seed(0)
+    u = lambda *shape: 2 * torch.rand(*shape, generator=g) - 1  # noqa: E731
+    q = torch.tensor(robot.DEFAULT_JOINT_POS) + 0.6 * u(n, 16)
+    q[:, list(robot.CALF_IDS)] = -2.6 + 1.7 * torch.rand(n, 4, generator=g)  # across the calf's range
+    qd = 45.0 * u(n, 16)
+    gain = 0.8 + 0.4 * torch.rand(n, 16, generator=g)
+    active = torch.rand(n, generator=g) > 0.2
+    sim = make_simulator("cpu", robot.model_path(), n, num_threads=1)
+    sim.reset(torch.arange(n), ResetState(torch.tensor([[0.0, 0.0, 2.0]]).expand(n, 3), torch.tensor([[1.0, 0, 0, 0]]).expand(n, 4),
+                                          q, qd, torch.zeros(n, 3), torch.zeros(n, 3)))
+    motor = Motor(MotorConfig(), n)
+    motor.write(sim, gain, active, q)
+    target = torch.where(motor.is_leg, q + u(n, 16), qd + 10.0 * u(n, 16))
+    sim.step(target, 1)  # the force of this substep is computed at (q, qd)
+    length, velocity = sim.actuator_state
+    assert torch.allclose(length, q, atol=1e-6) and torch.allclose(velocity, qd, atol=1e-4)
+    reference = torch.where(active[:, None], motor(target, q, qd, gain).applied, 0.0)  # off: no torque at all
+    assert float((sim.applied_torque - reference).abs().max()) < 1e-4
+    saturated = motor.saturation(target, q, qd, gain)[1] & active[:, None]
+    assert 0.05 < float(saturated.float().mean()) < 0.95  # the points cover both sides of the envelope

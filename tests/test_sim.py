@@ -27,11 +27,11 @@ def standing_state(n: int, height: float = 0.42) -> ResetState:
 
 
 def hold(sim, substeps: int) -> None:
-    """Hold the default pose with a stiff PD (the robot stands on its wheels)."""
+    """Hold the default pose with a stiff PD (the robot stands on its wheels): the model's motors,
+    with their gains set as mujica.motor sets them."""
     motor = Motor(MotorConfig(kp=80.0, kd=2.0), sim.num_envs)
-    target = motor.targets(torch.zeros(sim.num_envs, 16))
-    for _ in range(substeps):
-        sim.step(motor(target, sim.joint_pos, sim.joint_vel, sim.motor_gain).applied)
+    motor.write(sim, sim.motor_gain, torch.ones(sim.num_envs, dtype=torch.bool), sim.joint_pos)
+    sim.step(motor.targets(torch.zeros(sim.num_envs, 16)), substeps)
 
 
 @pytest.fixture
@@ -72,11 +72,13 @@ def test_reset_writes_only_the_selected_envs(sim):
     assert not bool(sim.contact[[1, 3]].any())  # 0.6 m up: nothing touches
 
 
-def test_joint_state_matches_properties(sim):
+def test_actuator_state_is_the_state_before_the_last_substep(sim):
     hold(sim, 10)
-    q, qd = sim.joint_state()
-    assert torch.equal(q, sim.joint_pos) and torch.equal(qd, sim.joint_vel)
-    assert not torch.equal(q[:, :3], torch.zeros(4, 3))
+    q, qd = sim.joint_pos, sim.joint_vel
+    hold(sim, 1)
+    length, velocity = sim.actuator_state
+    assert torch.allclose(length, q, atol=1e-6) and torch.allclose(velocity, qd, atol=1e-5)
+    assert not torch.allclose(sim.joint_vel, qd, atol=1e-5)  # the state moved on
 
 
 def test_segment_positions_and_contacts(sim):
@@ -133,8 +135,8 @@ def test_per_env_params(sim):
 def swapped_actuators_model() -> mujoco.MjModel:
     """The Go2-W with FR_thigh and FR_calf's motors listed the other way round."""
     xml = Path(robot.model_path()).read_text()
-    thigh = '<motor name="FR_thigh" joint="FR_thigh_joint" ctrlrange="-23.7 23.7"/>'
-    calf = '<motor name="FR_calf" joint="FR_calf_joint" ctrlrange="-35.55 35.55"/>'
+    thigh = next(line for line in xml.splitlines() if '<dcmotor name="FR_thigh"' in line)
+    calf = next(line for line in xml.splitlines() if '<dcmotor name="FR_calf"' in line)
     assert xml.count(thigh) == 1 and xml.count(calf) == 1
     xml = xml.replace(thigh, "@").replace(calf, thigh).replace("@", calf)
     return mujoco.MjModel.from_xml_string(xml)

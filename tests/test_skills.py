@@ -126,7 +126,8 @@ def test_recovery_starts_airborne_in_varied_postures_and_never_terminates(small_
     for step in range(1, 301):
         _, _, dones, extras = env.step(torch.ones(16, 16))
         if step <= 100:  # free fall: motors off
-            assert torch.all(env.applied_torque == 0) and torch.all(extras["costs"] == 0)
+            # motors off: the dcmotors' gains are zero (what is left is rounding, ~1e-31 N*m)
+            assert float(env.applied_torque.abs().max()) < 1e-9 and torch.all(extras["costs"] == 0)
         trunk_touched |= env.trunk_contact
         if step < 300:
             assert not bool(dones.any())

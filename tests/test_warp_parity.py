@@ -1,6 +1,7 @@
 """The MuJoCo Warp backend against the CPU backend, on Warp's CPU device with a few environments.
 
-From the same states and the same torques (or actions), the two backends integrate the same model,
+From the same states and the same motor targets (or actions), the two backends integrate the same
+model, its DC motors included,
 one in float64 (MuJoCo), one in float32 (MuJoCo Warp). Measured over 200 substeps (50 policy steps):
 - flat ground, wheels on a plane (primitive cylinder-plane collider in both): the trajectories agree
   to float32 rounding, ~1e-6 m and rad; tolerances here are 1e-4, with room for other CPUs.
@@ -64,9 +65,8 @@ def settled(model, xy=(0.0, 0.0), z=0.42) -> ResetState:
     sim = BatchSimulator(model, N, num_threads=1)
     sim.reset(torch.arange(N), standing(N, xy, z))
     motor = Motor(MotorConfig(kp=80.0, kd=2.0), N)
-    target = motor.targets(torch.zeros(N, 16))
-    for _ in range(200):
-        sim.step(motor(target, *sim.joint_state(), sim.motor_gain).applied)
+    motor.write(sim, sim.motor_gain, torch.ones(N, dtype=torch.bool), sim.joint_pos)
+    sim.step(motor.targets(torch.zeros(N, 16)), 200)
     state = snapshot(sim)
     state.joint_vel[:] = 0.0
     state.base_lin_vel[:] = 0.0
@@ -75,17 +75,18 @@ def settled(model, xy=(0.0, 0.0), z=0.42) -> ResetState:
 
 
 def drive(sims, substeps: int, wheel_speed: torch.Tensor, check) -> None:
-    """The environment's motor model on both: legs held at the default pose, wheels at `wheel_speed`
-    (N, 4) rad/s; `check(cpu, warp)` after every 4 substeps."""
+    """The environment's motors on both, the model's dcmotors with mujica.motor's per-robot
+    parameters: legs held at the default pose, wheels at `wheel_speed` (N, 4) rad/s; one physics call
+    of 4 substeps per policy step, `check(cpu, warp)` after each."""
     motor = Motor(MotorConfig(), N)
     actions = torch.zeros(N, 16)
     actions[:, list(robot.WHEEL_IDS)] = wheel_speed / MotorConfig().wheel_action_scale
     target = motor.targets(actions)
-    for k in range(substeps):
+    for _ in range(substeps // 4):
         for sim in sims:
-            sim.step(motor(target, *sim.joint_state(), sim.motor_gain).applied)
-        if k % 4 == 3:
-            check(*sims)
+            motor.write(sim, sim.motor_gain, torch.ones(N, dtype=torch.bool), sim.joint_pos)
+            sim.step(target, 4)
+        check(*sims)
 
 
 def errors(cpu, gpu) -> dict:
@@ -140,7 +141,8 @@ def test_terrain_slope_agrees():
     e = worst(history)
     print("terrain, worst over 50 policy steps:", e)
     assert float(cpu.base_pos[1, 0] - centre[0]) > 0.3
-    assert bool(cpu.contact[:, -4:].all()) and bool(gpu.contact[:, -4:].all())  # on its wheels, both
+    # on its wheels, both (rolling down the slope, a wheel may be in the air for a moment)
+    assert bool((cpu.contact[:, -4:].sum(1) >= 3).all()) and bool((gpu.contact[:, -4:].sum(1) >= 3).all())
     assert e["base_pos"] < 0.02 and e["base_quat"] < 0.05 and e["leg_pos"] < 0.05
     assert e["segment_pos"] < 0.02 and e["contact_mismatch"] < 0.1
 

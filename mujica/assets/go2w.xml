@@ -3,16 +3,18 @@
   link masses, COMs, inertias, joint origins, axes, ranges and effort/velocity limits. Total mass 19.52 kg.
 
   Joints and actuators are in the Unitree SDK motor order: legs FR, FL, RR, RL x (hip, thigh, calf),
-  then wheels FR, FL, RR, RL. Actuators are plain torque motors: the PD law and the DC-motor
-  torque-speed envelope live in mujica/motor.py, as on Unitree's torque-level drivers.
+  then wheels FR, FL, RR, RL. Actuators are MuJoCo DC motors with the PD law and the torque-speed
+  envelope inside (see <actuator>): this file alone drives the real motor limits in any MuJoCo tool.
 
   Collision shapes are primitives, named after their bodies so that the 18 segments of the
   paper's privileged state (base, head, 4 hips, 4 thighs, 4 calves, 4 wheels) are selected by name.
   Wheels are cylinders (radius 0.086 m, width 0.052 m): the true tyre shape, so the wheel has a
   flat tread that resists tipping sideways and a square edge that meets a stair riser where the
   real tyre does; a sphere of the same radius would be 0.17 m wide and touch risers 6 cm early.
-  Robot geoms collide with the ground only (contype 2 / conaffinity 1 against the ground's 1 / 2):
-  self-collision is left out, as in Isaac Lab's Go2 configs, and it keeps contacts cheap.
+  Robot geoms collide with the ground (contype bit 2 / conaffinity bit 1 against the ground's 1 / 2)
+  and with each other (bit 4 in both): legs with legs and with the trunk, so a leg cannot pass through
+  another or through the trunk when the robot rolls over. MuJoCo skips parent-child pairs; no two
+  robot geoms touch in the default pose.
 
   Physics at 200 Hz (timestep 0.005 s); the policy runs at 50 Hz, 4 substeps per action.
 -->
@@ -33,7 +35,7 @@
       <default class="calf"><joint axis="0 1 0" range="-2.7227 -0.83776" armature="0.0225"/></default>
       <default class="wheel"><joint axis="0 1 0" armature="0.002"/></default>
       <default class="collision">
-        <geom contype="2" conaffinity="1" condim="3" friction="0.8 0.005 0.0001" rgba="0.75 0.75 0.8 1" mass="0"/>
+        <geom contype="6" conaffinity="5" condim="3" friction="0.8 0.005 0.0001" rgba="0.75 0.75 0.8 1" mass="0"/>
         <default class="tyre">
           <geom type="cylinder" size="0.086 0.026" zaxis="0 1 0" friction="0.8 0.005 0.0001" rgba="0.1 0.1 0.1 1"/>
         </default>
@@ -160,23 +162,30 @@
   </worldbody>
 
   <actuator>
-    <!-- ctrl is joint torque; ctrlrange is the URDF effort limit, the hard cap behind our envelope -->
-    <motor name="FR_hip" joint="FR_hip_joint" ctrlrange="-23.7 23.7"/>
-    <motor name="FR_thigh" joint="FR_thigh_joint" ctrlrange="-23.7 23.7"/>
-    <motor name="FR_calf" joint="FR_calf_joint" ctrlrange="-35.55 35.55"/>
-    <motor name="FL_hip" joint="FL_hip_joint" ctrlrange="-23.7 23.7"/>
-    <motor name="FL_thigh" joint="FL_thigh_joint" ctrlrange="-23.7 23.7"/>
-    <motor name="FL_calf" joint="FL_calf_joint" ctrlrange="-35.55 35.55"/>
-    <motor name="RR_hip" joint="RR_hip_joint" ctrlrange="-23.7 23.7"/>
-    <motor name="RR_thigh" joint="RR_thigh_joint" ctrlrange="-23.7 23.7"/>
-    <motor name="RR_calf" joint="RR_calf_joint" ctrlrange="-35.55 35.55"/>
-    <motor name="RL_hip" joint="RL_hip_joint" ctrlrange="-23.7 23.7"/>
-    <motor name="RL_thigh" joint="RL_thigh_joint" ctrlrange="-23.7 23.7"/>
-    <motor name="RL_calf" joint="RL_calf_joint" ctrlrange="-35.55 35.55"/>
-    <motor name="FR_wheel" joint="FR_wheel_joint" ctrlrange="-23.7 23.7"/>
-    <motor name="FL_wheel" joint="FL_wheel_joint" ctrlrange="-23.7 23.7"/>
-    <motor name="RR_wheel" joint="RR_wheel_joint" ctrlrange="-23.7 23.7"/>
-    <motor name="RL_wheel" joint="RL_wheel_joint" ctrlrange="-23.7 23.7"/>
+    <!-- MuJoCo's DC motors, SDK order. Legs in position mode (ctrl = target angle), wheels in velocity
+         mode (ctrl = target speed); controller = "kp ki kd slew Imax Vmax": the PD law in torque units,
+         applied every substep. nominal = "V stall no-load-speed" and saturation = the current-limit
+         torque give the envelope: flat at the peak up to half the no-load speed, then linear to zero;
+         full torque when braking. The calves hold their limit at the default calf angle (34.77 of
+         35.55 N*m); mujica updates it from the calf angle every policy step (Fig. 3's linkage).
+         Every number comes from mujica/robot.py and MotorConfig (mujica/motor.py actuator_constants);
+         a test holds this file to them. -->
+    <dcmotor name="FR_hip" joint="FR_hip_joint" nominal="24 47.4 30.1" saturation="23.7" controller="40 0 1 0 0 24" input="pos"/>
+    <dcmotor name="FR_thigh" joint="FR_thigh_joint" nominal="24 47.4 30.1" saturation="23.7" controller="40 0 1 0 0 24" input="pos"/>
+    <dcmotor name="FR_calf" joint="FR_calf_joint" nominal="24 69.54829649 20.07" saturation="34.77414824" controller="40 0 1 0 0 24" input="pos"/>
+    <dcmotor name="FL_hip" joint="FL_hip_joint" nominal="24 47.4 30.1" saturation="23.7" controller="40 0 1 0 0 24" input="pos"/>
+    <dcmotor name="FL_thigh" joint="FL_thigh_joint" nominal="24 47.4 30.1" saturation="23.7" controller="40 0 1 0 0 24" input="pos"/>
+    <dcmotor name="FL_calf" joint="FL_calf_joint" nominal="24 69.54829649 20.07" saturation="34.77414824" controller="40 0 1 0 0 24" input="pos"/>
+    <dcmotor name="RR_hip" joint="RR_hip_joint" nominal="24 47.4 30.1" saturation="23.7" controller="40 0 1 0 0 24" input="pos"/>
+    <dcmotor name="RR_thigh" joint="RR_thigh_joint" nominal="24 47.4 30.1" saturation="23.7" controller="40 0 1 0 0 24" input="pos"/>
+    <dcmotor name="RR_calf" joint="RR_calf_joint" nominal="24 69.54829649 20.07" saturation="34.77414824" controller="40 0 1 0 0 24" input="pos"/>
+    <dcmotor name="RL_hip" joint="RL_hip_joint" nominal="24 47.4 30.1" saturation="23.7" controller="40 0 1 0 0 24" input="pos"/>
+    <dcmotor name="RL_thigh" joint="RL_thigh_joint" nominal="24 47.4 30.1" saturation="23.7" controller="40 0 1 0 0 24" input="pos"/>
+    <dcmotor name="RL_calf" joint="RL_calf_joint" nominal="24 69.54829649 20.07" saturation="34.77414824" controller="40 0 1 0 0 24" input="pos"/>
+    <dcmotor name="FR_wheel" joint="FR_wheel_joint" nominal="24 47.4 30.1" saturation="23.7" controller="0 0 0.5 0 0 24" input="vel"/>
+    <dcmotor name="FL_wheel" joint="FL_wheel_joint" nominal="24 47.4 30.1" saturation="23.7" controller="0 0 0.5 0 0 24" input="vel"/>
+    <dcmotor name="RR_wheel" joint="RR_wheel_joint" nominal="24 47.4 30.1" saturation="23.7" controller="0 0 0.5 0 0 24" input="vel"/>
+    <dcmotor name="RL_wheel" joint="RL_wheel_joint" nominal="24 47.4 30.1" saturation="23.7" controller="0 0 0.5 0 0 24" input="vel"/>
   </actuator>
 
   <sensor>

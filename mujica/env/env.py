@@ -26,13 +26,14 @@ from mujica.env import observations
 from mujica.env.curriculum import Curriculum
 from mujica.env.randomization import DomainRandomizer
 from mujica.env.skills import BY_NAME, REGISTRY, SKILLS, SuccessTracker, per_robot
-from mujica.motor import Motor
+from mujica.motor import Motor, configure_actuators
 from mujica.sim import ResetState, make_simulator
 from mujica.sim.scene import build_model
 from mujica.terrain import FlatGround, TerrainGrid
 
 # Where a recovery robot is dropped, the ground is sampled over a leg's reach (0.6 m) around it.
 _REACH = torch.linspace(-0.6, 0.6, 5)
+MAX_POSTURE_DRAWS = 20  # a random posture is self-colliding about half the time: 20 draws leave ~1e-6
 DROP_CLEARANCE_POINTS = torch.stack(torch.meshgrid(_REACH, _REACH, indexing="ij"), -1).reshape(-1, 2)
 
 
@@ -50,6 +51,7 @@ class MujicaEnv(VecEnv):
             model = build_model(self.terrain.map)
         else:
             self.terrain, model = FlatGround(), build_model(None)
+        configure_actuators(model, cfg.motor)  # the model's DC motors take this run's gains and envelope
         sim_kwargs = {"num_threads": cfg.num_threads}
         if cfg.backend == "warp" and (device or cfg.sim_device != "auto"):
             sim_kwargs["device"] = device or cfg.sim_device
@@ -154,15 +156,16 @@ class MujicaEnv(VecEnv):
         self.last_joint_vel = self.joint_vel
         # recovery robots fall with their motors off for the first seconds
         self.passive = self.episode_length_buf < self.passive_steps
-        active = ~self.passive[:, None]
+        active = ~self.passive
         target = self.motor.targets(self.actions)
         self.randomizer.step()
-        self.at_torque_limit = torch.zeros_like(self.at_torque_limit)
-        for _ in range(cfg.decimation):
-            out = self.motor(target, *self.sim.joint_state(), self.sim.motor_gain)
-            self.sim.step(out.applied * active)
-            self.at_torque_limit |= out.at_limit & active
-        self.desired_torque = out.desired * active
+        # the model's DC motors run the PD law and the envelope in every substep: one physics call
+        self.motor.write(self.sim, self.sim.motor_gain, active, self.joint_pos)
+        self.sim.step(target, cfg.decimation)
+        # the DC-motor cost reads the last substep (the only one visible after the call)
+        desired, at_limit = self.motor.saturation(target, *self.sim.actuator_state, self.sim.motor_gain)
+        self.at_torque_limit = at_limit & active[:, None]
+        self.desired_torque = desired * active[:, None]
         self.diverged = diverged = self.sim.take_failed()
         self._read_state()
         self.episode_length_buf += 1
@@ -284,6 +287,7 @@ class MujicaEnv(VecEnv):
             base_ang_vel=velocity * u(n, 3),
         )
         self.sim.reset(env_ids, state)
+        self._untangle(env_ids, recover, state)
         self.randomizer.reset(env_ids)
         self.success.reset(env_ids)
         self.episode_start_xy[env_ids] = base_pos[:, :2]
@@ -297,6 +301,19 @@ class MujicaEnv(VecEnv):
             buf[env_ids] = 0.0
         self._resample_commands(env_ids)
         self._read_state()
+
+    def _untangle(self, env_ids: torch.Tensor, dropped: torch.Tensor, state: ResetState) -> None:
+        """Dropped robots whose random posture puts two of their own segments inside each other (self-
+        collision is on) draw again, up to MAX_POSTURE_DRAWS times; in the air, any contact is one."""
+        for _ in range(MAX_POSTURE_DRAWS):
+            tangled = dropped & self.sim.contact[env_ids].any(1)
+            if not bool(tangled.any()):
+                return
+            rows = tangled.nonzero().flatten()
+            lo, hi = torch.tensor(robot.LEG_JOINT_RANGES).unbind(1)
+            legs = lo + (hi - lo) * torch.rand(len(rows), robot.NUM_LEG_JOINTS, generator=self.generator)
+            state.joint_pos[rows, : robot.NUM_LEG_JOINTS] = legs
+            self.sim.reset(env_ids[rows], ResetState(*(getattr(state, f.name)[rows] for f in dataclasses.fields(state))))
 
     def _resample_commands(self, env_ids: torch.Tensor) -> None:
         """New commands for env_ids from each robot's skill's sampler (skills.REGISTRY)."""

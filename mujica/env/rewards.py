@@ -106,7 +106,8 @@ REWARDS = {
 
 def dc_motor(env: "MujicaEnv") -> torch.Tensor:
     """Paper C_DC-motor: the number of the 16 joints whose desired torque reached the torque-speed
-    limit in any substep of this policy step."""
+    limit in the last substep of this policy step (the one a single physics call leaves visible;
+    docs/decisions.md compares it with counting any substep)."""
     return env.at_torque_limit.sum(1).float()
 
 

@@ -54,12 +54,6 @@ class BatchSimulator:
         self._base_body = self.layout.base_body
 
         b = self.batch
-        # state rows hold the components in mjtState order: time, qpos, qvel, ...
-        qpos_offset = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_TIME)
-        qvel_offset = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_TIME | mujoco.mjtState.mjSTATE_QPOS)
-        # joint positions and velocities gathered from the state rows in one indexing op
-        self._state = _view(b.state)
-        self._joint_state_idx = torch.cat([self._ix.qpos_adr + qpos_offset, self._ix.dof_adr + qvel_offset])
         self._qpos = _view(b.bind("qpos"))
         self._qvel = _view(b.bind("qvel"))
         self._ctrl = _view(b.bind("ctrl"))
@@ -69,7 +63,10 @@ class BatchSimulator:
         self._warnings = b.warning
         self._warning_count = self._warnings[:, _DIVERGENCE_WARNINGS, 1].sum(axis=1).copy()
         self._failed = torch.zeros(num_envs, dtype=torch.bool)
-        self._torque = torch.zeros(num_envs, robot.NUM_JOINTS)
+        # what the last substep's dcmotor forces were computed from (derived fields, as after mj_step)
+        self._actuator_force = _view(b.bind("actuator_force"))
+        self._actuator_length = _view(b.bind("actuator_length"))
+        self._actuator_velocity = _view(b.bind("actuator_velocity"))
 
         # nominal model values, and per-environment copies for randomization
         self._friction = _view(b.expand("geom_friction"))
@@ -79,6 +76,9 @@ class BatchSimulator:
         self._nominal_base_mass = self.layout.nominal_base_mass
         self._nominal_base_ipos = torch.tensor(self.layout.nominal_base_com)
         self.motor_gain = torch.ones(num_envs, robot.NUM_JOINTS)
+        # per-robot motor parameters (randomized gains, motors off, the calf limit), written by mujica.motor
+        self.actuator_gainprm = _view(b.expand("actuator_gainprm"))
+        self.actuator_forcerange = _view(b.expand("actuator_forcerange"))
 
         b.reset()  # keyframe-free defaults; the environment resets every robot before use
 
@@ -91,10 +91,6 @@ class BatchSimulator:
     def joint_vel(self) -> torch.Tensor:
         return self._qvel[:, self._ix.dof_adr].float()
 
-    def joint_state(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """(joint_pos, joint_vel) at once: what the motor model reads every substep."""
-        both = self._state[:, self._joint_state_idx].float()
-        return both[:, : robot.NUM_JOINTS], both[:, robot.NUM_JOINTS :]
 
     @property
     def base_pos(self) -> torch.Tensor:
@@ -134,14 +130,18 @@ class BatchSimulator:
 
     @property
     def applied_torque(self) -> torch.Tensor:
-        return self._torque
+        return self._actuator_force.float()
+
+    @property
+    def actuator_state(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(joint angle, joint speed) the last substep's motor torques were computed from."""
+        return self._actuator_length.float(), self._actuator_velocity.float()
 
     # --- stepping ----------------------------------------------------------------------------
-    def step(self, torque: torch.Tensor) -> None:
-        self._torque = torque
-        self._ctrl.copy_(torque)
+    def step(self, ctrl: torch.Tensor, nstep: int = 1) -> None:
+        self._ctrl.copy_(ctrl)
         try:
-            self.batch.step()
+            self.batch.step(nstep=nstep)
         except mjbatch.SimulationError as err:  # those simulations kept their previous state
             self._failed[torch.from_numpy(np.asarray(err.ids, dtype=np.int64))] = True
 
@@ -179,7 +179,6 @@ class BatchSimulator:
         qvel[:, self._ix.dof_adr] = state.joint_vel.double()
         self._qpos[rows] = qpos
         self._qvel[rows] = qvel
-        self._torque[rows] = 0.0
         self.batch.forward(ids)  # derived fields (contacts, body positions) at the new state
         # a reset clears the simulations' warning counters: count new warnings from here
         self._warning_count[ids] = self._warnings[ids][:, _DIVERGENCE_WARNINGS, 1].sum(axis=1)
@@ -188,7 +187,8 @@ class BatchSimulator:
         """The full integration state of every simulation and the per-environment model values."""
         return {
             "state": self.batch.state.copy(), "friction": self._friction.clone(), "body_mass": self._body_mass.clone(),
-            "body_ipos": self._body_ipos.clone(), "motor_gain": self.motor_gain.clone(), "torque": self._torque.clone(),
+            "body_ipos": self._body_ipos.clone(), "motor_gain": self.motor_gain.clone(),
+            "gainprm": self.actuator_gainprm.clone(), "forcerange": self.actuator_forcerange.clone(),
             "warning_count": self._warning_count.copy(), "diverged_total": self.diverged_total,
         }
 
@@ -201,7 +201,8 @@ class BatchSimulator:
         self._body_ipos.copy_(state["body_ipos"])
         self.batch.set_const(np.arange(self.num_envs))
         self.motor_gain = state["motor_gain"].clone()
-        self._torque = state["torque"].clone()
+        self.actuator_gainprm.copy_(state["gainprm"])
+        self.actuator_forcerange.copy_(state["forcerange"])
         self._warning_count = state["warning_count"].copy()
         self.diverged_total = state["diverged_total"]
         self.batch.forward(np.arange(self.num_envs))  # derived fields at the restored state

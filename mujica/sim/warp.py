@@ -35,7 +35,7 @@ MAX_ACCELERATION = 1e10  # MuJoCo's mjMAXVAL: its CPU BADQACC check, applied per
 # the constants set_const derives from mass and COM: unbatched, every world would write its own
 # value into one shared slot.
 _BATCHED_FIELDS = (
-    "geom_friction", "body_mass", "body_ipos",
+    "geom_friction", "body_mass", "body_ipos", "actuator_gainprm", "actuator_forcerange",
     "body_subtreemass", "body_invweight0", "dof_invweight0", "actuator_acc0",
 )
 
@@ -121,7 +121,13 @@ class WarpSimulator:
         self._nominal_base_mass = self.layout.nominal_base_mass
         self._nominal_base_ipos = torch.tensor(self.layout.nominal_base_com, dtype=torch.float32, device=dev)
         self.motor_gain = torch.ones(num_envs, robot.NUM_JOINTS, device=dev)
-        self._torque = torch.zeros(num_envs, robot.NUM_JOINTS, device=dev)
+        # per-world motor parameters (randomized gains, motors off, the calf limit), written by mujica.motor
+        self.actuator_gainprm = wp.to_torch(self.m.actuator_gainprm)  # (N, nu, 10)
+        self.actuator_forcerange = wp.to_torch(self.m.actuator_forcerange)  # (N, nu, 2)
+        # what the last substep's dcmotor forces were computed from (derived fields, as after mj_step)
+        self._actuator_force = wp.to_torch(d.actuator_force)
+        self._actuator_length = wp.to_torch(d.actuator_length)
+        self._actuator_velocity = wp.to_torch(d.actuator_velocity)
         self._failed = torch.zeros(num_envs, dtype=torch.bool, device=dev)
         self._reported = torch.zeros(num_envs, dtype=torch.bool, device=dev)  # failed, not reset since
         self._diverged_total = torch.zeros((), dtype=torch.long, device=dev)  # on device: no sync to count
@@ -130,10 +136,9 @@ class WarpSimulator:
 
         with self._scope():
             mjw.step(self.m, self.d)  # compiles (or loads) every kernel of the step before any capture
-        self._step_graph = self._forward_graph = None
-        if graph and self.device.type == "cuda":
-            self._step_graph = self._capture(lambda: mjw.step(self.m, self.d))
-            self._forward_graph = self._capture(lambda: mjw.forward(self.m, self.d))
+        self._graph = graph and self.device.type == "cuda"
+        self._step_graphs: dict[int, object] = {}  # one graph per substep count: a policy step is one launch
+        self._forward_graph = self._capture(lambda: mjw.forward(self.m, self.d)) if self._graph else None
         # keyframe-free defaults; the environment resets every robot before use
         self.reset(torch.arange(num_envs, device=dev), None)
 
@@ -169,9 +174,6 @@ class WarpSimulator:
     @property
     def joint_vel(self) -> torch.Tensor:
         return self._qvel[:, self._ix.dof_adr]
-
-    def joint_state(self) -> tuple[torch.Tensor, torch.Tensor]:
-        return self._qpos[:, self._ix.qpos_adr], self._qvel[:, self._ix.dof_adr]
 
     @property
     def base_pos(self) -> torch.Tensor:
@@ -211,17 +213,28 @@ class WarpSimulator:
 
     @property
     def applied_torque(self) -> torch.Tensor:
-        return self._torque
+        return self._actuator_force.clone()
+
+    @property
+    def actuator_state(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(joint angle, joint speed) the last substep's motor torques were computed from."""
+        return self._actuator_length.clone(), self._actuator_velocity.clone()
 
     @property
     def diverged_total(self) -> int:
         return int(self._diverged_total)  # reading it synchronizes; counting does not
 
     # --- stepping ----------------------------------------------------------------------------
-    def step(self, torque: torch.Tensor) -> None:
-        self._torque = torque
-        self._ctrl.copy_(torque)
-        self._run(mjw.step, self._step_graph)
+    def step(self, ctrl: torch.Tensor, nstep: int = 1) -> None:
+        self._ctrl.copy_(ctrl)
+        if self._graph and nstep not in self._step_graphs:
+            self._step_graphs[nstep] = self._capture(lambda: [mjw.step(self.m, self.d) for _ in range(nstep)])
+        if self._graph:
+            wp.capture_launch(self._step_graphs[nstep], stream=self._stream)
+        else:
+            with self._scope():
+                for _ in range(nstep):
+                    mjw.step(self.m, self.d)
 
     def take_failed(self) -> torch.Tensor:
         """Non-finite or runaway state, MuJoCo's CPU acceleration check, or more constraints than
@@ -278,8 +291,6 @@ class WarpSimulator:
             qvel[:, self._ix.dof_adr] = f32(state.joint_vel)
             self._qpos[rows] = qpos
             self._qvel[rows] = qvel
-        self._torque = self._torque.clone()
-        self._torque[rows] = 0.0
         self._failed[rows] = False
         self._reported[rows] = False
         self._forward_only(rows)
@@ -290,7 +301,8 @@ class WarpSimulator:
         state = {name: t.clone() for name, t in self._state_fields.items()}
         state.update({
             "friction": self._friction.clone(), "body_mass": self._body_mass.clone(), "body_ipos": self._body_ipos.clone(),
-            "motor_gain": self.motor_gain.clone(), "torque": self._torque.clone(), "diverged_total": self.diverged_total,
+            "motor_gain": self.motor_gain.clone(), "gainprm": self.actuator_gainprm.clone(),
+            "forcerange": self.actuator_forcerange.clone(), "diverged_total": self.diverged_total,
         })
         return state
 
@@ -304,7 +316,8 @@ class WarpSimulator:
         for name, t in self._state_fields.items():
             t.copy_(state[name])
         self.motor_gain = state["motor_gain"].to(self.device).clone()
-        self._torque = state["torque"].to(self.device).clone()
+        self.actuator_gainprm.copy_(state["gainprm"])
+        self.actuator_forcerange.copy_(state["forcerange"])
         self._failed.zero_()
         self._reported.zero_()
         self._overflow.zero_()
