@@ -159,12 +159,14 @@ class MujicaEnv(VecEnv):
         active = ~self.passive
         target = self.motor.targets(self.actions)
         self.randomizer.step()
-        # the model's DC motors run the PD law and the envelope in every substep: one physics call
-        self.motor.write(self.sim, self.sim.motor_gain, active, self.joint_pos)
+        # the model's DC motors run the PD law and the envelope in every substep: one physics call.
+        # The DC-motor cost sees the first substep (its state is this one) and the last (left visible)
+        gain = self.sim.motor_gain
+        _, at_first = self.motor.saturation(target, self.joint_pos, self.joint_vel, gain)
+        self.motor.write(self.sim, gain, active, self.joint_pos)
         self.sim.step(target, cfg.decimation)
-        # the DC-motor cost reads the last substep (the only one visible after the call)
-        desired, at_limit = self.motor.saturation(target, *self.sim.actuator_state, self.sim.motor_gain)
-        self.at_torque_limit = at_limit & active[:, None]
+        desired, at_last = self.motor.saturation(target, *self.sim.actuator_state, gain)
+        self.at_torque_limit = (at_first | at_last) & active[:, None]
         self.desired_torque = desired * active[:, None]
         self.diverged = diverged = self.sim.take_failed()
         self._read_state()

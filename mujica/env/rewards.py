@@ -106,8 +106,9 @@ REWARDS = {
 
 def dc_motor(env: "MujicaEnv") -> torch.Tensor:
     """Paper C_DC-motor: the number of the 16 joints whose desired torque reached the torque-speed
-    limit in the last substep of this policy step (the one a single physics call leaves visible;
-    docs/decisions.md compares it with counting any substep)."""
+    limit in the first or the last substep of this policy step: the first is computed from the state
+    the step starts in, the last is what a single physics call leaves visible (docs/decisions.md
+    compares it with counting every substep)."""
     return env.at_torque_limit.sum(1).float()
 
 
