@@ -4,7 +4,10 @@ The grid (paper, Sec. V-A): square tiles, one column per curriculum level l = 1.
 (skill, terrain) pair, surrounded by a flat border. Every tile has a flat spawn area at its centre.
 Heights are a single float32 map of `horizontal_scale` cells; `HeightMap.height(xy)` answers batched
 queries in torch (the privileged height scan, wheel-ground distances), and the same map becomes the
-physics' height field.
+physics' ground (mujica/sim/scene.py): height fields, or by type: tiles of the types in
+`TerrainConfig.box_terrains` (stairs, pits, discrete bumps: flat-topped cells) and the border as box
+geoms, the others (slopes, rough ground) as height fields. The map marks which cells are boxes, so
+its queries follow the physics either way.
 
 Level formulas (paper, Sec. V-A), l in [1, 20]:
   stairs    step width 0.3 m, step height 0.05 + 0.18 l/20 m, up (pyramid) or down (pit of steps)
@@ -29,6 +32,7 @@ NUM_TRAIN_LEVELS = 20
 STEP_WIDTH = 0.3
 NUM_BUMPS = 30
 PIT_SIZE = (2.0, 4.0)  # length (x) x width (y), m
+BOXABLE_TERRAINS = ("stairs_up", "stairs_down", "discrete", "pit")  # flat-topped cells only
 
 
 def stairs_step_height(level: float) -> float:
@@ -80,6 +84,10 @@ class TerrainConfig(Config):
                                     "(tests/test_scene.py); 0.05 m made the grid step 0.35x flat, 0.1 m 0.51x")
     border: float = param(4.0, ge=0, doc="m of flat ground around the grid")
     spawn_size: float = param(2.0, gt=0, doc="m; the flat square at each tile's centre")
+    box_terrains: tuple[str, ...] = param(
+        (), doc="terrains (and then the border) built from box geoms, e.g. BOXABLE_TERRAINS; the others are height "
+        "fields. Boxes give exact risers and cheaper contacts per robot, but the grid's 7,300 boxes cost every "
+        "simulation every step: 2.2x the CPU physics of the all-height-field grid (benchmarks/terrain_geoms.py)")
     seed: int = param(0, ge=0)
 
     def validate(self) -> None:
@@ -94,6 +102,10 @@ class TerrainConfig(Config):
             raise ConfigError("config field 'TerrainConfig.move_rows/recover_rows/climb_rows': the grid has no rows")
         if self.spawn_size >= self.tile_size:
             raise ConfigError("config field 'TerrainConfig.spawn_size' must be smaller than tile_size")
+        odd = [t for t in self.box_terrains if t not in BOXABLE_TERRAINS]
+        if odd:
+            raise ConfigError(f"config field 'TerrainConfig.box_terrains': '{odd[0]}' cannot be built from boxes "
+                              f"(flat-topped cells only: {', '.join(BOXABLE_TERRAINS)})")
 
     @property
     def num_rows(self) -> int:
@@ -149,17 +161,30 @@ def tile_heights(terrain: str, level: float, cfg: TerrainConfig, rng: np.random.
 
 
 class HeightMap:
-    """A height map on a regular grid, queried in batches: heights bilinearly interpolated between
-    cell centres (as the physics' height field triangulates between its samples)."""
+    """A height map on a regular grid, queried in batches. Heights are bilinear between cell centres
+    (as the physics' height field triangulates between its samples), except over cells marked
+    `boxed` (the physics builds them from boxes): there a point takes its cell's height, with a
+    vertical step at the cell's edge. Where a height-field quad reaches over a boxed cell (the half
+    cell along a box region's edge), the higher of the two surfaces holds, as the solids do."""
 
-    def __init__(self, heights: np.ndarray, horizontal_scale: float, origin: tuple[float, float] = (0.0, 0.0)):
+    def __init__(self, heights: np.ndarray, horizontal_scale: float, origin: tuple[float, float] = (0.0, 0.0),
+                 boxed: np.ndarray | None = None):
         self.heights = torch.from_numpy(np.ascontiguousarray(heights, dtype=np.float32))
         self.scale = float(horizontal_scale)
         self.origin = torch.tensor(origin, dtype=torch.float32)  # world (x, y) of cell (0, 0)'s centre
+        self.boxed = None  # (nx, ny) bool, or None: all height field
+        if boxed is not None and np.any(boxed):
+            if np.shape(boxed) != self.heights.shape:
+                raise ValueError(f"boxed mask {np.shape(boxed)} does not match the heights {tuple(self.heights.shape)}")
+            self.boxed = torch.from_numpy(np.array(boxed, dtype=bool))
+            # each cell's height and box top (-inf: no box) side by side: one gather fetches both
+            self._cells = torch.stack([self.heights, torch.where(self.boxed, self.heights, -torch.inf)], -1)
 
     def to(self, device: torch.device | str) -> "HeightMap":
         """Move the samples to `device` once (queries from there then copy nothing)."""
         self.heights, self.origin = self.heights.to(device), self.origin.to(device)
+        if self.boxed is not None:
+            self.boxed, self._cells = self.boxed.to(device), self._cells.to(device)
         return self
 
     @property
@@ -173,13 +198,25 @@ class HeightMap:
         rows, cols = self.heights.shape
         gx = grid[..., 0].clamp(0.0, rows - 1.0)
         gy = grid[..., 1].clamp(0.0, cols - 1.0)
-        x0 = gx.floor().long().clamp(max=rows - 2)
-        y0 = gy.floor().long().clamp(max=cols - 2)
+        x0 = gx.floor().clamp(max=rows - 2)
+        y0 = gy.floor().clamp(max=cols - 2)
         fx, fy = gx - x0, gy - y0
-        h = self.heights.to(xy.device)
-        h00, h10 = h[x0, y0], h[x0 + 1, y0]
-        h01, h11 = h[x0, y0 + 1], h[x0 + 1, y0 + 1]
-        return ((h00 * (1 - fx) + h10 * fx) * (1 - fy) + (h01 * (1 - fx) + h11 * fx) * fy).to(xy.dtype)
+        i = x0.long() * cols + y0.long()  # flat index of the quad's first corner: gathers from one dimension
+        if self.boxed is None:
+            h = self.heights.to(xy.device).view(-1)
+            h00, h10, h01, h11 = h[i], h[i + cols], h[i + 1], h[i + cols + 1]
+        else:
+            c = self._cells.to(xy.device).view(-1).view(torch.int64)  # a cell's pair as one 8-byte item
+            c00, c10, c01, c11 = (c[k].unsqueeze(-1).view(torch.float32) for k in (i, i + cols, i + 1, i + cols + 1))
+            h00, h10, h01, h11 = c00[..., 0], c10[..., 0], c01[..., 0], c11[..., 0]
+        out = (h00 * (1 - fx) + h10 * fx) * (1 - fy) + (h01 * (1 - fx) + h11 * fx) * fy
+        if self.boxed is not None:
+            b00, b10, b01, b11 = c00[..., 1], c10[..., 1], c01[..., 1], c11[..., 1]
+            up = fy >= 0.5  # the cell under the point: the quad's nearest corner
+            box = torch.where(fx >= 0.5, torch.where(up, b11, b10), torch.where(up, b01, b00))
+            field = torch.minimum(torch.minimum(b00, b10), torch.minimum(b01, b11)) == -torch.inf  # a corner is no box
+            out = torch.where(field, torch.maximum(box, out), box)
+        return out.to(xy.dtype)
 
 
 class TerrainGrid:
@@ -198,9 +235,13 @@ class TerrainGrid:
             for c, level in enumerate(self.levels):
                 x0, y0 = border + c * n, border + r * n
                 heights[x0 : x0 + n, y0 : y0 + n] = tile_heights(kind, level, cfg, rng)
+        boxed = np.full(heights.shape, bool(cfg.box_terrains))  # the flat border: boxes when any tile is
+        for r, (_, kind) in enumerate(self.rows):
+            if kind not in cfg.box_terrains:
+                boxed[border : border + n * len(self.levels), border + r * n : border + (r + 1) * n] = False
         self.tile_cells = n
         self.border_cells = border
-        self.map = HeightMap(heights, cfg.horizontal_scale, origin=(0.5 * cfg.horizontal_scale,) * 2)
+        self.map = HeightMap(heights, cfg.horizontal_scale, origin=(0.5 * cfg.horizontal_scale,) * 2, boxed=boxed)
 
     def tile_origin(self, row: torch.Tensor, column: torch.Tensor) -> torch.Tensor:
         """World (x, y) of the centres of tiles (row, column), (n, 2)."""

@@ -55,12 +55,13 @@ def drive_into(height_map: HeightMap) -> float:
         torch.tensor([[4.3, 2.5, 0.42]]), torch.tensor([[1.0, 0.0, 0.0, 0.0]]),
         torch.tensor([robot.DEFAULT_JOINT_POS]), torch.zeros(1, 16), torch.zeros(1, 3), torch.zeros(1, 3)))
     motor = Motor(MotorConfig(kp=80.0, kd=2.0), 1)
+    motor.write(sim, sim.motor_gain, torch.ones(1, dtype=torch.bool), sim.joint_pos)
     action = torch.zeros(1, 16)
     action[0, list(robot.WHEEL_IDS)] = 1.0
     target = motor.targets(action)
     reach = 0.0
     for _ in range(800):
-        sim.step(motor(target, *sim.joint_state(), sim.motor_gain).applied)
+        sim.step(target, 1)
         reach = max(reach, float(sim.base_pos[0, 0]))
     return reach
 
