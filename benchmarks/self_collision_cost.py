@@ -3,7 +3,7 @@
 
     python benchmarks/self_collision_cost.py [--num-envs 1024] [--seconds 20] [--skill move|recover]
 
-Also counts the robot-robot contacts per robot-step with self-collision on. One JSON line.
+One JSON line.
 """
 
 from __future__ import annotations
@@ -31,16 +31,6 @@ def without_self_collision(build):
     return build_model
 
 
-def self_contacts(env: MujicaEnv) -> float:
-    """Mean robot-robot contacts per robot in the current state (CPU backend)."""
-    total = 0
-    for i in range(env.num_envs):
-        d = env.sim.batch.get_data(i)
-        m = env.sim.model
-        total += sum(1 for c in d.contact[:d.ncon] if m.geom_bodyid[c.geom1] > 0 and m.geom_bodyid[c.geom2] > 0)
-    return total / env.num_envs
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--num-envs", type=int, default=1024)
@@ -57,10 +47,6 @@ def main() -> None:
         env_module.build_model = build
     gen = torch.Generator().manual_seed(0)
     actions = (0.5 * torch.randn(args.num_envs, 16, generator=gen))
-    counts = []
-    for _ in range(50):
-        with_self.step(actions)
-        counts.append(self_contacts(with_self) if len(counts) < 5 else 0.0)
     with torch.inference_mode():
         rates = _rates({"self_collision": lambda: with_self.step(actions), "none": lambda: without.step(actions)},
                        args.num_envs, args.seconds)
@@ -68,7 +54,6 @@ def main() -> None:
                       "env_steps_per_s_self_collision": round(rates["self_collision"], 1),
                       "env_steps_per_s_without": round(rates["none"], 1),
                       "ratio": round(rates["self_collision"] / rates["none"], 3),
-                      "self_contacts_per_robot": round(sum(counts[:5]) / 5, 4),
                       "mujoco": mujoco.__version__}))
 
 

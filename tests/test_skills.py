@@ -10,7 +10,7 @@ from mujica import robot
 from mujica.config import ConfigError
 from mujica.env import EnvConfig, MujicaEnv
 from mujica.env import rewards as terms
-from mujica.env.skills import CLIMB, MOVE, RECOVER, SKILLS, on_platform, standing
+from mujica.env.skills import CLIMB, SKILLS, on_platform, standing
 from mujica.rotations import from_yaw
 
 

@@ -33,7 +33,7 @@ from mujica.terrain import FlatGround, TerrainGrid
 
 # Where a recovery robot is dropped, the ground is sampled over a leg's reach (0.6 m) around it.
 _REACH = torch.linspace(-0.6, 0.6, 5)
-MAX_POSTURE_DRAWS = 20  # a random posture is self-colliding about half the time: 20 draws leave ~1e-6
+MAX_POSTURE_DRAWS = 10  # 19 % of uniform postures self-collide (2,000 drawn): 10 draws leave ~6e-8
 DROP_CLEARANCE_POINTS = torch.stack(torch.meshgrid(_REACH, _REACH, indexing="ij"), -1).reshape(-1, 2)
 
 
@@ -260,8 +260,7 @@ class MujicaEnv(VecEnv):
         # every draw is made for all n robots, whatever their start: the random stream stays the same
         recover = self.starts_in_air[env_ids]
         joint_pos = self.default_joint_pos.expand(n, -1) + init.joint_pos_noise * u(n, robot.NUM_JOINTS)
-        lo, hi = torch.tensor(robot.LEG_JOINT_RANGES).unbind(1)
-        fallen = lo + (hi - lo) * torch.rand(n, robot.NUM_LEG_JOINTS, generator=self.generator)
+        fallen = self._random_leg_posture(n)
         joint_pos[:, : robot.NUM_LEG_JOINTS] = torch.where(recover[:, None], fallen, joint_pos[:, : robot.NUM_LEG_JOINTS])
         joint_pos[:, list(robot.WHEEL_IDS)] = 0.0
         base_pos = torch.zeros(n, 3)
@@ -304,6 +303,11 @@ class MujicaEnv(VecEnv):
         self._resample_commands(env_ids)
         self._read_state()
 
+    def _random_leg_posture(self, n: int) -> torch.Tensor:
+        """(n, 12) leg angles uniform in their joint ranges: a fallen robot's posture."""
+        lo, hi = torch.tensor(robot.LEG_JOINT_RANGES).unbind(1)
+        return lo + (hi - lo) * torch.rand(n, robot.NUM_LEG_JOINTS, generator=self.generator)
+
     def _untangle(self, env_ids: torch.Tensor, dropped: torch.Tensor, state: ResetState) -> None:
         """Dropped robots whose random posture puts two of their own segments inside each other (self-
         collision is on) draw again, up to MAX_POSTURE_DRAWS times; in the air, any contact is one."""
@@ -312,9 +316,7 @@ class MujicaEnv(VecEnv):
             if not bool(tangled.any()):
                 return
             rows = tangled.nonzero().flatten()
-            lo, hi = torch.tensor(robot.LEG_JOINT_RANGES).unbind(1)
-            legs = lo + (hi - lo) * torch.rand(len(rows), robot.NUM_LEG_JOINTS, generator=self.generator)
-            state.joint_pos[rows, : robot.NUM_LEG_JOINTS] = legs
+            state.joint_pos[rows, : robot.NUM_LEG_JOINTS] = self._random_leg_posture(len(rows))
             self.sim.reset(env_ids[rows], ResetState(*(getattr(state, f.name)[rows] for f in dataclasses.fields(state))))
 
     def _resample_commands(self, env_ids: torch.Tensor) -> None:
@@ -349,7 +351,7 @@ class MujicaEnv(VecEnv):
             commanded_distance=self.commanded_distance[env_ids],
             survived_fraction=self.episode_length_buf[env_ids].float() / self.max_episode_steps[env_ids],
             tile_size=self.cfg.terrain.tile_size,
-            at_goal=self.success.goal(self)[env_ids],
+            at_goal=self.success.at_goal[env_ids],
         )
 
     # --- observations ----------------------------------------------------------------------

@@ -34,13 +34,13 @@ NUM_CRITIC_OBS = sum(size for _, size in PRIVILEGED_TERMS)  # 270
 
 # a wheel's angle is unbounded and says nothing: it is observed as 0
 JOINT_POS_MASK = torch.tensor([0.0 if i in robot.WHEEL_IDS else 1.0 for i in range(robot.NUM_JOINTS)])
+DEFAULT_JOINT_POS = torch.tensor(robot.DEFAULT_JOINT_POS)
 _NOISY = ("ang_vel", "gravity", "joint_pos", "joint_vel")
 
 
 def relative_joint_pos(joint_pos: torch.Tensor) -> torch.Tensor:
     """Leg joint angles relative to the default pose; wheels masked to 0."""
-    default = torch.tensor(robot.DEFAULT_JOINT_POS, device=joint_pos.device)
-    return (joint_pos - default) * JOINT_POS_MASK.to(joint_pos.device)
+    return (joint_pos - DEFAULT_JOINT_POS.to(joint_pos.device)) * JOINT_POS_MASK.to(joint_pos.device)
 
 
 def add_noise(cfg: ObsConfig, generator: torch.Generator, **state: torch.Tensor) -> dict[str, torch.Tensor]:

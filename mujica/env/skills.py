@@ -164,6 +164,7 @@ class SuccessTracker:
         self.streak = torch.zeros(n, dtype=torch.long)  # consecutive steps the goal has held
         self.reached = torch.zeros(n, dtype=torch.bool)
         self.speed_error_sum = torch.zeros(n)
+        self.at_goal = torch.zeros(n, dtype=torch.bool)
         self.assign(skill)
 
     def assign(self, skill: torch.Tensor) -> None:
@@ -189,7 +190,8 @@ class SuccessTracker:
 
     def update(self, env: "MujicaEnv") -> None:
         """After a step: extend or break the goal streaks; accumulate moving's velocity error."""
-        self.streak = torch.where(self.goal(env), self.streak + 1, 0)
+        self.at_goal = self.goal(env)  # also the curriculum's test at an episode's end
+        self.streak = torch.where(self.at_goal, self.streak + 1, 0)
         started_s = (env.episode_length_buf - self.streak).float() * self.dt
         self.reached |= (self.streak >= self.hold_steps) & (started_s <= self.start_by_s + 1e-6)
         self.speed_error_sum += (env.commands[:, :2] - env.base_lin_vel_b[:, :2]).norm(dim=1)

@@ -85,6 +85,7 @@ class P3ORunner:
         violations = torch.zeros(2, device=self.device)
         dc, coll = env.cost_names.index("dc_motor"), env.cost_names.index("collision")
         obs = env.get_observations().to(self.device)
+        all_failed = torch.zeros((), dtype=torch.bool, device=env.device)
         for t in range(self.cfg.num_steps_per_env):
             features = self.policy.features(obs["policy"])
             d["history"][t] = self.policy.window
@@ -92,8 +93,7 @@ class P3ORunner:
             d["collision"][t] = env.contact.float()
             actions = alg.act(torch.cat([features, obs["policy"]], 1), obs["critic"])
             obs, rewards, dones, extras = env.step(actions)
-            if bool(extras["diverged"].all()):
-                self._diverged(f"every robot's simulation failed at rollout step {t}")
+            all_failed |= extras["diverged"].all()  # read once after the rollout: no sync per step
             obs = obs.to(self.device)
             ids, terminal = extras["terminal_ids"], extras["terminal_obs"]
             alg.process_env_step(rewards, extras["costs"], dones, extras["time_outs"], terminal["critic"], ids)
@@ -107,6 +107,8 @@ class P3ORunner:
             violations += torch.stack([costs[:, dc].mean() / robot.NUM_JOINTS, (costs[:, coll] > 0).float().mean()])
             for key, value in extras["log"].items():
                 logs[key].append(float(value))
+        if bool(all_failed):
+            self._diverged("every robot's simulation failed in one step of the rollout")
         alg.compute_returns(obs["critic"])
         out = {key: sum(v) / len(v) for key, v in logs.items()}
         steps = self.cfg.num_steps_per_env

@@ -30,7 +30,9 @@ class Simulator(Protocol):
     num_envs: int
     device: torch.device
     dt: float  # physics timestep, s
-    motor_gain: torch.Tensor  # (N, 16) motor gain multiplier, read by the motor model
+    motor_gain: torch.Tensor  # (N, 16) randomized motor gain multiplier, written into the model by mujica.motor
+    actuator_gainprm: torch.Tensor  # (N, 16, 10) per-robot dcmotor parameters (a view of the model's)
+    actuator_forcerange: torch.Tensor  # (N, 16, 2) per-robot current-limit torques (a view of the model's)
     diverged_total: int  # environments reset because their simulation failed, since creation
 
     # state
@@ -57,13 +59,13 @@ class Simulator(Protocol):
     @property
     def contact(self) -> torch.Tensor: ...  # (N, 18) bool
     @property
-    def applied_torque(self) -> torch.Tensor: ...  # (N, 16) last torque sent
+    def applied_torque(self) -> torch.Tensor: ...  # (N, 16) the motors' torque in the last substep
+    @property
+    def actuator_state(self) -> tuple[torch.Tensor, torch.Tensor]: ...  # (q, qd) that torque was computed from
 
-    def joint_state(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """(joint_pos, joint_vel) together, for the per-substep motor model."""
-
-    def step(self, torque: torch.Tensor) -> None:
-        """Apply joint torques (N, 16) and advance one physics substep."""
+    def step(self, ctrl: torch.Tensor, nstep: int = 1) -> None:
+        """Set the motor targets (N, 16: leg angles, wheel speeds) and advance `nstep` physics substeps
+        in one call; the model's DC motors turn targets into torques in every substep."""
 
     def take_failed(self) -> torch.Tensor:
         """Bool (N,): environments whose simulation failed or went non-finite since the last call.
