@@ -1,9 +1,11 @@
-"""The `mujica` command: train | presets | bench | terrain. Thin: parse, check, build from presets, run."""
+"""The `mujica` command: train | presets | eval | report | play | bench | terrain. Thin: parse, check, build from
+presets, run."""
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
 from mujica.config import ConfigError, check_output_file
@@ -105,6 +107,54 @@ def _bench(args) -> None:
     print(json.dumps(result))
 
 
+def _eval_config(args):
+    from mujica.evaluate.run import EvalConfig, quick
+
+    cfg = EvalConfig()
+    if args.quick:
+        cfg = quick(cfg)
+    fields = {"tasks": tuple(args.tasks) if args.tasks else None, "levels": tuple(args.levels) if args.levels else None,
+              "seeds": args.seeds, "robots": args.robots, "backend": args.backend, "num_threads": args.num_threads,
+              "indicator": None if args.sequential else args.indicator, "sampled": args.sampled or None}
+    data = cfg.to_dict()
+    data.update({k: v for k, v in fields.items() if v is not None})
+    for item in args.set:
+        cfg = EvalConfig.from_dict(data).override(item)
+        data = cfg.to_dict()
+    return EvalConfig.from_dict(data)
+
+
+def _eval(args) -> None:
+    from mujica.evaluate.run import evaluate_policy
+    from mujica.evaluate.sequential import run_sequential
+
+    cfg = _eval_config(args)
+    out = args.out or "eval"
+    if args.sequential:
+        result = run_sequential(args.policy, out, episodes=args.episodes, indicator=args.indicator or "oracle",
+                                cfg=cfg, label=args.label)
+        print(json.dumps({k: result[k] for k in ("stages", "stage_success", "failures", "time_s")}))
+        return
+    result = evaluate_policy(args.policy, out, cfg, label=args.label)
+    for cell in result["cells"]:
+        print(f"{cell['task']:<18} level {cell['level']:>2}  success {cell['success']:.2f} +- {cell['success_std']:.2f}  "
+              f"falls {cell['fall_rate']:.2f}  violations {cell['violation_rate']:.4f}")
+    print(json.dumps({"out": os.path.abspath(out), "time_s": result["time_s"], "cells": len(result["cells"])}))
+
+
+def _report(args) -> None:
+    from mujica.evaluate.report import write_report
+
+    print(write_report(args.eval_dirs, args.out))
+
+
+def _play(args) -> None:
+    from mujica.evaluate.play import play
+
+    print(json.dumps(play(args.policy, args.task, args.level, out=args.out, viewer=args.viewer, seed=args.seed,
+                          fps=args.fps, seconds=args.seconds)))
+
+
 def _terrain(args) -> None:
     from mujica.preview import terrain_preview
     from mujica.terrain import TerrainConfig
@@ -134,6 +184,42 @@ def main(argv: list[str] | None = None) -> None:
 
     p = sub.add_parser("presets", help="list the named training configurations")
     p.set_defaults(func=_presets)
+
+    p = sub.add_parser("eval", help="the paper's evaluation of a policy: success per task and level (or --sequential)")
+    p.add_argument("--policy", required=True, help="a policy file (policy.pt) or a training checkpoint (P3O or PPO)")
+    p.add_argument("--tasks", nargs="+", metavar="TASK", help="default: all five (stairs_moving slope_moving "
+                   "stairs_recovery slope_recovery platform_climbing)")
+    p.add_argument("--levels", nargs="+", type=int, metavar="L", help="evaluation levels 1-10 (default all)")
+    p.add_argument("--seeds", type=positive_int, help="evaluation seeds (default 4)")
+    p.add_argument("--robots", type=positive_int, help="robots per task, level and seed (default 64)")
+    p.add_argument("--quick", action="store_true", help="one seed, levels 1, 5 and 10, 32 robots")
+    p.add_argument("--sequential", action="store_true", help="the sequential test (Table III) instead")
+    p.add_argument("--episodes", type=positive_int, default=100, help="sequential: episodes (default 100)")
+    p.add_argument("--indicator", help="oracle (default) | none; sequential also: move, climb, recover (fixed)")
+    p.add_argument("--sampled", action="store_true", help="sample actions with the trained noise (default: the mean)")
+    p.add_argument("--backend", choices=("cpu", "warp"))
+    p.add_argument("--num-threads", type=int, help="physics threads (default: one per core)")
+    p.add_argument("--label", help="the policy's name in reports (default: its run folder)")
+    p.add_argument("--out", help="output folder (default ./eval)")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="EvalConfig overrides, e.g. "
+                   "task.climb_speed=0.8")
+    p.set_defaults(func=_eval)
+
+    p = sub.add_parser("report", help="a markdown report with figures from evaluation folders")
+    p.add_argument("eval_dirs", nargs="+", help="folders written by mujica eval (and eval --sequential)")
+    p.add_argument("--out", default="report", help="output folder (default ./report)")
+    p.set_defaults(func=_report)
+
+    p = sub.add_parser("play", help="watch a policy on an evaluation task: an MP4 (offscreen) or the viewer")
+    p.add_argument("--policy", required=True)
+    p.add_argument("--task", required=True, help="an evaluation task, e.g. platform_climbing")
+    p.add_argument("--level", type=int, default=5, help="evaluation level 1-10 (default 5)")
+    p.add_argument("--out", help="the .mp4 to write")
+    p.add_argument("--viewer", action="store_true", help="MuJoCo's interactive viewer (needs a display)")
+    p.add_argument("--seconds", type=positive_float, help="default: the task's episode")
+    p.add_argument("--fps", type=int, default=25, help="video frame rate: 50, 25 or 10 (default 25)")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_play)
 
     p = sub.add_parser("bench", help="measure the environment or a learning run")
     p.add_argument("what", choices=("env", "learn", "compare", "constraint"),

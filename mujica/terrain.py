@@ -252,3 +252,96 @@ class TerrainGrid:
 
     def height(self, xy: torch.Tensor) -> torch.Tensor:
         return self.map.height(xy)
+
+
+# --- explicit layouts: evaluation tasks and courses ------------------------------------------------
+FEATURE_KINDS = ("flat", "stairs_up", "stairs_down", "slope_up", "slope_down", "step")
+
+
+@dataclasses.dataclass(frozen=True)
+class Feature:
+    """A stretch of a lane, the same across its width, `length` m along +x from where the previous
+    one ended (and at its end height). Levels are training levels (1..20) of the formulas above:
+    stairs of STEP_WIDTH treads rising stairs_step_height(level) each, slopes of slope_grade(level);
+    a "step" is a vertical rise of `height` m (negative: a drop) of zero length - a platform's wall."""
+
+    kind: str
+    length: float = 0.0
+    level: float = 1.0
+    height: float = 0.0
+
+    def __post_init__(self):
+        if self.kind not in FEATURE_KINDS:
+            raise ValueError(f"unknown feature '{self.kind}' (known: {', '.join(FEATURE_KINDS)})")
+        if self.length < 0 or (self.kind == "step") != (self.length == 0):
+            raise ValueError(f"feature '{self.kind}' needs a length {'of 0' if self.kind == 'step' else '> 0'}, "
+                             f"got {self.length}")
+        if self.kind.startswith("stairs") and abs(self.length / STEP_WIDTH - round(self.length / STEP_WIDTH)) > 1e-6:
+            raise ValueError(f"stairs need a whole number of {STEP_WIDTH} m treads, got {self.length} m")
+
+    def heights(self, x: np.ndarray) -> np.ndarray:
+        """Heights at distances x in [0, length] from the feature's start, relative to it."""
+        sign = -1.0 if self.kind.endswith("_down") else 1.0
+        if self.kind.startswith("stairs"):
+            treads = np.minimum(np.floor(x / STEP_WIDTH + 1e-9) + 1.0, round(self.length / STEP_WIDTH))
+            return sign * treads * stairs_step_height(self.level)
+        if self.kind.startswith("slope"):
+            return sign * np.asarray(x, dtype=np.float64) * slope_grade(self.level)
+        return np.zeros_like(x, dtype=np.float64)
+
+    @property
+    def rise(self) -> float:
+        """End height relative to the start."""
+        return self.height if self.kind == "step" else float(self.heights(np.array([self.length]))[0])
+
+
+class Layout:
+    """Lanes side by side along y, each a list of Features along +x; flat (height 0) around them.
+
+    Lane k spans y in [border + k w, border + (k + 1) w) with w = lane_width; its features start at
+    x = border, at height 0, and after the last one the lane stays at its end height to the map's
+    end. Robots run along a lane's centre line (`point`). Neighbouring lanes may differ in height:
+    a robot that leaves its lane meets a wall or a drop, which is its own failure."""
+
+    def __init__(self, lanes: list[list[Feature]], lane_width: float = 4.0, horizontal_scale: float = 0.1,
+                 border: float = 2.0, tail: float = 2.0):
+        if not lanes:
+            raise ValueError("a layout needs at least one lane")
+        self.lanes = [list(lane) for lane in lanes]
+        self.lane_width, self.border, self.scale = lane_width, border, horizontal_scale
+        self.lengths = [sum(f.length for f in lane) for lane in self.lanes]
+        self.length = max(self.lengths) + tail
+        nx = int(round((2 * border + self.length) / horizontal_scale))
+        cells_per_lane = int(round(lane_width / horizontal_scale))
+        b = int(round(border / horizontal_scale))
+        heights = np.zeros((nx, 2 * b + cells_per_lane * len(lanes)), dtype=np.float32)
+        x = (np.arange(nx) + 0.5) * horizontal_scale - border  # cell centres, from the lanes' start
+        for k, lane in enumerate(self.lanes):
+            heights[:, b + k * cells_per_lane : b + (k + 1) * cells_per_lane] = self.profile(lane, x)[:, None]
+        self.map = HeightMap(heights, horizontal_scale, origin=(0.5 * horizontal_scale,) * 2)
+
+    @staticmethod
+    def profile(lane: list[Feature], x: np.ndarray) -> np.ndarray:
+        """Heights of a lane at distances x from its start (height 0 before it)."""
+        out = np.zeros_like(x, dtype=np.float64)
+        start, base = 0.0, 0.0
+        for f in lane:
+            inside = (x >= start) & (x < start + f.length) if f.length else np.zeros_like(x, dtype=bool)
+            out[inside] = base + f.heights(x[inside] - start)
+            start, base = start + f.length, base + f.rise
+            out[x >= start] = base
+        return out
+
+    def point(self, lane: torch.Tensor | int, distance: torch.Tensor | float) -> torch.Tensor:
+        """World (x, y) (..., 2) on lane's centre line, `distance` m along it from its start."""
+        lane = torch.as_tensor(lane, dtype=torch.float32)
+        distance = torch.as_tensor(distance, dtype=torch.float32)
+        lane, distance = torch.broadcast_tensors(lane, distance)
+        return torch.stack([self.border + distance, self.border + (lane + 0.5) * self.lane_width], -1)
+
+    def feature_start(self, lane: int, index: int) -> float:
+        """Distance along lane `lane` at which its feature `index` begins."""
+        return sum(f.length for f in self.lanes[lane][:index])
+
+    def height(self, xy: torch.Tensor) -> torch.Tensor:
+        return self.map.height(xy)

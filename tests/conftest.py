@@ -16,3 +16,23 @@ def small_cfg():
 @pytest.fixture(autouse=True)
 def _torch_threads():
     torch.set_num_threads(1)
+
+
+TINY_RUN = ("env.num_envs=16", "env.num_threads=1", "num_steps_per_env=8", "iterations=2", "save_interval=1",
+            "device='cpu'", "env.terrain.num_levels=2", "env.terrain.move_rows=(1, 0, 0, 0, 0, 0)",
+            "env.terrain.recover_rows=(1, 0, 0, 0, 0, 0)", "env.terrain.climb_rows=1")
+
+
+@pytest.fixture(scope="session")
+def tiny_runs(tmp_path_factory):
+    """{algo: runner} of two-iteration runs of the cpu (P3O) and ppo presets (read them, do not resume them)."""
+    from mujica.presets import preset
+    from mujica.train import train
+
+    out = {}
+    for name, algo in (("cpu", "p3o"), ("ppo", "ppo")):
+        cfg = preset(name)
+        for item in (*TINY_RUN, f"log_root={str(tmp_path_factory.mktemp(algo))!r}"):
+            cfg = cfg.override(item)
+        out[algo] = train(cfg)
+    return out

@@ -11,24 +11,10 @@ import torch
 from mujica.env import observations
 from mujica.learn.checkpoint import CheckpointError
 from mujica.learn.policy import load_policy, save_policy
-from mujica.presets import preset
-from mujica.train import train
-
-TINY = ("env.num_envs=16", "env.num_threads=1", "num_steps_per_env=8", "iterations=2", "save_interval=1",
-        "device='cpu'", "env.terrain.num_levels=2", "env.terrain.move_rows=(1, 0, 0, 0, 0, 0)",
-        "env.terrain.recover_rows=(1, 0, 0, 0, 0, 0)", "env.terrain.climb_rows=1")
-
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
-    """{algo: runner} of two-iteration runs of the cpu and ppo presets."""
-    out = {}
-    for name, algo in (("cpu", "p3o"), ("ppo", "ppo")):
-        cfg = preset(name)
-        for item in (*TINY, f"log_root={str(tmp_path_factory.mktemp(algo))!r}"):
-            cfg = cfg.override(item)
-        out[algo] = train(cfg)
-    return out
+def runs(tiny_runs):
+    return tiny_runs
 
 
 @pytest.mark.parametrize("algo", ["p3o", "ppo"])

@@ -10,7 +10,8 @@ from mujica import robot
 from mujica.config import ConfigError
 from mujica.env import EnvConfig, MujicaEnv
 from mujica.env import rewards as terms
-from mujica.env.skills import CLIMB, SKILLS, on_platform, standing
+from mujica.env.skills import CLIMB, SKILLS
+from mujica.env.success import on_platform, standing
 from mujica.rotations import from_yaw
 
 
@@ -251,7 +252,7 @@ def _run_recovery(env, stand_from_s, stand_until_s=99.0):
         ids = torch.arange(env.num_envs)
         (_stand if stand_from_s <= t - env.dt and t <= stand_until_s else _fallen)(env, ids)
         tracker.update(env)
-    return bool(tracker.success(env, torch.tensor([0]))[0])
+    return bool(tracker.success(torch.tensor([0]), torch.tensor([True]))[0])
 
 
 def test_recovery_success_needs_a_stable_stand_within_4_s_of_the_fall(small_cfg):
@@ -283,7 +284,7 @@ def test_climb_success_on_platform_within_3_s_and_stable(small_cfg):
             env.base_pos[climb, :2] = on_rim if out_at_s <= t - env.dt else in_pit
             env.trunk_contact[climb] = t > fall_at_s
             env.success.update(env)
-        return bool(env.success.success(env, torch.tensor([climb]))[0])
+        return bool(env.success.success(torch.tensor([climb]), torch.tensor([True]))[0])
 
     env.base_pos[climb, :2] = on_rim
     assert bool(on_platform(env)[climb])
@@ -306,14 +307,16 @@ def test_move_success_holds_the_command_for_the_whole_episode(small_cfg):
         env.episode_length_buf[:] = step
         tracker.update(env)
     env.terminated[4] = True  # fell at the end
-    ok = tracker.success(env, torch.arange(8))
+    full = lambda: ~env.terminated & (env.episode_length_buf >= env.max_episode_steps)  # noqa: E731
+    ok = tracker.success(torch.arange(8), full())
     assert ok.tolist() == [True, True, True, False, False, True, True, True]
     env.episode_length_buf[5] = 500  # ended early (not by time-out)
-    assert not bool(tracker.success(env, torch.tensor([5]))[0])
+    assert not bool(tracker.success(torch.tensor([5]), full()[5:6])[0])
 
 
 def test_success_reported_in_extras_at_episode_end(small_cfg):
-    env = MujicaEnv(small_cfg.override("skills.move.episode_length_s=0.1").override("init.base_vel_noise=0.0"))
+    env = MujicaEnv(small_cfg.override("skills.move.episode_length_s=0.1").override("init.base_vel_noise=0.0")
+                    .override("skills.move.success_settle_s=0.0"))
     env.commands[:4] = torch.tensor([1.0, 0.0, 0.0])  # standing still under 1 m/s: failure
     env.commands[4:] = 0.0  # standing still when asked to: success
     for _ in range(5):

@@ -50,7 +50,7 @@
   </asset>
 
   <worldbody>
-    <light pos="0 0 4" dir="0 0 -1" directional="true"/>
+    <light pos="0 0 4" dir="0.5 0.3 -1" directional="true"/>  <!-- slanted: risers and walls shade apart from treads -->
     <geom name="ground" type="plane" size="0 0 0.05" material="grid" contype="1" conaffinity="2" friction="0.8 0.005 0.0001"/>
     <body name="base" pos="0 0 0.42" childclass="go2w">
       <freejoint name="root"/>

@@ -116,6 +116,8 @@ class MoveSkill(Config):
     episode_length_s: float = param(20.0, gt=0, doc="paper Sec. V-A")
     success_tolerance: float = param(0.25, gt=0, doc="m/s: success = no fall in the episode and a mean "
                                      "velocity error below this (a quarter of the paper's 1 m/s command)")
+    success_settle_s: float = param(1.0, ge=0, doc="s from the start the velocity error does not count: "
+                                    "the robot starts from rest")
 
 
 @dataclasses.dataclass

@@ -25,11 +25,12 @@ from mujica.env.config import EnvConfig
 from mujica.env import observations
 from mujica.env.curriculum import Curriculum
 from mujica.env.randomization import DomainRandomizer
-from mujica.env.skills import BY_NAME, REGISTRY, SKILLS, SuccessTracker, per_robot
+from mujica.env.skills import BY_NAME, REGISTRY, SKILLS, per_robot
+from mujica.env.success import SuccessTracker, episode_record
 from mujica.motor import Motor, configure_actuators
 from mujica.sim import ResetState, make_simulator
 from mujica.sim.scene import build_model
-from mujica.terrain import FlatGround, TerrainGrid
+from mujica.terrain import FlatGround, Layout, TerrainGrid
 
 # Where a recovery robot is dropped, the ground is sampled over a leg's reach (0.6 m) around it.
 _REACH = torch.linspace(-0.6, 0.6, 5)
@@ -40,13 +41,19 @@ DROP_CLEARANCE_POINTS = torch.stack(torch.meshgrid(_REACH, _REACH, indexing="ij"
 class MujicaEnv(VecEnv):
     """Runs on the simulator's device: the CPU for mujoco.batch, the Warp backend's device otherwise
     (every tensor, and the random generator, live there; `_on_device` makes it the default for the
-    tensors the env creates)."""
+    tensors the env creates).
 
-    def __init__(self, cfg: EnvConfig, device: str | None = None):
+    `layout`: explicit ground (mujica.terrain.Layout) instead of cfg.ground, for evaluation tasks and
+    courses: no curriculum; the caller places the robots (`set_starts`), gives them their skills
+    (`assign_skills`) and, if it likes, scripts their commands (`command_script`), then `restart()`s."""
+
+    def __init__(self, cfg: EnvConfig, device: str | None = None, layout: Layout | None = None):
         self.cfg = cfg
         self.num_envs = cfg.num_envs
         self.num_actions = robot.NUM_JOINTS
-        if cfg.ground == "grid":
+        if layout is not None:
+            self.terrain, model = layout, build_model(layout.map)
+        elif cfg.ground == "grid":
             self.terrain = TerrainGrid(cfg.terrain)
             model = build_model(self.terrain.map)
         else:
@@ -66,8 +73,9 @@ class MujicaEnv(VecEnv):
 
     def _build(self, cfg: EnvConfig) -> None:
         self.generator = torch.Generator(device=self.device).manual_seed(cfg.seed)
-        if cfg.ground == "grid":
+        if hasattr(self.terrain, "map"):
             self.terrain.map.to(self.device)
+        if isinstance(self.terrain, TerrainGrid):
             skills, kinds = zip(*self.terrain.rows)
             by_goal = [BY_NAME[s].curriculum == "goal" for s in skills]
             self.curriculum = Curriculum(cfg.curriculum, list(skills), list(kinds), cfg.num_envs,
@@ -82,7 +90,7 @@ class MujicaEnv(VecEnv):
         self.dt = self.sim.dt * cfg.decimation  # policy period, 0.02 s
         self.motor = Motor(cfg.motor, cfg.num_envs, self.device)
         self.randomizer = DomainRandomizer(cfg.randomization, self.sim, self.dt, self.generator)
-        self.success = SuccessTracker(cfg.skills, skill, self.dt)
+        self.success = SuccessTracker(cfg.skills, REGISTRY, skill, self.dt)
         self.default_joint_pos = torch.tensor(robot.DEFAULT_JOINT_POS)
         self._trunk = [robot.SEGMENTS.index(s) for s in cfg.terminate_on_contact]
         self.skill_rewards = {s.name: s.reward_weights(cfg.rewards) for s in REGISTRY}
@@ -108,6 +116,13 @@ class MujicaEnv(VecEnv):
         self.start_ground = torch.zeros(n)  # ground height under the spawn point
         self.pit_depth = torch.zeros(n)  # climbing robots: their pit's depth
         self.commanded_distance = torch.zeros(n)
+        self.at_limit_joint_steps = torch.zeros(n)  # this episode's joint-steps at the DC-motor limit
+        self.active_joint_steps = torch.zeros(n)  # ... and with the motors on
+        # without a curriculum: where each robot starts (set_starts) and a command script, if any
+        self.start_xy = torch.zeros(n, 2)
+        self.start_yaw = torch.full((n,), torch.nan)  # NaN: a random heading
+        self.platform_height = torch.zeros(n)
+        self.command_script = None
         self.episode_sums = {
             f"{s}/{name}": torch.zeros(n) for s in SKILLS for name in (*self.skill_rewards[s], *self.cost_names)
         }
@@ -134,6 +149,27 @@ class MujicaEnv(VecEnv):
         self._cost_mask = torch.stack(
             [per_robot(self.skill, [c in s.costs for s in REGISTRY]) for c in self.cost_names], 1).float()
         self.success.assign(self.skill)
+
+    def set_starts(self, xy: torch.Tensor, yaw: torch.Tensor | None = None,
+                   platform_height: torch.Tensor | None = None) -> None:
+        """Without a curriculum: every robot's start point (N, 2) on the ground (a dropped robot
+        falls from above it), heading (N,) (None or NaN: random) and, for climbing, the height of
+        the platform it is to climb (its success test). Applies from the next reset on."""
+        if self.curriculum is not None:
+            raise RuntimeError("the curriculum places robots on the training grid: set_starts is for layouts")
+        n = self.num_envs
+        self.start_xy = xy.to(self.device, torch.float32).reshape(n, 2).clone()
+        self.start_yaw = (torch.full((n,), torch.nan) if yaw is None else yaw.to(self.device, torch.float32).reshape(n).clone())
+        if platform_height is not None:
+            self.platform_height = platform_height.to(self.device, torch.float32).reshape(n).clone()
+
+    def restart(self) -> TensorDict:
+        """Start a new episode for every robot now (after set_starts, assign_skills or a new command
+        script); the observations of that first step."""
+        with self._on_device():
+            self._reset_envs(torch.arange(self.num_envs))
+            self._obs = self._observations()
+        return self._obs
 
     def set_skill_indicator(self, env_ids: torch.Tensor, value: torch.Tensor | float) -> None:
         """Set the indicator zeta the policy observes for env_ids, at any step (the stage-2 selector's
@@ -167,6 +203,8 @@ class MujicaEnv(VecEnv):
         self.sim.step(target, cfg.decimation)
         desired, at_last = self.motor.saturation(target, *self.sim.actuator_state, gain)
         self.at_torque_limit = (at_first | at_last) & active[:, None]
+        self.at_limit_joint_steps += self.at_torque_limit.sum(1)
+        self.active_joint_steps += active * float(robot.NUM_JOINTS)
         self.desired_torque = desired * active[:, None]
         self.diverged = diverged = self.sim.take_failed()
         self._read_state()
@@ -187,18 +225,20 @@ class MujicaEnv(VecEnv):
         dones = self.terminated | time_outs
         done_ids = dones.nonzero().flatten()
         success = torch.zeros(self.num_envs, dtype=torch.bool)
-        success[done_ids] = self.success.success(self, done_ids)
+        success[done_ids] = self.success.success(done_ids, time_outs[done_ids])
+        episodes = {"env_ids": done_ids, **episode_record(self, done_ids, time_outs, success[done_ids])}
         # the last observation of each ending episode, before its robot respawns (for bootstrapping
         # time-outs and for the estimator's o_{t+1}); diverged robots' states are not worth reading
         terminal = self._observations(done_ids)
         terminal["critic"][diverged[done_ids]] = 0.0
         terminal["policy"][diverged[done_ids]] = 0.0
         extras = {"time_outs": time_outs, "costs": costs, "success": success, "diverged": diverged,
-                  "terminal_ids": done_ids, "terminal_obs": terminal,
-                  "log": self._episode_log(done_ids, diverged, time_outs, success)}
+                  "terminal_ids": done_ids, "terminal_obs": terminal, "episodes": episodes,
+                  "log": self._episode_log(episodes)}
         self._update_curriculum(done_ids[~diverged[done_ids]])  # a failed simulation's position says nothing
         self.command_timer -= self.dt
-        self._resample_commands((self.command_timer <= 0).nonzero().flatten())
+        if self.command_script is None:
+            self._resample_commands((self.command_timer <= 0).nonzero().flatten())
         self.reset_envs(done_ids)
         self._follow_commands()
         self._obs = self._observations()
@@ -264,11 +304,14 @@ class MujicaEnv(VecEnv):
         joint_pos[:, : robot.NUM_LEG_JOINTS] = torch.where(recover[:, None], fallen, joint_pos[:, : robot.NUM_LEG_JOINTS])
         joint_pos[:, list(robot.WHEEL_IDS)] = 0.0
         base_pos = torch.zeros(n, 3)
+        spread = u(n, 2)
         if self.curriculum is not None:
             rows, levels = self.curriculum.rows[env_ids], self.curriculum.levels[env_ids]
             # dropped robots land anywhere on the tile, on its terrain, not only the flat centre
-            spread = torch.where(recover, rec.spawn_spread, init.spawn_noise)[:, None]
-            base_pos[:, :2] = self.terrain.tile_origin(rows, levels) + spread * u(n, 2)
+            spread = torch.where(recover, rec.spawn_spread, init.spawn_noise)[:, None] * spread
+            base_pos[:, :2] = self.terrain.tile_origin(rows, levels) + spread
+        else:
+            base_pos[:, :2] = self.start_xy[env_ids]
         for i, skill in enumerate(REGISTRY):
             if skill.on_reset is not None:
                 skill.on_reset(self, env_ids, self.skill[env_ids] == i)
@@ -277,7 +320,11 @@ class MujicaEnv(VecEnv):
         reach = self.terrain.height(base_pos[:, None, :2] + self._drop_offsets).amax(1)
         drop = rec.drop_height[0] + (rec.drop_height[1] - rec.drop_height[0]) * torch.rand(n, generator=self.generator)
         base_pos[:, 2] = torch.where(recover, reach + drop, ground + init.base_height)
-        quat = torch.where(recover[:, None], rotations.random_quat(n, self.generator), rotations.from_yaw(torch.pi * u(n)))
+        tumbled = rotations.random_quat(n, self.generator)
+        yaw = torch.pi * u(n)
+        if self.curriculum is None:
+            yaw = torch.where(torch.isnan(self.start_yaw[env_ids]), yaw, self.start_yaw[env_ids])
+        quat = torch.where(recover[:, None], tumbled, rotations.from_yaw(yaw))
         velocity = torch.where(recover[:, None], 0.0, init.base_vel_noise)
         state = ResetState(
             base_pos=base_pos,
@@ -294,6 +341,8 @@ class MujicaEnv(VecEnv):
         self.episode_start_xy[env_ids] = base_pos[:, :2]
         self.start_ground[env_ids] = ground
         self.commanded_distance[env_ids] = 0.0
+        self.at_limit_joint_steps[env_ids] = 0.0
+        self.active_joint_steps[env_ids] = 0.0
         self.episode_length_buf[env_ids] = 0
         self.actions[env_ids] = 0.0
         self.last_actions[env_ids] = 0.0
@@ -320,9 +369,13 @@ class MujicaEnv(VecEnv):
             self.sim.reset(env_ids[rows], ResetState(*(getattr(state, f.name)[rows] for f in dataclasses.fields(state))))
 
     def _resample_commands(self, env_ids: torch.Tensor) -> None:
-        """New commands for env_ids from each robot's skill's sampler (skills.REGISTRY)."""
+        """New commands for env_ids from each robot's skill's sampler (skills.REGISTRY), or from the
+        command script when one is set."""
         n = len(env_ids)
         if n == 0:
+            return
+        if self.command_script is not None:
+            self._follow_commands()
             return
         skill = self.skill[env_ids]
         commands = torch.zeros(n, 3)
@@ -334,7 +387,11 @@ class MujicaEnv(VecEnv):
         self._follow_commands()
 
     def _follow_commands(self) -> None:
-        """Per-step command updates of the skills that have one (climbing's world-fixed direction)."""
+        """Per-step command updates: the command script's (`command_script(env)` sets env.commands of
+        every robot), or those of the skills that have one (climbing's world-fixed direction)."""
+        if self.command_script is not None:
+            self.command_script(self)
+            return
         for i, s in enumerate(REGISTRY):
             if s.follow_commands is not None:
                 ids = (self.skill == i).nonzero().flatten()
@@ -412,27 +469,28 @@ class MujicaEnv(VecEnv):
         self.generator.set_state(state["generator"])
 
     # --- logging ---------------------------------------------------------------------------
-    def _episode_log(self, done_ids: torch.Tensor, diverged: torch.Tensor, time_outs: torch.Tensor,
-                     success: torch.Tensor) -> dict:
-        """Per skill, over the episodes that just ended: every reward term (per second of episode),
-        every cost (per step), the success and fall rates."""
-        num_diverged = int(diverged.sum())
+    def _episode_log(self, episodes: dict) -> dict:
+        """Per skill, over the episodes that just ended (their records, mujica/env/success.py): every
+        reward term (per second of episode), every cost (per step), the success and fall rates."""
+        num_diverged = int(self.diverged.sum())
         log = {"/sim/diverged_envs": float(num_diverged), "/sim/diverged_total": float(self.sim.diverged_total),
                "/randomization/pushes_total": float(self.randomizer.pushes_total)}
+        done_ids = episodes["env_ids"]
         if len(done_ids) == 0:
             return log
         steps = self.episode_length_buf.float().clamp(min=1.0)
-        for s in SKILLS:
-            ids = done_ids[self.skill[done_ids] == SKILLS.index(s)]
+        for i, s in enumerate(SKILLS):
+            mine = episodes["skill"] == i
+            ids = done_ids[mine]
             if len(ids) == 0:
                 continue
             for name in self.skill_rewards[s]:
                 log[f"/reward/{s}/{name}"] = float((self.episode_sums[f"{s}/{name}"][ids] / (steps[ids] * self.dt)).mean())
             for name in self.cost_names:
                 log[f"/cost/{s}/{name}"] = float((self.episode_sums[f"{s}/{name}"][ids] / steps[ids]).mean())
-            log[f"/success/{s}"] = float(success[ids].float().mean())
-            log[f"/episode/{s}/fall_rate"] = float(self.terminated[ids].float().mean())
-            log[f"/episode/{s}/time_out_rate"] = float(time_outs[ids].float().mean())
+            log[f"/success/{s}"] = float(episodes["success"][mine].float().mean())
+            log[f"/episode/{s}/fall_rate"] = float(episodes["fall"][mine].float().mean())
+            log[f"/episode/{s}/time_out_rate"] = float(episodes["time_out"][mine].float().mean())
         if self.curriculum is not None:
             log.update(self.curriculum.log())
         return log

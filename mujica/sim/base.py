@@ -34,8 +34,11 @@ class Simulator(Protocol):
     actuator_gainprm: torch.Tensor  # (N, 16, 10) per-robot dcmotor parameters (a view of the model's)
     actuator_forcerange: torch.Tensor  # (N, 16, 2) per-robot current-limit torques (a view of the model's)
     diverged_total: int  # environments reset because their simulation failed, since creation
+    model: object  # the mujoco.MjModel every environment simulates (rendering, viewers)
 
     # state
+    @property
+    def qpos(self) -> torch.Tensor: ...  # (N, nq) float64 CPU copy of every full generalized position (rendering)
     @property
     def joint_pos(self) -> torch.Tensor: ...
     @property

@@ -84,6 +84,10 @@ class BatchSimulator:
 
     # --- state -------------------------------------------------------------------------------
     @property
+    def qpos(self) -> torch.Tensor:
+        return self._qpos.clone()
+
+    @property
     def joint_pos(self) -> torch.Tensor:
         return self._qpos[:, self._ix.qpos_adr].float()
 

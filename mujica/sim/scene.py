@@ -35,7 +35,8 @@ def build_model(terrain: HeightMap | None = None) -> mujoco.MjModel:
     if terrain is None:
         return spec.compile()
     ground = spec.geom("ground")
-    contact = dict(contype=ground.contype, conaffinity=ground.conaffinity, friction=np.array(ground.friction))
+    contact = dict(contype=ground.contype, conaffinity=ground.conaffinity, friction=np.array(ground.friction),
+                   material=ground.material)  # the plane's checker, so that videos show the terrain's shape
     spec.delete(ground)
     heights = terrain.heights.cpu().numpy()
     nx, ny = heights.shape

@@ -168,6 +168,10 @@ class WarpSimulator:
 
     # --- state -------------------------------------------------------------------------------
     @property
+    def qpos(self) -> torch.Tensor:
+        return self._qpos.to("cpu", torch.float64, copy=True)
+
+    @property
     def joint_pos(self) -> torch.Tensor:
         return self._qpos[:, self._ix.qpos_adr]
 

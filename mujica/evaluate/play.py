@@ -1,0 +1,77 @@
+"""`mujica play`: watch a policy on an evaluation task - an offscreen MP4, or MuJoCo's viewer.
+
+The robot runs the evaluation's own environment (mujica/evaluate/run.py `make_task_env`: the task's
+layout, start, commands and randomization) for one episode; the video shows the task, the level, the
+command, the active skill and the time, and at the end the episode's result.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+from mujica.config import ConfigError, check_output_file
+from mujica.env.skills import SKILLS
+from mujica.evaluate.run import EvalConfig, make_task_env
+from mujica.evaluate.tasks import TASK, check_tasks, training_level
+from mujica.learn.policy import load_policy
+
+
+def play(policy_path: str, task: str, level: int, out: str | None = None, viewer: bool = False, seed: int = 0,
+         fps: int = 25, seconds: float | None = None, width: int = 640, height: int = 480,
+         cfg: EvalConfig | None = None) -> dict:
+    """One episode of `task` at evaluation `level`; returns its record (success, fall, ...)."""
+    from mujica.evaluate.video import VideoRecorder, frame_every, open_viewer
+
+    check_tasks([task], [level])
+    if out is None and not viewer:
+        raise ConfigError("play needs --out FILE.mp4 or --viewer")
+    if out is not None:
+        check_output_file(out, "--out", (".mp4",))
+    spec = load_policy(policy_path).spec
+    cfg = dataclasses.replace(cfg or EvalConfig(), levels=(level,), robots=1, num_threads=1)
+    env, _, obs = make_task_env(spec, TASK[task], cfg, seed)
+    policy = load_policy(policy_path, num_envs=1, device=str(env.device), sampled=cfg.sampled, seed=seed)
+    every = frame_every(env.dt, fps)
+    steps = env.max_episode_length if seconds is None else round(seconds / env.dt)
+    skill_of = {round(getattr(env.cfg.skills, s).indicator, 6): s for s in SKILLS}
+    recorder = VideoRecorder(env.sim.model, out, width=width, height=height, fps=fps) if out else None
+    handle = data = None
+    if viewer:
+        import mujoco
+
+        try:
+            handle, data = open_viewer(env.sim.model)
+        except RuntimeError as err:  # no display: one line, as for any bad input
+            raise ConfigError(str(err)) from None
+    result: dict = {}
+    try:
+        for step in range(steps):
+            zeta = float(env.zeta[0, 0])
+            c = env.commands[0].tolist()
+            lines = [f"{task}  level {level} (training {training_level(level)})",
+                     f"skill: {skill_of.get(round(zeta, 6), '?')} (zeta {zeta:+.0f})",
+                     f"command: vx {c[0]:+.2f} vy {c[1]:+.2f} m/s  wz {c[2]:+.2f} rad/s",
+                     f"t = {step * env.dt:5.2f} s" + ("  motors off" if bool(env.passive[0]) else "")]
+            if result:
+                lines.append("result: " + ("success" if result["success"] else "fall" if result["fall"] else "failed"))
+            if recorder is not None and step % every == 0:
+                recorder.capture(env.sim.qpos[0].numpy(), lines)
+            if handle is not None:
+                if not handle.is_running():
+                    break
+                data.qpos[:] = env.sim.qpos[0].numpy()
+                mujoco.mj_kinematics(env.sim.model, data)
+                handle.sync()
+                time.sleep(env.dt)
+            obs, _, _, extras = env.step(policy(obs))
+            policy.reset(extras["terminal_ids"])
+            episodes = extras["episodes"]
+            if len(episodes["env_ids"]) and not result:
+                result = {k: float(v[0]) for k, v in episodes.items() if k not in ("env_ids", "skill")}
+    finally:
+        if recorder is not None:
+            recorder.close()
+        if handle is not None:
+            handle.close()
+    return {"task": task, "level": level, "seed": seed, "out": out, **result}

@@ -1,0 +1,374 @@
+"""One Markdown report comparing evaluated policies: the paper's Fig. 6, Fig. 5 and Table III.
+
+`write_report(eval_dirs, out_dir)` reads the folders `mujica eval` wrote (results.json, optional
+sequential.json and torque_speed.npz), checks them all before writing anything, then writes
+report.md with its figures (success_vs_level.png, torque_speed_<label>.png) into out_dir.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import re
+
+import numpy as np
+
+from mujica.config import ConfigError
+from mujica.evaluate import torque_speed
+
+FORMAT, SCHEMA = "mujica-eval", 1
+LEVELS = range(1, 11)
+# Table III's columns, by sequential.json stage name
+STAGE_HEADERS = {"stair_recovery": "Stair Recovery", "stair_climbing": "Stair Climbing",
+                 "platform_climbing": "High Platform Climbing"}
+DASH = "—"
+
+MEANING = """\
+**What each number means.** *Success*: share of episodes that succeed at the task, as defined in
+`mujica/env/success.py`, mean ± standard deviation over the evaluation seeds. *Fall rate*: share
+of episodes ended by a base collision. *Violation rate*: share of joint-steps at the DC-motor limit
+(the PD torque at or beyond the torque-speed envelope). *Tracking error*: mean speed error after
+the first second of an episode, m/s. Fall, violation and tracking columns are means over the
+evaluation levels. *Outside envelope*: share of thigh-joint samples whose torque lies outside the
+DC-motor envelope at that sample's speed (1e-3 N·m tolerance for float32 rounding)."""
+
+
+@dataclasses.dataclass
+class Evaluation:
+    """One evaluation folder, read and checked."""
+
+    folder: str
+    results: dict
+    sequential: dict | None
+    npz: str | None
+    shares: dict | None  # torque_speed.summarize of the npz, or results.json's copy
+    label: str = ""
+    slug: str = ""  # label made safe for a file name
+
+
+def _read_json(path: str, folder: str) -> dict:
+    try:
+        with open(path) as f:
+            data = json.load(f)
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"{folder}: cannot read {os.path.basename(path)} ({e})") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{folder}: {os.path.basename(path)} is not a JSON object")
+    return data
+
+
+def _load(folder: str) -> Evaluation:
+    path = os.path.join(folder, "results.json")
+    if not os.path.isfile(path):
+        raise ConfigError(f"{folder}: no results.json (not a `mujica eval` folder)")
+    results = _read_json(path, folder)
+    if results.get("format") != FORMAT or results.get("schema") != SCHEMA:
+        raise ConfigError(f"{folder}: results.json is format {results.get('format')!r} schema "
+                          f"{results.get('schema')!r}, expected {FORMAT!r} schema {SCHEMA}")
+    cells = results.get("cells")
+    if not isinstance(cells, list) or not all(isinstance(c, dict) and {"task", "level", "success"} <= c.keys()
+                                              for c in cells):
+        raise ConfigError(f"{folder}: results.json cells must be a list of {{task, level, success, ...}}")
+    seq_path = os.path.join(folder, "sequential.json")
+    sequential = _read_json(seq_path, folder) if os.path.isfile(seq_path) else None
+    if sequential is not None and not isinstance(sequential.get("stage_success"), list):
+        raise ConfigError(f"{folder}: sequential.json lacks its stage_success list")
+    ts = results.get("torque_speed") or {}
+    npz = os.path.join(folder, ts.get("file") or "torque_speed.npz")
+    if os.path.isfile(npz):
+        shares = torque_speed.summarize(npz)  # recomputed: the samples are the ground truth
+    else:
+        npz, shares = None, ts.get("share_outside") or None
+    return Evaluation(folder, results, sequential, npz, shares)
+
+
+def _label(ev: Evaluation) -> str:
+    label = (ev.results.get("policy") or {}).get("label")
+    return str(label) if label else os.path.basename(os.path.normpath(ev.folder))
+
+
+def _unique(names: list[str], suffix: str = " ({})") -> list[str]:
+    """Append a counter (" (2)", " (3)", ...) to repeats, so every policy keeps its own line and file."""
+    seen: set[str] = set()
+    out = []
+    for name in names:
+        base, k = name, 1
+        while name in seen:
+            k += 1
+            name = base + suffix.format(k)
+        seen.add(name)
+        out.append(name)
+    return out
+
+
+def _assign_labels(evals: list[Evaluation]) -> None:
+    for ev, label in zip(evals, _unique([_label(ev) for ev in evals])):
+        ev.label = label
+    # file names from labels: distinct labels can still sanitize to the same slug
+    slugs = [re.sub(r"[^A-Za-z0-9._-]+", "_", ev.label).strip("_") or "policy" for ev in evals]
+    for ev, slug in zip(evals, _unique(slugs, suffix="_{}")):
+        ev.slug = slug
+
+
+# ---------------------------------------------------------------- formatting
+
+
+def _md(value) -> str:
+    """A table cell: pipes escaped, newlines flattened."""
+    return str(value).replace("|", "\\|").replace("\n", " ")
+
+
+def _table(header: list[str], rows: list[list]) -> str:
+    lines = ["| " + " | ".join(_md(h) for h in header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(_md(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def _num(x, fmt: str = ".3f") -> str:
+    return DASH if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, fmt)
+
+
+def _pct(x) -> str:
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return DASH
+    text = f"{100 * x:.1f}"
+    return (text[:-2] if text.endswith(".0") else text) + "%"
+
+
+def _levels(levels) -> str:
+    levels = sorted(levels or [])
+    if levels and levels == list(range(levels[0], levels[-1] + 1)) and len(levels) > 2:
+        return f"{levels[0]}–{levels[-1]}"
+    return ", ".join(map(str, levels)) or DASH
+
+
+def _mean(values) -> float | None:
+    values = [v for v in values if v is not None and not (isinstance(v, float) and math.isnan(v))]
+    return float(np.mean(values)) if values else None
+
+
+def _cells(ev: Evaluation, task: str) -> list[dict]:
+    return sorted((c for c in ev.results["cells"] if c["task"] == task), key=lambda c: c["level"])
+
+
+def _tasks(evals: list[Evaluation]) -> list[str]:
+    return torque_speed.task_order(c["task"] for ev in evals for c in ev.results["cells"])
+
+
+# ---------------------------------------------------------------- figures
+
+
+def plot_success(evals: list[Evaluation], out_png: str) -> str:
+    """Fig. 6 style: one panel per task, success vs evaluation level, a line and ± std band per policy."""
+    import matplotlib
+    matplotlib.use("Agg")  # files only: no display on training machines
+    import matplotlib.pyplot as plt
+
+    tasks = _tasks(evals) or ["(no tasks)"]
+    fig, axes = plt.subplots(1, len(tasks), figsize=(3.4 * len(tasks), 3.2), squeeze=False, sharey=True)
+    for ax, task in zip(axes[0], tasks):
+        for i, ev in enumerate(evals):
+            cells = _cells(ev, task)
+            if not cells:
+                continue
+            x = np.array([c["level"] for c in cells])
+            y = np.array([c["success"] for c in cells], dtype=float)
+            std = np.array([c.get("success_std") or 0.0 for c in cells], dtype=float)
+            colour = f"C{i % 10}"
+            ax.plot(x, y, marker="o", ms=3, color=colour, label=ev.label)
+            ax.fill_between(x, np.clip(y - std, 0, 1), np.clip(y + std, 0, 1), color=colour, alpha=0.2, lw=0)
+        ax.set_title(task.replace("_", " "), fontsize=10)
+        ax.set_xticks(list(LEVELS))
+        ax.set_xlim(0.5, 10.5)
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_xlabel("evaluation level")
+        ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("success rate")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    for ax in axes[0, 1:]:  # a policy may lack the first task: collect every label once
+        for h, l in zip(*ax.get_legend_handles_labels()):
+            if l not in labels:
+                handles.append(h)
+                labels.append(l)
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 6) or 1, frameon=False)
+    fig.tight_layout(rect=(0, 0.12, 1, 1))
+    fig.savefig(out_png, dpi=110)
+    plt.close(fig)
+    return out_png
+
+
+# ---------------------------------------------------------------- report sections
+
+
+def _machine(m) -> str:
+    """A checkpoint budget's machine (mujica/learn/checkpoint.py): cores and GPU in a few words."""
+    if not isinstance(m, dict):
+        return DASH if m is None else str(m)
+    return f"{m.get('cores', '?')} cores" + (f", {m['gpu']}" if m.get("gpu") else ", no GPU")
+
+
+def _policy_section(evals: list[Evaluation]) -> str:
+    rows = []
+    for ev in evals:
+        p = ev.results.get("policy") or {}
+        b = p.get("budget") or {}
+        steps = b.get("env_steps")
+        wall = b.get("wall_s")
+        rows.append([ev.label, p.get("algo", DASH), f"`{p['path']}`" if p.get("path") else DASH,
+                     f"{int(steps):,}" if steps is not None else DASH,
+                     f"{wall / 60:.1f} min" if wall is not None else DASH,
+                     _machine(b.get("machine")), (b.get("code_revision") or DASH)[:10]])
+    header = ["Policy", "Algo", "Checkpoint", "Env steps", "Wall time", "Machine", "Revision"]
+    return "## Policies\n\n" + _table(header, rows)
+
+
+def _protocol_section(evals: list[Evaluation]) -> str:
+    rows = []
+    for ev in evals:
+        p = ev.results.get("protocol") or {}
+        t = ev.results.get("time_s")
+        quick = p.get("quick")
+        rows.append([ev.label, ", ".join(p.get("tasks") or []) or DASH, _levels(p.get("levels")),
+                     ", ".join(map(str, p.get("seeds") or [])) or DASH, p.get("robots", DASH),
+                     p.get("backend", DASH), p.get("indicator", DASH),
+                     DASH if quick is None else ("yes" if quick else "no"),
+                     f"{t / 60:.1f} min" if t is not None else DASH])
+    header = ["Policy", "Tasks", "Levels", "Seeds", "Robots", "Backend", "Indicator", "Quick", "Eval time"]
+    return "## Evaluation protocol\n\n" + _table(header, rows)
+
+
+def _success_section(evals: list[Evaluation]) -> str:
+    parts = ["## Success rate vs. evaluation level (Fig. 6)",
+             "![Success rate per task and evaluation level, mean ± std over seeds](success_vs_level.png)"]
+    for task in _tasks(evals):
+        by_policy = [{c["level"]: c for c in _cells(ev, task)} for ev in evals]
+        levels = sorted({lvl for cells in by_policy for lvl in cells})
+        rows = []
+        for lvl in levels:
+            row = [lvl]
+            for cells in by_policy:
+                c = cells.get(lvl)
+                row.append(DASH if c is None else f"{c['success']:.2f} ± {c.get('success_std') or 0.0:.2f}")
+            rows.append(row)
+        parts += [f"### {task}", _table(["Level"] + [ev.label for ev in evals], rows)]
+    return "\n\n".join(parts)
+
+
+def _safety_section(evals: list[Evaluation]) -> str:
+    rows = []
+    for task in _tasks(evals):
+        for ev in evals:
+            cells = _cells(ev, task)
+            if cells:
+                rows.append([task, ev.label, _pct(_mean(c.get("fall_rate") for c in cells)),
+                             _pct(_mean(c.get("violation_rate") for c in cells)),
+                             _num(_mean(c.get("tracking_error") for c in cells))])
+    header = ["Task", "Policy", "Fall rate", "DC-motor violation rate", "Tracking error (m/s)"]
+    return "## Falls, DC-motor violations and tracking (mean over levels)\n\n" + _table(header, rows)
+
+
+def _estimator_section(evals: list[Evaluation]) -> str | None:
+    keys = ("velocity_error", "collision_accuracy", "wheel_distance_error")
+    rows = []
+    for task in _tasks(evals):
+        for ev in evals:
+            est = [c["estimator"] for c in _cells(ev, task) if c.get("estimator")]
+            if est:
+                rows.append([task, ev.label, *(_num(_mean(e.get(k) for e in est)) for k in keys)])
+    if not rows:
+        return None
+    header = ["Task", "Policy", "Velocity error (m/s)", "Collision accuracy", "Wheel distance error (m)"]
+    return "## State estimator (mean over levels)\n\n" + _table(header, rows)
+
+
+def _sequential_section(evals: list[Evaluation]) -> str | None:
+    with_seq = [ev for ev in evals if ev.sequential]
+    if not with_seq:
+        return None
+    stages = list(STAGE_HEADERS)
+    for ev in with_seq:  # stages beyond the paper's three get their own columns
+        stages += [s for s in ev.sequential.get("stages") or [] if s not in stages]
+    rows = []
+    for ev in with_seq:
+        seq = ev.sequential
+        got = dict(zip(seq.get("stages") or list(STAGE_HEADERS), seq["stage_success"]))
+        method = f"{ev.label} ({seq['indicator']})" if seq.get("indicator") else ev.label
+        rows.append([method, *(_pct(got.get(s)) for s in stages), seq.get("episodes", DASH)])
+    header = ["Method", *(STAGE_HEADERS.get(s, s.replace("_", " ").title()) for s in stages), "Episodes"]
+    note = ("Stage-wise success on the chained terrains: the share of episodes that completed every "
+            "stage up to and including that column's.")
+    return "## Sequential terrains (Table III)\n\n" + note + "\n\n" + _table(header, rows)
+
+
+def _share_rows(ev: Evaluation) -> list[list]:
+    rows = []
+    for task in torque_speed.task_order(ev.shares or {}):
+        s = ev.shares[task]
+
+        def pooled(kind: str, legs: tuple[int, int]) -> str:
+            vals = s.get(kind) or []
+            return _pct(_mean(vals[i] for i in legs if i < len(vals)))
+
+        rows.append([task, ev.label, pooled("applied", (0, 1)), pooled("desired", (0, 1)),
+                     pooled("applied", (2, 3)), pooled("desired", (2, 3)),
+                     f"{s['samples']:,}" if s.get("samples") is not None else DASH])
+    return rows
+
+
+def _torque_section(evals: list[Evaluation], figures: dict[str, str]) -> str | None:
+    rows = [r for ev in evals for r in _share_rows(ev)]
+    if not rows and not figures:
+        return None
+    parts = ["## Thigh torque vs. speed (Fig. 5)",
+             "Applied torque (what the simulated motor gave) and desired torque (the PD law before the "
+             "envelope) of the thigh joints, over the DC-motor envelope's feasible region; the torque axis "
+             "is truncated to ±100 N·m like the paper's, so larger outliers are not shown."]
+    parts += [f"![Thigh torque vs speed, {label} (torque axis truncated to ±100 N·m)]({png})"
+              for label, png in figures.items()]
+    if rows:
+        header = ["Task", "Policy", "Front applied outside", "Front desired outside",
+                  "Rear applied outside", "Rear desired outside", "Samples"]
+        parts.append(_table(header, rows))
+    return "\n\n".join(parts)
+
+
+# ---------------------------------------------------------------- entry point
+
+
+def write_report(eval_dirs: list[str], out_dir: str) -> str:
+    """Read every evaluation folder, then write report.md and its figures into out_dir.
+    Returns the path of report.md. Bad folders raise ConfigError before anything is written."""
+    if not eval_dirs:
+        raise ConfigError("no evaluation folders given")
+    evals = [_load(d) for d in eval_dirs]  # all checks first: a bad folder writes nothing
+    _assign_labels(evals)
+    try:
+        os.makedirs(out_dir, exist_ok=True)
+    except OSError as e:
+        raise ConfigError(f"{out_dir}: cannot create the report folder ({e})") from None
+
+    plot_success(evals, os.path.join(out_dir, "success_vs_level.png"))
+    figures = {}
+    for ev in evals:
+        if ev.npz:
+            png = f"torque_speed_{ev.slug}.png"
+            torque_speed.plot_torque_speed(ev.npz, os.path.join(out_dir, png), title=ev.label)
+            figures[ev.label] = png
+
+    sections = [
+        "# MUJICA evaluation report",
+        MEANING,
+        _policy_section(evals),
+        _protocol_section(evals),
+        _success_section(evals),
+        _safety_section(evals),
+        _estimator_section(evals),
+        _sequential_section(evals),
+        _torque_section(evals, figures),
+    ]
+    path = os.path.join(out_dir, "report.md")
+    with open(path, "w") as f:
+        f.write("\n\n".join(s for s in sections if s) + "\n")
+    return path

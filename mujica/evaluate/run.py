@@ -1,0 +1,284 @@
+"""`mujica eval`: the paper's evaluation protocol (Sec. V-B) on any policy file or checkpoint.
+
+For every task (mujica/evaluate/tasks.py) and seed, one environment holds `robots` robots per
+requested level, with the training's domain randomization and observation noise, the policy's own
+observation and motor specification, and the task's command script. Every robot runs exactly one
+episode; its record (mujica/env/success.py: success, fall, tracking error, DC-motor violations) is
+the evaluation's data. Cells are (task, level): success is averaged over the robots of each seed,
+then mean and standard deviation over the seeds; the other numbers pool the seeds' episodes.
+
+Writes `results.json`, `results.csv` and `torque_speed.npz` (thigh joints' angle, speed, applied and
+desired torque, subsampled) into the output folder.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import os
+import time
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from mujica import robot
+from mujica.config import Config, ConfigError, check_output_dir, nested, param
+from mujica.env.config import EnvConfig, ObsConfig, RandomizationConfig
+from mujica.evaluate.tasks import EVAL_LEVELS, TASK, TASKS, TaskConfig, check_tasks, command_script, place_robots, task_layout
+from mujica.learn.policy import Policy, load_policy
+from mujica.motor import MotorConfig
+
+RESULTS_FORMAT, RESULTS_SCHEMA = "mujica-eval", 1
+EVAL_SEED_BASE = 1000  # evaluation seed s runs environment seed 1000 + s: apart from training's seeds
+SIM_DT = 0.005  # s, the MJCF's timestep
+QUICK = {"seeds": 1, "levels": (1, 5, 10), "robots": 32}
+
+
+@dataclasses.dataclass
+class EvalConfig(Config):
+    tasks: tuple[str, ...] = param(TASKS)
+    levels: tuple[int, ...] = param(EVAL_LEVELS, doc="evaluation levels 1-10 (training levels 2, 4, ..., 20)")
+    seeds: int = param(4, ge=1, doc="paper: 4 random seeds (terrain starts, randomization, noise)")
+    robots: int = param(64, ge=1, doc="robots (episodes) per task, level and seed")
+    backend: str = param("cpu", choices=("cpu", "warp"))
+    num_threads: int = param(0, ge=0, doc="physics threads; 0: one per core")
+    indicator: str = param("oracle", choices=("oracle", "none"), doc="oracle: each task's skill indicator; none: "
+                           "zeta = 0 for every robot (policies trained without one)")
+    sampled: bool = param(False, doc="actions sampled with the trained noise (default: the mean, as deployed)")
+    torque_stride: int = param(5, ge=1, doc="policy steps between torque-speed samples of a robot (0.1 s)")
+    torque_samples: int = param(100_000, ge=0, doc="torque-speed samples kept per task (a random subset)")
+    task: TaskConfig = nested(TaskConfig)
+
+    def validate(self) -> None:
+        check_tasks(self.tasks, self.levels)
+
+
+def quick(cfg: EvalConfig) -> EvalConfig:
+    """The --quick protocol: one seed, levels 1, 5 and 10, 32 robots."""
+    return dataclasses.replace(cfg, **QUICK)
+
+
+def env_config(spec: dict, cfg: EvalConfig, task, num_envs: int, seed: int) -> EnvConfig:
+    """The environment a policy was trained for, from its specification; training's randomization."""
+    motor_fields = {f.name for f in dataclasses.fields(MotorConfig)}
+    env = EnvConfig(num_envs=num_envs, seed=EVAL_SEED_BASE + seed, backend=cfg.backend, num_threads=cfg.num_threads,
+                    decimation=round(spec["control_dt"] / SIM_DT), clip_actions=spec["action"]["clip"],
+                    obs=ObsConfig.from_dict(spec["observation"]["scales"]),
+                    motor=MotorConfig.from_dict({k: v for k, v in spec["motor"].items() if k in motor_fields}),
+                    randomization=RandomizationConfig.from_dict(spec.get("randomization", {})))
+    for skill, value in spec["skill_indicators"].items():
+        env = env.override(f"skills.{skill}.indicator={value}")
+    if task.skill == "climb":
+        env = env.override(f"skills.climb.episode_length_s={cfg.task.climb_episode_s}")
+    return env
+
+
+def episode_steps(spec: dict, cfg: EvalConfig, task) -> int:
+    env = env_config(spec, cfg, task, 1, 0)
+    return round(getattr(env.skills, task.skill).episode_length_s / (env.decimation * SIM_DT))
+
+
+class _Estimates:
+    """Running sums of the estimator's errors on the robots' first episodes, per robot."""
+
+    def __init__(self, n: int):
+        self.velocity, self.correct, self.wheel, self.count = (torch.zeros(n) for _ in range(4))
+
+    def add(self, estimate: dict, env, mask: torch.Tensor) -> None:
+        m = mask.float()
+        self.velocity += (estimate["velocity"].cpu() - env.base_lin_vel_b.cpu()).norm(dim=1) * m
+        hits = ((estimate["collision_logits"].cpu() > 0) == env.contact.cpu()).float().mean(1)
+        self.correct += hits * m
+        self.wheel += (estimate["wheel_distance"].cpu() - env.wheel_ground_distance.cpu()).abs().mean(1) * m
+        self.count += m
+
+
+def make_task_env(spec: dict, task, cfg: EvalConfig, seed: int):
+    """(env, lane of each robot, first observations): cfg.robots robots per level of cfg on the
+    task's layout, placed, given the task's skill and command script."""
+    from mujica.env import MujicaEnv
+    from mujica.env.skills import SKILLS
+
+    levels = list(cfg.levels)
+    n = cfg.robots * len(levels)
+    layout = task_layout(task, levels, cfg.task)
+    env = MujicaEnv(env_config(spec, cfg, task, n, seed), layout=layout)
+    generator = torch.Generator().manual_seed(EVAL_SEED_BASE + seed)
+    starts = place_robots(task, levels, cfg.robots, layout, cfg.task, generator)
+    env.set_starts(starts["xy"], starts["yaw"], starts["platform_height"])
+    env.assign_skills(torch.full((n,), SKILLS.index(task.skill)))
+    env.command_script = command_script(task, cfg.task)
+    return env, starts["lane"], env.restart()
+
+
+def run_task(policy_path: str, spec: dict, task, cfg: EvalConfig, seed: int, progress=None) -> dict:
+    """One task at every level of cfg for one seed: per-robot records, estimator sums, torque samples."""
+    env, lane, obs = make_task_env(spec, task, cfg, seed)
+    n = env.num_envs
+    policy = load_policy(policy_path, num_envs=n, device=str(env.device), sampled=cfg.sampled, seed=seed)
+    zeta = 0.0 if cfg.indicator == "none" else None
+    recorded = torch.zeros(n, dtype=torch.bool)
+    records: dict[str, torch.Tensor] = {}
+    estimates = _Estimates(n) if policy.estimator is not None else None
+    samples = {k: [] for k in ("q", "qd", "tau", "desired")}
+    thighs = list(robot.THIGH_IDS)
+    for t in range(env.max_episode_length):
+        actions = policy(obs, skill_indicator=zeta)
+        first = (~recorded).to(env.device)
+        if estimates is not None:
+            estimates.add(policy.last_estimate, env, (first & ~env.passive).cpu())
+        obs, _, _, extras = env.step(actions)
+        policy.reset(extras["terminal_ids"])
+        if t % cfg.torque_stride == 0:
+            keep = (first & ~env.passive).cpu()
+            q, qd = (x.cpu()[keep][:, thighs] for x in env.sim.actuator_state)
+            for key, value in (("q", q), ("qd", qd), ("tau", env.applied_torque.cpu()[keep][:, thighs]),
+                               ("desired", env.desired_torque.cpu()[keep][:, thighs])):
+                samples[key].append(value)
+        episodes = extras["episodes"]
+        ids = episodes["env_ids"].cpu()
+        new = ~recorded[ids]
+        for key, value in episodes.items():
+            if key != "env_ids":
+                records.setdefault(key, torch.zeros(n, dtype=value.dtype))[ids[new]] = value.cpu()[new]
+        recorded[ids] = True
+        if progress is not None:
+            progress.update(1)
+        if bool(recorded.all()):
+            break
+    if not bool(recorded.all()):
+        raise RuntimeError(f"{task.name}: {int((~recorded).sum())} robots did not end their episode")
+    return {"records": records, "lane": lane, "estimates": estimates,
+            "samples": {k: torch.cat(v).numpy() if v else np.zeros((0, 4), np.float32) for k, v in samples.items()},
+            "diverged_total": env.sim.diverged_total}
+
+
+def _mean(values: torch.Tensor) -> float | None:
+    values = values[torch.isfinite(values)]
+    return round(float(values.mean()), 6) if len(values) else None
+
+
+def summarize_cells(task: str, levels: list[int], runs: list[dict]) -> list[dict]:
+    """One cell per level from the seeds' runs of a task."""
+    cells = []
+    for k, level in enumerate(levels):
+        per_seed = []
+        pooled = {}
+        est = {"velocity": 0.0, "correct": 0.0, "wheel": 0.0, "count": 0.0}
+        for run in runs:
+            mine = run["lane"] == k
+            rec = {key: value[mine] for key, value in run["records"].items()}
+            per_seed.append(float(rec["success"].float().mean()))
+            for key, value in rec.items():
+                pooled.setdefault(key, []).append(value)
+            if run["estimates"] is not None:
+                e = run["estimates"]
+                for name in ("velocity", "correct", "wheel", "count"):
+                    est[name] += float(getattr(e, name)[mine].sum())
+        pooled = {key: torch.cat(v) for key, v in pooled.items()}
+        moving = TASK[task].skill == "move"
+        cells.append({
+            "task": task, "level": level,
+            "success": round(float(np.mean(per_seed)), 6),
+            "success_std": round(float(np.std(per_seed, ddof=1)) if len(per_seed) > 1 else 0.0, 6),
+            "success_per_seed": [round(s, 6) for s in per_seed],
+            "fall_rate": round(float(pooled["fall"].float().mean()), 6),
+            "violation_rate": round(float(pooled["violation_rate"].mean()), 7),
+            "tracking_error": _mean(pooled["tracking_error"]) if moving else None,
+            "estimator": None if est["count"] == 0 else {
+                "velocity_error": round(est["velocity"] / est["count"], 6),
+                "collision_accuracy": round(est["correct"] / est["count"], 6),
+                "wheel_distance_error": round(est["wheel"] / est["count"], 6)},
+            "episodes": int(len(pooled["success"])),
+            "diverged": int(pooled["diverged"].sum()),
+        })
+    return cells
+
+
+def check_inputs(policy_path: str, out_dir: str, cfg: EvalConfig) -> Policy:
+    """Everything that can be wrong, before any work: the policy file, the tasks, the folder."""
+    check_tasks(cfg.tasks, cfg.levels)
+    check_output_dir(out_dir, "--out")
+    return load_policy(policy_path)
+
+
+def _write_atomic(path: str, text: str) -> None:
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def evaluate_policy(policy_path: str, out_dir: str, cfg: EvalConfig | None = None, label: str | None = None,
+                    quiet: bool = False) -> dict:
+    """Run the protocol; write results.json, results.csv and torque_speed.npz into out_dir."""
+    from mujica.evaluate.torque_speed import summarize
+
+    cfg = cfg or EvalConfig()
+    policy = check_inputs(policy_path, out_dir, cfg)
+    spec = policy.spec
+    os.makedirs(out_dir, exist_ok=True)
+    tasks = [TASK[name] for name in cfg.tasks]
+    total = sum(episode_steps(spec, cfg, task) for task in tasks) * cfg.seeds
+    start = time.perf_counter()
+    cells, arrays = [], {}
+    rng = np.random.default_rng(0)
+    diverged = 0
+    with tqdm(total=total, desc="eval", unit="step", disable=quiet, dynamic_ncols=True) as progress:
+        for task in tasks:
+            runs = []
+            for seed in range(cfg.seeds):
+                progress.set_postfix_str(f"{task.name} seed {seed}")
+                runs.append(run_task(policy_path, spec, task, cfg, seed, progress))
+                diverged += runs[-1]["diverged_total"]
+            cells += summarize_cells(task.name, list(cfg.levels), runs)
+            pooled = {k: np.concatenate([r["samples"][k] for r in runs]) for k in ("q", "qd", "tau", "desired")}
+            count = len(pooled["q"])
+            keep = np.sort(rng.choice(count, size=min(count, cfg.torque_samples), replace=False))
+            for key, value in pooled.items():
+                arrays[f"{task.name}/{key}"] = value[keep].astype(np.float32)
+    npz = os.path.join(out_dir, "torque_speed.npz")
+    np.savez_compressed(f"{npz}.tmp.npz", **arrays)
+    os.replace(f"{npz}.tmp.npz", npz)
+    results = {
+        "format": RESULTS_FORMAT, "schema": RESULTS_SCHEMA,
+        "policy": {"path": os.path.abspath(policy_path), "label": label or _label(policy_path),
+                   "algo": spec.get("algo"), "budget": policy.budget},
+        "protocol": {"tasks": list(cfg.tasks), "levels": list(cfg.levels), "seeds": list(range(cfg.seeds)),
+                     "robots": cfg.robots, "backend": cfg.backend, "indicator": cfg.indicator, "sampled": cfg.sampled,
+                     "quick": (cfg.seeds, tuple(cfg.levels), cfg.robots) == (QUICK["seeds"], QUICK["levels"], QUICK["robots"]),
+                     "config": cfg.to_dict()},
+        "time_s": round(time.perf_counter() - start, 1),
+        "diverged": diverged,
+        "cells": cells,
+        "torque_speed": {"file": "torque_speed.npz", "share_outside": summarize(npz)},
+    }
+    _write_atomic(os.path.join(out_dir, "results.json"), json.dumps(results, indent=1))
+    _write_csv(os.path.join(out_dir, "results.csv"), cells)
+    return results
+
+
+def _label(path: str) -> str:
+    """A policy's name in reports: its run folder, or the file's name."""
+    folder, name = os.path.split(os.path.abspath(path))
+    return os.path.basename(folder) if name in ("policy.pt",) or name.startswith("model_") else os.path.splitext(name)[0]
+
+
+CSV_FIELDS = ("task", "level", "success", "success_std", "fall_rate", "violation_rate", "tracking_error",
+              "velocity_error", "collision_accuracy", "wheel_distance_error", "episodes", "diverged")
+
+
+def _write_csv(path: str, cells: list[dict]) -> None:
+    tmp = f"{path}.tmp"
+    with open(tmp, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=CSV_FIELDS)
+        writer.writeheader()
+        for cell in cells:
+            row = {k: cell.get(k) for k in CSV_FIELDS}
+            row.update(cell["estimator"] or {})
+            writer.writerow({k: ("" if v is None or (isinstance(v, float) and math.isnan(v)) else v)
+                             for k, v in row.items() if k in CSV_FIELDS})
+    os.replace(tmp, path)

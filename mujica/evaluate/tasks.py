@@ -1,0 +1,150 @@
+"""The paper's five evaluation tasks (Sec. V-B) as layouts, starts and command scripts.
+
+Evaluation level L in 1..10 is training level 2 L (the paper: "level gaps doubled relative to
+training"). One environment runs one task at every requested level: one lane per level, all robots
+of a level on its lane (robots in a batch never touch each other, so they can share it).
+
+- stairs moving: a lane of flights 8 treads up, a 1.5 m landing, 8 treads down, a landing, ... for
+  more than the 20 m a 1 m/s robot covers in 20 s. Up and down both: training has both rows, and 20 m
+  of stairs one way would be a 15 m tower.
+- slope moving: 6 m up, a 1.5 m top, 6 m down, a 1.5 m bottom, ... (grade 5 % to 50 %).
+- stairs recovery / slope recovery: the robot dropped (random orientation and leg posture, motors off
+  for the 2 s fall) over a 12-tread flight / a 4 m slope, at a random point along it.
+- platform climbing: a flat floor, then a wall as high as the training pit of that level
+  (pit_depth: 0.15 m to 1.05 m) and the platform; the robot starts facing the wall, its base
+  `climb_start_distance` from it, so the 3 s measure the climb, not the approach.
+
+Commands are a fixed script: moving, `move_speed` forward with a heading hold on the lane's
+direction (wz = heading_gain * heading error, legged_gym's heading command); climbing, `climb_speed`
+towards the wall, fixed in the world as in training; recovery, none.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+
+from mujica import rotations
+from mujica.config import Config, ConfigError, param
+from mujica.terrain import STEP_WIDTH, Feature, Layout, pit_depth
+
+TASKS = ("stairs_moving", "slope_moving", "stairs_recovery", "slope_recovery", "platform_climbing")
+EVAL_LEVELS = tuple(range(1, 11))
+LEAD = 1.5  # m of flat ground before a lane's first feature
+
+
+def training_level(eval_level: int) -> int:
+    """The training level of an evaluation level: the gaps doubled."""
+    return 2 * eval_level
+
+
+@dataclasses.dataclass
+class TaskConfig(Config):
+    """How the tasks are run; the paper fixes the success rules (mujica/env/success.py), not these."""
+
+    move_speed: float = param(1.0, gt=0, doc="m/s: the paper's 1 m/s target velocity")
+    heading_gain: float = param(0.5, ge=0, doc="1/s: wz = gain * heading error (legged_gym's heading command), so "
+                                "robots hold the lane's direction")
+    climb_speed: float = param(1.0, gt=0, doc="m/s towards the wall: the top of training's range, as the 3 s are short")
+    climb_start_distance: float = param(0.6, gt=0, doc="m from the base centre to the wall: the head (8 cm past the "
+                                        "front wheels) then starts ~0.2 m from it")
+    climb_episode_s: float = param(5.0, gt=0, doc="s: the 3 s to climb, the 1 s hold, and a second of margin")
+    drop_lateral: float = param(0.5, ge=0, doc="m: recovery drops uniform across the lane's centre line +- this")
+    lane_width: float = param(4.0, gt=0, doc="m: a robot that drifts 2 m sideways in 20 s has failed anyway")
+
+
+@dataclasses.dataclass(frozen=True)
+class Task:
+    name: str
+    skill: str  # the skill registry's name of the skill this task tests
+    terrain: str  # the training terrain it resembles (report labels)
+
+    def lane(self, level: int) -> list[Feature]:
+        """The lane of evaluation level `level`."""
+        t = training_level(level)
+        if self.name == "stairs_moving":
+            flight = 8 * STEP_WIDTH
+            cycle = [Feature("stairs_up", flight, t), Feature("flat", 1.5),
+                     Feature("stairs_down", flight, t), Feature("flat", 1.5)]
+            return [Feature("flat", LEAD), *cycle * 3]
+        if self.name == "slope_moving":
+            cycle = [Feature("slope_up", 6.0, t), Feature("flat", 1.5), Feature("slope_down", 6.0, t), Feature("flat", 1.5)]
+            return [Feature("flat", LEAD), *cycle * 2]
+        if self.name == "stairs_recovery":
+            return [Feature("flat", LEAD), Feature("stairs_up", 12 * STEP_WIDTH, t), Feature("flat", 1.5)]
+        if self.name == "slope_recovery":
+            return [Feature("flat", LEAD), Feature("slope_up", 4.0, t), Feature("flat", 1.5)]
+        return [Feature("flat", 3.0), Feature("step", height=self.platform_height(level)), Feature("flat", 3.0)]
+
+    def platform_height(self, level: int) -> float:
+        """m; 0 for a task without a platform."""
+        return pit_depth(training_level(level)) if self.name == "platform_climbing" else 0.0
+
+    def start_distance(self, level: int, n: int, cfg: TaskConfig, generator: torch.Generator) -> torch.Tensor:
+        """(n,) distances along the lane where robots start (dropped robots: over the feature)."""
+        u = torch.rand(n, generator=generator)
+        if self.name.endswith("_moving"):
+            return LEAD - 1.0 + 0.5 * u  # on the lead, the first feature 0.5-1 m ahead
+        if self.name.endswith("_recovery"):
+            length = self.lane(level)[1].length
+            return LEAD + 0.5 + (length - 1.0) * u  # over the flight or slope, half a metre from its ends
+        return torch.full((n,), 3.0 - cfg.climb_start_distance)
+
+
+TASK = {name: Task(name, skill, terrain) for name, skill, terrain in (
+    ("stairs_moving", "move", "stairs"), ("slope_moving", "move", "slope"), ("stairs_recovery", "recover", "stairs"),
+    ("slope_recovery", "recover", "slope"), ("platform_climbing", "climb", "pit"))}
+
+
+def check_tasks(tasks, levels) -> None:
+    """One line naming what is wrong with the requested tasks and levels."""
+    unknown = [t for t in tasks if t not in TASK]
+    if unknown:
+        raise ConfigError(f"unknown task '{unknown[0]}' (tasks: {', '.join(TASKS)})")
+    odd = [lv for lv in levels if lv not in EVAL_LEVELS]
+    if odd:
+        raise ConfigError(f"evaluation level {odd[0]} is outside 1-10")
+    if not tasks or not levels:
+        raise ConfigError("no tasks or no levels to evaluate")
+
+
+def task_layout(task: Task, levels: list[int], cfg: TaskConfig) -> Layout:
+    """One lane per level, in the order given."""
+    return Layout([task.lane(level) for level in levels], lane_width=cfg.lane_width)
+
+
+def place_robots(task: Task, levels: list[int], robots: int, layout: Layout, cfg: TaskConfig,
+                 generator: torch.Generator) -> dict:
+    """Start points, headings, platform heights and lane index of `robots` robots per level (level-major)."""
+    lane = torch.arange(len(levels)).repeat_interleave(robots)
+    distance = torch.cat([task.start_distance(level, robots, cfg, generator) for level in levels])
+    xy = layout.point(lane, distance)
+    if task.skill == "recover":
+        xy[:, 1] += cfg.drop_lateral * (2.0 * torch.rand(len(xy), generator=generator) - 1.0)
+    platform = torch.tensor([task.platform_height(level) for level in levels]).repeat_interleave(robots)
+    return {"xy": xy, "yaw": torch.zeros(len(xy)), "platform_height": platform, "lane": lane}
+
+
+def move_commands(env, cfg: TaskConfig) -> torch.Tensor:
+    """(N, 3): move_speed forward, heading held along +x (the lanes' direction)."""
+    heading = rotations.yaw(env.base_quat)
+    error = torch.atan2(torch.sin(-heading), torch.cos(-heading))
+    return torch.stack([torch.full_like(heading, cfg.move_speed), torch.zeros_like(heading),
+                        (cfg.heading_gain * error).clamp(-1.0, 1.0)], 1)
+
+
+def climb_commands(env, cfg: TaskConfig) -> torch.Tensor:
+    """(N, 3): climb_speed towards +x (the wall) fixed in the world, turned into the body frame."""
+    heading = rotations.yaw(env.base_quat)
+    speed = torch.full_like(heading, cfg.climb_speed)
+    return torch.stack([torch.cos(heading) * speed, -torch.sin(heading) * speed, torch.zeros_like(heading)], 1)
+
+
+def command_script(task: Task, cfg: TaskConfig):
+    """The env's command script for `task` (env.command_script): sets every robot's commands."""
+    commands = {"move": move_commands, "climb": climb_commands}.get(task.skill)
+
+    def script(env) -> None:
+        env.commands[:] = 0.0 if commands is None else commands(env, cfg)
+    return script
