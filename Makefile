@@ -15,6 +15,9 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install -q torch==2.13.0 || $(PY) -m pip install -q "torch>=2.4"
 	# gpu: MuJoCo Warp, for a GPU and for the CPU-vs-Warp parity tests (Warp runs on the CPU too)
 	$(PY) -m pip install -q -e ".[dev,gpu]"
+	# mujica play renders offscreen through the system's EGL (or OSMesa): install it where apt can
+	ldconfig -p | grep -q -e libEGL.so.1 -e libOSMesa.so || (command -v apt-get >/dev/null && apt-get install -y -q libegl1 libosmesa6) \
+		|| echo "note: no EGL or OSMesa library: mujica play cannot render here"
 	touch $@
 
 train: $(VENV)/.installed

@@ -18,7 +18,6 @@ from mujica.evaluate.run import EvalConfig, evaluate_policy, make_task_env
 from mujica.evaluate.sequential import StageClock, course, run_sequential
 from mujica.evaluate.tasks import TASK, TaskConfig, place_robots, task_layout
 from mujica.terrain import STEP_WIDTH, Feature, Layout, pit_depth, slope_grade, stairs_step_height
-from mujica.train import train
 
 DT = 0.02
 # the specification a policy carries, reduced to what the environment reads (defaults elsewhere)
@@ -273,3 +272,31 @@ def test_eval_refuses_a_file_that_is_not_a_policy_and_an_output_that_is_a_file(t
         cli.main(["eval", "--policy", policies["p3o"], "--out", str(blocker / "e")])
     with pytest.raises(ConfigError, match="indicator"):
         run_sequential(policies["p3o"], str(tmp_path / "s"), indicator="maybe")
+
+
+def test_report_and_video_from_a_real_evaluation(policies, tmp_path):
+    from mujica.evaluate.play import play
+    from mujica.evaluate.report import write_report
+
+    cfg = EvalConfig(tasks=("platform_climbing",), levels=(1, 2), seeds=2, robots=2, num_threads=1)
+    evaluate_policy(policies["p3o"], str(tmp_path / "p3o"), cfg, label="tiny-p3o", quiet=True)
+    run_sequential(policies["p3o"], str(tmp_path / "p3o"), episodes=2, cfg=cfg, label="tiny-p3o", quiet=True)
+    evaluate_policy(policies["ppo"], str(tmp_path / "ppo"), cfg, label="tiny-ppo", quiet=True)
+    page = write_report([str(tmp_path / "p3o"), str(tmp_path / "ppo")], str(tmp_path / "report"))
+    text = open(page).read()
+    assert "tiny-p3o" in text and "tiny-ppo" in text and "Stair" in text
+    assert (tmp_path / "report" / "success_vs_level.png").stat().st_size > 10_000
+    video = tmp_path / "climb.mp4"
+    result = play(policies["p3o"], "platform_climbing", 3, out=str(video), seconds=0.2, fps=25, width=320, height=240)
+    import imageio.v2 as imageio
+
+    frames = imageio.mimread(str(video))
+    assert len(frames) == 5 and frames[0].shape == (240, 320, 3)
+    assert result["task"] == "platform_climbing" and result["level"] == 3
+
+
+def test_eval_runs_on_the_warp_backend(policies, tmp_path):
+    pytest.importorskip("mujoco_warp")
+    cfg = EvalConfig(tasks=("platform_climbing",), levels=(1,), seeds=1, robots=2, backend="warp", num_threads=1)
+    result = evaluate_policy(policies["p3o"], str(tmp_path), cfg, quiet=True)
+    assert result["protocol"]["backend"] == "warp" and result["cells"][0]["episodes"] == 2

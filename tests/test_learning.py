@@ -4,9 +4,12 @@ The environment issue's floor: 30 minutes of training tracks commands up to 1 m/
 with under 5% falls; the learning issue's: the estimator beats predicting zero and chance on
 held-out robots, and P3O's constraint cuts DC-motor violations to a third of PPO's."""
 
+import os
+
 import pytest
 
 from mujica.bench import bench_constraint, bench_learn
+from mujica.evaluate.run import EvalConfig, evaluate_policy
 
 
 @pytest.mark.slow
@@ -17,6 +20,11 @@ def test_p3o_with_the_estimator_learns_flat_ground_moving_in_30_minutes(tmp_path
     assert result["fall_rate"] < 0.05
     assert result["estimator_velocity_error"] < 0.5 * result["zero_velocity_error"]
     assert result["estimator_collision_accuracy"] > result["collision_base_rate"]
+    # the evaluation issue's floor: this flat-ground policy holds 1 m/s on slope moving, level 1
+    cfg = EvalConfig(tasks=("slope_moving",), levels=(1,))
+    cell = evaluate_policy(os.path.join(result["log_dir"], "policy.pt"), str(tmp_path / "eval"), cfg)["cells"][0]
+    print(cell)
+    assert cell["success"] >= 0.8
 
 
 @pytest.mark.slow

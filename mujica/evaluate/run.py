@@ -25,7 +25,7 @@ import torch
 from tqdm import tqdm
 
 from mujica import robot
-from mujica.config import Config, ConfigError, check_output_dir, nested, param
+from mujica.config import Config, check_output_dir, nested, param
 from mujica.env.config import EnvConfig, ObsConfig, RandomizationConfig
 from mujica.evaluate.tasks import EVAL_LEVELS, TASK, TASKS, TaskConfig, check_tasks, command_script, place_robots, task_layout
 from mujica.learn.policy import Policy, load_policy
