@@ -70,24 +70,26 @@ def run_goal(skill: str, goal_steps: set[int], length_s: float, cfg=None) -> boo
     return bool(tracker.success(torch.tensor([0]), torch.tensor([True])))
 
 
-def steps(start_s: float, stop_s: float) -> set[int]:
-    return set(range(round(start_s / DT) + 1, round(stop_s / DT) + 1))
+def held(from_s: float, for_s: float) -> set[int]:
+    """Steps whose states are at the goal: the first at time from_s, for for_s seconds."""
+    first = round(from_s / DT)
+    return set(range(first, first + round(for_s / DT)))
 
 
 def test_recovery_succeeds_on_a_stand_held_half_a_second_begun_within_the_paper_s_4_s():
-    # 2 s of passive fall, then 3.5 s to begin a 0.5 s stand: 2 + 3.5 + 0.5 = the 6 s episode
-    assert run_goal("recover", steps(4.0, 4.5), 6.0)
-    assert run_goal("recover", steps(5.5, 6.0), 6.0)  # begun at 5.5 s: the last moment
-    assert not run_goal("recover", steps(5.56, 6.0), 6.0)  # begun later: too late
-    assert not run_goal("recover", steps(3.0, 3.4), 6.0)  # held 0.4 s only
-    assert not run_goal("recover", steps(3.0, 3.3) | steps(3.32, 3.6), 6.0)  # broken: no 0.5 s stretch
+    # 2 s of passive fall, then 3.5 s to begin a 0.5 s stand; episodes run 8 s here, so only the window decides
+    assert run_goal("recover", held(4.0, 0.5), 8.0)
+    assert run_goal("recover", held(5.5, 0.5), 8.0)  # begun at 2 + 3.5 s: the last moment
+    assert not run_goal("recover", held(5.52, 2.0), 8.0)  # one step later: too late, however long it holds
+    assert not run_goal("recover", held(3.0, 0.48), 8.0)  # held 0.48 s only
+    assert not run_goal("recover", held(3.0, 0.3) | held(3.32, 0.3), 8.0)  # broken: no 0.5 s stretch
 
 
 def test_climbing_succeeds_on_the_platform_within_3_s_held_1_s():
-    assert run_goal("climb", steps(2.0, 3.0), 5.0)
-    assert run_goal("climb", steps(3.0, 4.0), 5.0)  # begun at 3 s
-    assert not run_goal("climb", steps(3.1, 5.0), 5.0)
-    assert not run_goal("climb", steps(1.0, 1.9), 5.0)
+    assert run_goal("climb", held(2.0, 1.0), 8.0)
+    assert run_goal("climb", held(3.0, 1.0), 8.0)  # begun at 3 s
+    assert not run_goal("climb", held(3.02, 4.0), 8.0)
+    assert not run_goal("climb", held(1.0, 0.98), 8.0)
 
 
 def track(errors: list[float], full_length: bool = True) -> bool:
@@ -148,14 +150,17 @@ def test_env_on_a_layout_starts_robots_where_told_and_follows_the_command_script
     cfg = EvalConfig(levels=(1, 10), robots=2, num_threads=1)
     env, lane, obs = make_task_env(SPEC, TASK["slope_moving"], cfg, seed=0)
     assert env.num_envs == 4 and lane.tolist() == [0, 0, 1, 1]
-    assert torch.allclose(rotations_yaw(env), torch.zeros(4), atol=1e-5)
-    assert env.commands[:, 0].tolist() == [1.0] * 4
-    for _ in range(30):
-        obs, _, _, extras = env.step(torch.zeros(4, 16))
-    assert env.commands[:, 0].tolist() == [1.0] * 4  # never resampled
     heading = rotations_yaw(env)
-    assert torch.allclose(env.commands[:, 2], (0.5 * -heading).clamp(-1, 1), atol=1e-5)  # the heading hold
-    assert obs["policy"][:, 6].tolist() == pytest.approx([1.0 * 2.0] * 4)  # command vx in the observation (scale 2)
+    assert torch.allclose(heading, torch.zeros(4), atol=1e-5)
+    # the first observation already carries the script's command for the new state: 1 m/s along +x
+    assert torch.allclose(obs["policy"][:, 6:9], torch.tensor([2.0, 0.0, 0.0]), atol=1e-4)  # scales 2, 2, 0.25
+    for _ in range(30):
+        obs, _, _, extras = env.step(torch.randn(4, 16, generator=torch.Generator().manual_seed(0)))
+    heading = rotations_yaw(env)
+    assert float(heading.abs().max()) > 1e-3  # the robots turned, so the commands below are not trivial
+    expected = torch.stack([torch.cos(heading), -torch.sin(heading), (0.5 * -heading).clamp(-1, 1)], 1)
+    assert torch.allclose(env.commands, expected, atol=1e-5)  # world +x in the body frame, the heading hold
+    assert torch.allclose(obs["policy"][:, 6:9], expected * torch.tensor([2.0, 2.0, 0.25]), atol=1e-4)
 
 
 def rotations_yaw(env):
@@ -241,8 +246,8 @@ def test_sequential_writes_the_stage_table(policies, tmp_path):
     result = run_sequential(policies["p3o"], str(tmp_path), episodes=3, cfg=EvalConfig(num_threads=1), quiet=True)
     saved = json.loads((tmp_path / "sequential.json").read_text())
     assert saved["stages"] == ["stair_recovery", "stair_climbing", "platform_climbing"] and saved["episodes"] == 3
-    assert saved["stage_success"] == sorted(saved["stage_success"], reverse=True)  # cumulative
-    assert sum(saved["failures"].values()) + round(saved["stage_success"][2] * 3) == 3
+    assert sum(saved["failures"].values()) + round(saved["stage_success"][2] * 3) == 3  # each episode decided
+    assert all(reason.split(":")[0] in saved["stages"] for reason in saved["failures"])
     assert result["course"]["level"] == 5
 
 

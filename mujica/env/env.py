@@ -136,6 +136,10 @@ class MujicaEnv(VecEnv):
         """Give every robot a skill (indices into skills.REGISTRY): its episodes, commands, rewards,
         costs, termination and success follow it from its next reset on. Training assigns by terrain
         row; evaluation by its task. The indicator zeta is reset to each skill's own value."""
+        with self._on_device():
+            self._assign_skills(skill)
+
+    def _assign_skills(self, skill: torch.Tensor) -> None:
         cfg = self.cfg
         self.skill = skill.to(self.device).long()
         self.is_skill = {s.name: self.skill == i for i, s in enumerate(REGISTRY)}
@@ -157,11 +161,11 @@ class MujicaEnv(VecEnv):
         the platform it is to climb (its success test). Applies from the next reset on."""
         if self.curriculum is not None:
             raise RuntimeError("the curriculum places robots on the training grid: set_starts is for layouts")
-        n = self.num_envs
-        self.start_xy = xy.to(self.device, torch.float32).reshape(n, 2).clone()
-        self.start_yaw = (torch.full((n,), torch.nan) if yaw is None else yaw.to(self.device, torch.float32).reshape(n).clone())
+        n, on = self.num_envs, dict(device=self.device, dtype=torch.float32)
+        self.start_xy = xy.to(**on).reshape(n, 2).clone()
+        self.start_yaw = torch.full((n,), torch.nan, **on) if yaw is None else yaw.to(**on).reshape(n).clone()
         if platform_height is not None:
-            self.platform_height = platform_height.to(self.device, torch.float32).reshape(n).clone()
+            self.platform_height = platform_height.to(**on).reshape(n).clone()
 
     def restart(self) -> TensorDict:
         """Start a new episode for every robot now (after set_starts, assign_skills or a new command
@@ -304,12 +308,11 @@ class MujicaEnv(VecEnv):
         joint_pos[:, : robot.NUM_LEG_JOINTS] = torch.where(recover[:, None], fallen, joint_pos[:, : robot.NUM_LEG_JOINTS])
         joint_pos[:, list(robot.WHEEL_IDS)] = 0.0
         base_pos = torch.zeros(n, 3)
-        spread = u(n, 2)
         if self.curriculum is not None:
             rows, levels = self.curriculum.rows[env_ids], self.curriculum.levels[env_ids]
             # dropped robots land anywhere on the tile, on its terrain, not only the flat centre
-            spread = torch.where(recover, rec.spawn_spread, init.spawn_noise)[:, None] * spread
-            base_pos[:, :2] = self.terrain.tile_origin(rows, levels) + spread
+            spread = torch.where(recover, rec.spawn_spread, init.spawn_noise)[:, None]
+            base_pos[:, :2] = self.terrain.tile_origin(rows, levels) + spread * u(n, 2)
         else:
             base_pos[:, :2] = self.start_xy[env_ids]
         for i, skill in enumerate(REGISTRY):
@@ -349,8 +352,8 @@ class MujicaEnv(VecEnv):
         self.wheel_air_time[env_ids] = 0.0
         for buf in self.episode_sums.values():
             buf[env_ids] = 0.0
-        self._resample_commands(env_ids)
         self._read_state()
+        self._resample_commands(env_ids)  # after the state: scripts and climbing read the new heading
 
     def _random_leg_posture(self, n: int) -> torch.Tensor:
         """(n, 12) leg angles uniform in their joint ranges: a fallen robot's posture."""

@@ -122,7 +122,7 @@ class SuccessTracker:
         """The same from the state's values: goal flags, steps since the episode start (this one
         included), planar speed error (m/s)."""
         self.streak = torch.where(at_goal, self.streak + 1, 0)
-        started_s = (episode_steps - self.streak).float() * self.dt
+        started_s = (episode_steps - self.streak + 1).float() * self.dt  # the time of the streak's first state
         self.reached |= (self.streak >= self.hold_steps) & (started_s <= self.start_by_s + 1e-6)
         settled = (episode_steps > self.settle_steps).float()
         self.speed_error_sum += speed_error * settled

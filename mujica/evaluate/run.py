@@ -128,12 +128,14 @@ def run_task(policy_path: str, spec: dict, task, cfg: EvalConfig, seed: int, pro
     for t in range(env.max_episode_length):
         actions = policy(obs, skill_indicator=zeta)
         first = (~recorded).to(env.device)
-        if estimates is not None:
-            estimates.add(policy.last_estimate, env, (first & ~env.passive).cpu())
+        if estimates is not None:  # the state these observations came from, motors on
+            estimates.add(policy.last_estimate, env, (first & (env.episode_length_buf >= env.passive_steps)).cpu())
         obs, _, _, extras = env.step(actions)
         policy.reset(extras["terminal_ids"])
         if t % cfg.torque_stride == 0:
-            keep = (first & ~env.passive).cpu()
+            keep = first & ~env.passive
+            keep[extras["terminal_ids"]] = False  # respawned: their state is the next episode's
+            keep = keep.cpu()
             q, qd = (x.cpu()[keep][:, thighs] for x in env.sim.actuator_state)
             for key, value in (("q", q), ("qd", qd), ("tau", env.applied_torque.cpu()[keep][:, thighs]),
                                ("desired", env.desired_torque.cpu()[keep][:, thighs])):

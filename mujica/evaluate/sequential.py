@@ -93,7 +93,8 @@ class StageClock:
             self.failure[i] = f"{STAGES[int(s[i])]}: {why}"
         self.reached_at[done, s[done]] = step - self.stage_start[done]
         self.stage = torch.where(crashed | late | failed, -1, torch.where(done, self.stage + 1, self.stage))
-        self.stage_start = torch.where(done, step, self.stage_start)
+        # the next stage's command reaches the policy's observation one step later: its clock starts then
+        self.stage_start = torch.where(done, step + 1, self.stage_start)
         self.streak = torch.where(done, 0, self.streak)
 
     def completed(self) -> torch.Tensor:
@@ -140,6 +141,7 @@ def run_sequential(policy_path: str, out_dir: str, episodes: int = 100, indicato
     obs = env.restart()
     policy = load_policy(policy_path, num_envs=n, device=str(env.device), sampled=cfg.sampled, seed=seed)
     legs = robot.NUM_LEG_JOINTS
+    landing_x = float(layout.point(0, where["landing"] + 0.2)[0])  # world x of the base 0.2 m onto the landing
     upright = env_cfg.rewards.upright_angle
     margin = skills.climb.platform_margin
     for step in tqdm(range(1, env.max_episode_length + 1), desc="sequential", disable=quiet, dynamic_ncols=True):
@@ -157,7 +159,7 @@ def run_sequential(policy_path: str, out_dir: str, episodes: int = 100, indicato
             is_standing(gravity, (env.joint_pos[:, :legs] - env.default_joint_pos[:legs]).cpu(), env.base_ang_vel_b.cpu(),
                         upright_angle=upright, pose_tolerance=skills.recover.pose_tolerance,
                         max_ang_vel=skills.recover.max_ang_vel),
-            (base[:, 0] >= where["landing"] + 0.2) & (ground >= where["landing_height"] - margin)
+            (base[:, 0] >= landing_x) & (ground >= where["landing_height"] - margin)
             & (tilt(gravity) < upright),
             is_on_platform(ground, torch.full((n,), where["platform_height"] - margin), gravity, trunk,
                            upright_angle=upright),

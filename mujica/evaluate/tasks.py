@@ -14,9 +14,9 @@ of a level on its lane (robots in a batch never touch each other, so they can sh
   (pit_depth: 0.15 m to 1.05 m) and the platform; the robot starts facing the wall, its base
   `climb_start_distance` from it, so the 3 s measure the climb, not the approach.
 
-Commands are a fixed script: moving, `move_speed` forward with a heading hold on the lane's
-direction (wz = heading_gain * heading error, legged_gym's heading command); climbing, `climb_speed`
-towards the wall, fixed in the world as in training; recovery, none.
+Commands are a fixed script: moving, `move_speed` along the lane, fixed in the world, with a heading
+hold on the lane's direction (wz = heading_gain * heading error, legged_gym's heading command);
+climbing, `climb_speed` towards the wall, fixed in the world as in training; recovery, none.
 """
 
 from __future__ import annotations
@@ -126,19 +126,25 @@ def place_robots(task: Task, levels: list[int], robots: int, layout: Layout, cfg
     return {"xy": xy, "yaw": torch.zeros(len(xy)), "platform_height": platform, "lane": lane}
 
 
-def move_commands(env, cfg: TaskConfig) -> torch.Tensor:
-    """(N, 3): move_speed forward, heading held along +x (the lanes' direction)."""
+def _towards_x(env, speed: float) -> torch.Tensor:
+    """(N, 3): `speed` along world +x (the lanes' direction) in each robot's body frame, wz = 0."""
     heading = rotations.yaw(env.base_quat)
-    error = torch.atan2(torch.sin(-heading), torch.cos(-heading))
-    return torch.stack([torch.full_like(heading, cfg.move_speed), torch.zeros_like(heading),
-                        (cfg.heading_gain * error).clamp(-1.0, 1.0)], 1)
+    v = torch.full_like(heading, speed)
+    return torch.stack([torch.cos(heading) * v, -torch.sin(heading) * v, torch.zeros_like(heading)], 1)
+
+
+def move_commands(env, cfg: TaskConfig) -> torch.Tensor:
+    """(N, 3): move_speed along the lane (+x) whatever the heading (moving is omnidirectional), and
+    the heading held towards it."""
+    commands = _towards_x(env, cfg.move_speed)
+    heading = rotations.yaw(env.base_quat)
+    commands[:, 2] = (cfg.heading_gain * torch.atan2(torch.sin(-heading), torch.cos(-heading))).clamp(-1.0, 1.0)
+    return commands
 
 
 def climb_commands(env, cfg: TaskConfig) -> torch.Tensor:
-    """(N, 3): climb_speed towards +x (the wall) fixed in the world, turned into the body frame."""
-    heading = rotations.yaw(env.base_quat)
-    speed = torch.full_like(heading, cfg.climb_speed)
-    return torch.stack([torch.cos(heading) * speed, -torch.sin(heading) * speed, torch.zeros_like(heading)], 1)
+    """(N, 3): climb_speed towards +x (the wall) fixed in the world, as training's climbing commands."""
+    return _towards_x(env, cfg.climb_speed)
 
 
 def command_script(task: Task, cfg: TaskConfig):
