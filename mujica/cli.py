@@ -1,4 +1,4 @@
-"""The `mujica` command: train | presets | eval | report | play | bench | terrain. Thin: parse, check, build from
+"""The `mujica` command: train | presets | eval | report | play | export | sim2sim | deploy | bench | terrain. Thin: parse, check, build from
 presets, run."""
 
 from __future__ import annotations
@@ -155,6 +155,51 @@ def _play(args) -> None:
                           fps=args.fps, seconds=args.seconds)))
 
 
+def _export(args) -> None:
+    from mujica.deploy.export import export_onnx
+
+    print(json.dumps(export_onnx(args.policy, args.out)))
+
+
+def _sim2sim(args) -> None:
+    from mujica.deploy.sim2sim import sim2sim
+
+    print(json.dumps(sim2sim(args.onnx, script=args.script, seconds=args.seconds, task=args.terrain, level=args.level,
+                             lying=not args.standing, out=args.out, viewer=args.viewer, realtime=args.realtime)))
+
+
+def _deploy(args) -> None:
+    import logging
+
+    from mujica.deploy.loop import DeployLoop, Keyboard, Script
+    from mujica.deploy.onnx_policy import OnnxPolicy
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+    policy = OnnxPolicy(args.onnx)  # every check before the link opens
+    script = Script.parse(args.script)
+    from mujica.deploy.dds import DdsLink
+
+    link = DdsLink(domain_id=args.domain, interface=args.interface)
+    loop = DeployLoop(policy, link, script, stand_s=args.stand_s)
+    if args.keyboard:
+        loop.script = Keyboard(loop)
+        print("keys: " + Keyboard.KEYS)
+    try:
+        timing = loop.run(args.seconds)
+    except KeyboardInterrupt:
+        timing = loop.timing()
+    finally:
+        import time
+
+        loop.safety.stop(time.monotonic())
+        for _ in range(25):  # half a second of damping before the link closes
+            link.write(loop.safety.command(time.monotonic(), link.read()))
+            time.sleep(loop.dt)
+        link.close()
+    print(json.dumps({"timing": timing, "transitions": [f"t={t:.2f} {a.name} -> {b.name}: {why}"
+                                                         for t, a, b, why in loop.safety.transitions]}))
+
+
 def _terrain(args) -> None:
     from mujica.preview import terrain_preview
     from mujica.terrain import TerrainConfig
@@ -220,6 +265,34 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--fps", type=int, default=25, help="video frame rate: 50, 25 or 10 (default 25)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=_play)
+
+    p = sub.add_parser("export", help="the policy as one ONNX file (estimator, normalizer, actor; spec in its metadata)")
+    p.add_argument("--policy", required=True, help="a policy file or a training checkpoint")
+    p.add_argument("--out", required=True, help="the .onnx file to write")
+    p.set_defaults(func=_export)
+
+    script_help = "commands after the stand-up, 'T:vx,vy,wz[:skill];...' (e.g. '0:0.5,0,0;5:0,0,0.5')"
+    p = sub.add_parser("sim2sim", help="the deploy loop against MuJoCo's emulator of the robot (stand-up, then the policy)")
+    p.add_argument("--onnx", required=True)
+    p.add_argument("--script", default="0:0.5,0,0", help=script_help)
+    p.add_argument("--seconds", type=positive_float, default=10.0, help="stand-up (2 s) included")
+    p.add_argument("--terrain", help="an evaluation task's terrain, e.g. stairs_moving (default flat)")
+    p.add_argument("--level", type=int, default=1, help="its evaluation level 1-10")
+    p.add_argument("--standing", action="store_true", help="start standing (default: lying, motors off)")
+    p.add_argument("--realtime", action="store_true", help="pace the loop at 50 Hz on the wall clock")
+    p.add_argument("--viewer", action="store_true", help="MuJoCo's viewer (needs a display)")
+    p.add_argument("--out", help="an .mp4 to write")
+    p.set_defaults(func=_sim2sim)
+
+    p = sub.add_parser("deploy", help="the deploy loop on a robot over Unitree SDK2 DDS (or `python -m mujica.deploy.dds`)")
+    p.add_argument("--onnx", required=True)
+    p.add_argument("--interface", default="lo", help="the network interface the robot is on (e.g. eth0); lo: the emulator")
+    p.add_argument("--domain", type=int, default=0, help="DDS domain id")
+    p.add_argument("--script", default="0:0,0,0", help=script_help)
+    p.add_argument("--keyboard", action="store_true", help="commands and skill from single keys instead of the script")
+    p.add_argument("--seconds", type=positive_float, default=60.0)
+    p.add_argument("--stand-s", type=positive_float, default=2.0, help="stand-up interpolation time")
+    p.set_defaults(func=_deploy)
 
     p = sub.add_parser("bench", help="measure the environment or a learning run")
     p.add_argument("what", choices=("env", "learn", "compare", "constraint"),

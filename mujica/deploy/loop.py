@@ -1,0 +1,213 @@
+"""The 50 Hz deploy loop: read the robot's state, build the observation with the environment's own
+functions (mujica/env/observations.py), run the exported policy, turn its action into leg position
+and wheel velocity targets with the file's own scales, pass them through the safety layer and send.
+
+The same loop drives the MuJoCo emulator (sim-to-sim, `mujica sim2sim`) and the real robot (over
+DDS): only the `RobotInterface` differs. Every number it uses comes from the ONNX file's metadata
+(joint order, default pose, PD gains, action and observation scales, control period), never retyped.
+
+Commands and the skill indicator come from a `Script` (time-stamped segments) until the stage-2
+selector exists; `mujica deploy` also reads single keys from the terminal.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+import torch
+
+from mujica import rotations
+from mujica.config import ConfigError
+from mujica.deploy.safety import Mode, SafetyLayer
+from mujica.deploy.types import LowCmd, LowState, RobotInterface
+from mujica.env import observations
+from mujica.env.config import ObsConfig
+
+SKILL_NAMES = ("move", "climb", "recover")
+
+
+@dataclasses.dataclass(frozen=True)
+class Segment:
+    start_s: float  # from the moment the policy is engaged
+    command: tuple[float, float, float]  # vx, vy (m/s), wz (rad/s), body frame
+    skill: str = "move"
+
+
+class Script:
+    """Commands and skill over time: the segment whose start is the latest before t holds."""
+
+    def __init__(self, segments: list[Segment]):
+        if not segments:
+            raise ConfigError("a command script needs at least one segment")
+        unknown = [s.skill for s in segments if s.skill not in SKILL_NAMES]
+        if unknown:
+            raise ConfigError(f"unknown skill '{unknown[0]}' in the command script (skills: {', '.join(SKILL_NAMES)})")
+        self.segments = sorted(segments, key=lambda s: s.start_s)
+
+    @classmethod
+    def parse(cls, text: str) -> "Script":
+        """'T:vx,vy,wz[:skill];...', e.g. '0:0,0,0;1:0.5,0,0;6:0.5,0,0.5' (skill default move)."""
+        segments = []
+        for part in filter(None, (p.strip() for p in text.split(";"))):
+            fields = part.split(":")
+            try:
+                command = tuple(float(v) for v in fields[1].split(","))
+                if len(fields) not in (2, 3) or len(command) != 3:
+                    raise ValueError
+                segments.append(Segment(float(fields[0]), command, fields[2] if len(fields) == 3 else "move"))
+            except (ValueError, IndexError):
+                raise ConfigError(f"command script segment '{part}': expected 'T:vx,vy,wz[:skill]'") from None
+        return cls(segments)
+
+    def at(self, t: float) -> Segment:
+        current = self.segments[0]
+        for segment in self.segments:
+            if segment.start_s <= t:
+                current = segment
+        return current
+
+
+class DeployLoop:
+    """One control step per `step(now)`; `run` paces the steps in real time or as fast as the link allows."""
+
+    def __init__(self, policy, link: RobotInterface, script: Script, safety: SafetyLayer | None = None,
+                 stand_s: float = 2.0):
+        spec = policy.spec
+        self.policy, self.link, self.script, self.spec = policy, link, script, spec
+        self.safety = safety or SafetyLayer(spec, stand_s=stand_s)
+        self.dt = float(spec["control_dt"])
+        self.obs_cfg = ObsConfig.from_dict(spec["observation"]["scales"])
+        action = spec["action"]
+        n = action["size"]
+        legs = n - 4
+        self.default = np.asarray(action["default_joint_pos"], dtype=np.float64)
+        self.scale = np.array([action["leg_action_scale"]] * legs + [action["wheel_action_scale"]] * 4)
+        self.is_leg = np.arange(n) < legs
+        self.clip = float(action["clip"])
+        self.indicators = spec["skill_indicators"]
+        self.last_action = np.zeros(n)
+        self.policy_since: float | None = None
+        self.steps = 0
+        self.periods: list[float] = []
+
+    # --- the pieces, each a pure function of its inputs ------------------------------------------------
+    def observation(self, state: LowState, command: tuple[float, float, float], zeta: float) -> np.ndarray:
+        """The policy observation (58,) from a LowState, exactly as the environment builds it."""
+        t = lambda x: torch.as_tensor(np.asarray(x, dtype=np.float32))[None]  # noqa: E731
+        quat = t(state.imu_quat)
+        gravity = rotations.rotate_inverse(quat, torch.tensor([[0.0, 0.0, -1.0]]))
+        obs = observations.policy_observation(
+            self.obs_cfg, ang_vel=t(state.imu_gyro), gravity=gravity, commands=t(command),
+            joint_pos=observations.relative_joint_pos(t(state.joint_pos)), joint_vel=t(state.joint_vel),
+            actions=t(self.last_action), skill_indicator=t([zeta]))
+        return obs[0].numpy().astype(np.float32)
+
+    def targets(self, action: np.ndarray) -> np.ndarray:
+        """Leg position targets (rad) and wheel velocity targets (rad/s) from an action, as training's."""
+        return np.where(self.is_leg, self.default + self.scale * action, self.scale * action)
+
+    # --- the loop --------------------------------------------------------------------------------------
+    def step(self, now: float) -> LowCmd:
+        state = self.link.read()
+        targets = None
+        if self.safety.mode is Mode.POLICY and state is not None:
+            if self.policy_since is None:  # the policy's first step: a fresh window, no last action
+                self.policy_since = now
+                self.policy.reset()
+                self.last_action[:] = 0.0
+            segment = self.script.at(now - self.policy_since)
+            obs = self.observation(state, segment.command, self.indicators[segment.skill])
+            if np.isfinite(obs).all():
+                action = np.clip(np.asarray(self.policy(obs), dtype=np.float64), -self.clip, self.clip)
+                self.last_action = action
+                targets = self.targets(action)
+            else:
+                targets = np.full(len(self.default), np.nan)  # the safety layer damps on it, and logs why
+        elif self.safety.mode is not Mode.POLICY:
+            self.policy_since = None
+        cmd = self.safety.command(now, state, targets)
+        self.link.write(cmd)
+        self.steps += 1
+        return cmd
+
+    def run(self, seconds: float, clock=time.monotonic, sleep=time.sleep, advance=None, on_step=None) -> dict:
+        """Start the stand-up and run `seconds` of control steps. advance(dt): a simulated link's own
+        clock (sim-to-sim as fast as it computes; `clock` should then read the simulation's time);
+        without it, steps are paced at the control period on `clock` and their period jitter kept."""
+        start = clock()
+        self.safety.start(start)
+        next_at = start
+        last = None
+        for _ in range(int(round(seconds / self.dt))):
+            now = clock()
+            if last is not None:
+                self.periods.append(now - last)
+            last = now
+            self.step(now)
+            if on_step is not None:
+                on_step(self)
+            if advance is not None:
+                advance(self.dt)
+            else:
+                next_at += self.dt
+                sleep(max(0.0, next_at - clock()))
+        return self.timing()
+
+    def timing(self) -> dict:
+        """Control-period statistics (ms) of the steps run so far."""
+        if not self.periods:
+            return {"steps": self.steps}
+        p = np.array(self.periods) * 1e3
+        return {"steps": self.steps, "period_ms_p50": round(float(np.percentile(p, 50)), 3),
+                "period_ms_p99": round(float(np.percentile(p, 99)), 3), "period_ms_max": round(float(p.max()), 3),
+                "jitter_ms_p99": round(float(np.percentile(np.abs(p - self.dt * 1e3), 99)), 3)}
+
+
+class Keyboard:
+    """Single keys from the terminal, read in a thread, turned into a live script segment and safety
+    calls: w/s vx +-0.1 m/s, a/d vy +-0.1, q/e wz +-0.2 rad/s, 0 all commands to zero, 1/2/3 skill move /
+    climb / recover, space stop (damping), x emergency stop, Ctrl-C quits (damping first)."""
+
+    KEYS = "w/s vx, a/d vy, q/e wz, 0 zero, 1/2/3 move/climb/recover, space damping, x e-stop"
+
+    def __init__(self, loop: DeployLoop):
+        import sys
+        import threading
+
+        self.loop, self.command, self.skill = loop, [0.0, 0.0, 0.0], "move"
+        if not sys.stdin.isatty():
+            raise ConfigError("--keyboard needs a terminal (stdin is not one); use --script instead")
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+
+    def at(self, t: float) -> Segment:  # the Script interface: what holds now
+        return Segment(0.0, tuple(self.command), self.skill)
+
+    def _read(self) -> None:
+        import sys
+        import termios
+        import tty
+
+        steps = {"w": (0, 0.1), "s": (0, -0.1), "a": (1, 0.1), "d": (1, -0.1), "q": (2, 0.2), "e": (2, -0.2)}
+        fd = sys.stdin.fileno()
+        saved = termios.tcgetattr(fd)
+        try:
+            tty.setcbreak(fd)
+            while True:
+                key = sys.stdin.read(1)
+                now = time.monotonic()
+                if key in steps:
+                    axis, delta = steps[key]
+                    self.command[axis] = round(self.command[axis] + delta, 3)
+                elif key == "0":
+                    self.command = [0.0, 0.0, 0.0]
+                elif key in "123" and key:
+                    self.skill = SKILL_NAMES["123".index(key)]
+                elif key == " ":
+                    self.loop.safety.stop(now)
+                elif key == "x":
+                    self.loop.safety.emergency_stop(now)
+        finally:
+            termios.tcsetattr(fd, termios.TCSADRAIN, saved)

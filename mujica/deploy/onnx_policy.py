@@ -1,0 +1,111 @@
+"""Run an exported policy (`mujica.deploy.export`) with onnxruntime, on the robot's computer.
+
+`OnnxPolicy` keeps one robot's observation window the way `mujica.learn.policy.Policy` does
+(newest last; an episode's first observation fills the whole window) and returns the mean actions.
+This module imports neither torch nor any mujica module that does: the robot may not have torch,
+so every layout fact (the indicator's index, the estimate's parts) comes from the file's metadata.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import onnxruntime as ort
+
+from mujica.config import ConfigError
+
+ONNX_FORMAT = "mujica-onnx"
+ONNX_SCHEMA = 1
+
+
+class OnnxPolicyError(ConfigError):
+    """The file is missing, not an ONNX model, not a mujica export, or of another schema."""
+
+
+def _indicator_index(spec: dict) -> int:
+    """Where zeta sits in the observation: the sizes of the terms before it."""
+    index = 0
+    for name, size in spec["observation"]["terms"]:
+        if name == "skill_indicator":
+            return index
+        index += size
+    raise OnnxPolicyError("the policy's observation has no skill_indicator term")
+
+
+class OnnxPolicy:
+    """One robot's policy: observation (58,) -> mean actions (16,), with its observation window.
+
+    `last_estimate` holds the estimator's parts (velocity, collision_logits, wheel_distance, latent)
+    after each call, or None for a policy without an estimator (PPO)."""
+
+    def __init__(self, path: str, threads: int = 1):
+        if not os.path.isfile(path):
+            raise OnnxPolicyError(f"no ONNX policy file '{path}'")
+        options = ort.SessionOptions()
+        options.intra_op_num_threads, options.inter_op_num_threads = threads, 1
+        try:
+            self.session = ort.InferenceSession(path, options, providers=["CPUExecutionProvider"])
+        except Exception as err:
+            first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+            raise OnnxPolicyError(f"'{path}' is not an ONNX model ({first})") from None
+        props = self.session.get_modelmeta().custom_metadata_map
+        try:
+            meta = json.loads(props["mujica"])
+            ours = meta.get("format") == ONNX_FORMAT
+        except (KeyError, ValueError, AttributeError):
+            ours = False
+        if not ours:
+            raise OnnxPolicyError(f"'{path}' is not a mujica policy export (no 'mujica' metadata of format "
+                                  f"'{ONNX_FORMAT}')")
+        if meta.get("schema") != ONNX_SCHEMA:
+            raise OnnxPolicyError(f"'{path}' is a mujica export of schema {meta.get('schema')}, this mujica reads "
+                                  f"{ONNX_SCHEMA}: export the policy again with this version")
+        self.metadata = meta
+        self.spec: dict = meta["spec"]
+        self.budget: dict = meta["budget"]
+        self.history, self.num_obs = meta["inputs"]["window"]
+        self.num_actions = meta["outputs"]["actions"][0]
+        parts = meta["outputs"]["estimate"]["parts"]
+        self._parts = [(name, int(size)) for name, size in parts] if parts else None
+        self.indicator_index = _indicator_index(self.spec)
+        self.window = np.zeros((self.history, self.num_obs), dtype=np.float32)
+        self._fresh = True
+        self.last_estimate: dict[str, np.ndarray] | None = None
+
+    def reset(self) -> None:
+        """The next observation starts a new episode: it fills the whole window."""
+        self._fresh = True
+
+    def split(self, estimate: np.ndarray) -> dict[str, np.ndarray] | None:
+        """The estimator's raw output (..., E) as its named parts; None without an estimator."""
+        if self._parts is None:
+            return None
+        bounds = np.cumsum([size for _, size in self._parts])[:-1]
+        return dict(zip((name for name, _ in self._parts), np.split(estimate, bounds, axis=-1)))
+
+    def run_window(self, window: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Windows (B, H, 58), newest last -> (actions (B, 16), estimate (B, E)); no state is touched."""
+        window = np.ascontiguousarray(window, dtype=np.float32)
+        if window.ndim != 3 or window.shape[1:] != (self.history, self.num_obs):
+            raise ValueError(f"windows must be (B, {self.history}, {self.num_obs}), got {window.shape}")
+        actions, estimate = self.session.run(None, {"window": window})
+        return actions, estimate
+
+    def __call__(self, obs: np.ndarray, skill_indicator: float | None = None) -> np.ndarray:
+        """Push `obs` (58,) (its zeta replaced by `skill_indicator` when given), return the actions (16,)."""
+        obs = np.array(obs, dtype=np.float32).reshape(-1)  # a copy: the caller's array stays as it was
+        if obs.shape != (self.num_obs,):
+            raise ValueError(f"an observation must be ({self.num_obs},), got {obs.shape}")
+        if skill_indicator is not None:
+            obs[self.indicator_index] = skill_indicator
+        if self._fresh:
+            self.window[:] = obs
+            self._fresh = False
+        else:
+            self.window[:-1] = self.window[1:]  # numpy copies overlapping slices safely
+            self.window[-1] = obs
+        actions, estimate = self.run_window(self.window[None])
+        self.last_estimate = self.split(estimate[0])
+        return actions[0]
