@@ -171,7 +171,7 @@ def _sim2sim(args) -> None:
 def _deploy(args) -> None:
     import logging
 
-    from mujica.deploy.loop import DeployLoop, Keyboard, Script
+    from mujica.deploy.loop import DeployLoop, Gamepad, Keyboard, Script
     from mujica.deploy.onnx_policy import OnnxPolicy
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
@@ -184,6 +184,8 @@ def _deploy(args) -> None:
     if args.keyboard:
         loop.script = Keyboard(loop)
         print("keys: " + Keyboard.KEYS)
+    elif args.gamepad:
+        loop.script = Gamepad(loop, args.gamepad)
     try:
         timing = loop.run(args.seconds)
     except KeyboardInterrupt:
@@ -290,6 +292,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--domain", type=int, default=0, help="DDS domain id")
     p.add_argument("--script", default="0:0,0,0", help=script_help)
     p.add_argument("--keyboard", action="store_true", help="commands and skill from single keys instead of the script")
+    p.add_argument("--gamepad", nargs="?", const="/dev/input/js0", help="commands from a gamepad (Linux joystick device)")
     p.add_argument("--seconds", type=positive_float, default=60.0)
     p.add_argument("--stand-s", type=positive_float, default=2.0, help="stand-up interpolation time")
     p.set_defaults(func=_deploy)

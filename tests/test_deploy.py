@@ -136,3 +136,24 @@ def test_over_dds_on_loopback_the_robot_stands_up_and_drives_forward():
     crc_errors, height, x = int(summary.group(1)), float(summary.group(2)), float(summary.group(3))
     assert crc_errors == 0 and height > 0.3 and x > 0.8, out  # ~0.5 m/s for 3 s, less the start
     assert timing["period_ms_p50"] == pytest.approx(20.0, abs=2.0)
+
+
+def test_a_gamepad_s_events_become_commands_skills_and_a_stop(tmp_path, tiny_onnx):
+    import struct
+
+    from mujica.deploy.loop import Gamepad
+
+    events = [(0, -32767, 2, 1), (0, 16384, 2, 3), (0, 1, 1, 1), (0, 32767, 2 | 0x80, 0)]
+    device = tmp_path / "js0"
+    device.write_bytes(b"".join(struct.pack(Gamepad.EVENT, *e) for e in events))
+    link = LocalLink(Emulator())
+    loop = DeployLoop(OnnxPolicy(tiny_onnx), link, Script.parse("0:0,0,0"))
+    pad = Gamepad(loop, str(device), max_speed=1.0, max_yaw=1.0)
+    pad._thread.join(timeout=5.0)
+    segment = pad.at(0.0)
+    assert segment.command == pytest.approx((1.0, -1.0, -0.5), abs=1e-3) and segment.skill == "climb"
+    loop.safety.start(0.0)
+    pad.handle(1, 1, Gamepad.STOP_BUTTON)
+    assert loop.safety.mode is Mode.DAMPING
+    with pytest.raises(ConfigError, match="no gamepad"):
+        Gamepad(loop, str(tmp_path / "none"))

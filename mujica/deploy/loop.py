@@ -132,10 +132,13 @@ class DeployLoop:
         self.steps += 1
         return cmd
 
-    def run(self, seconds: float, clock=time.monotonic, sleep=time.sleep, advance=None, on_step=None) -> dict:
+    def run(self, seconds: float, clock=time.monotonic, sleep=time.sleep, advance=None, on_step=None,
+            pace: bool | None = None) -> dict:
         """Start the stand-up and run `seconds` of control steps. advance(dt): a simulated link's own
-        clock (sim-to-sim as fast as it computes; `clock` should then read the simulation's time);
-        without it, steps are paced at the control period on `clock` and their period jitter kept."""
+        physics, called after each step. pace: sleep to the next period's deadline on `clock` (default:
+        when there is no `advance`, i.e. on a real robot); a simulated link unpaced runs as fast as it
+        computes, its `clock` then reading the simulation's time. The control periods are kept."""
+        pace = advance is None if pace is None else pace
         start = clock()
         self.safety.start(start)
         next_at = start
@@ -150,8 +153,8 @@ class DeployLoop:
                 on_step(self)
             if advance is not None:
                 advance(self.dt)
-            else:
-                next_at += self.dt
+            if pace:
+                next_at += self.dt  # absolute deadlines: a late step does not delay the ones after it
                 sleep(max(0.0, next_at - clock()))
         return self.timing()
 
@@ -211,3 +214,53 @@ class Keyboard:
                     self.loop.safety.emergency_stop(now)
         finally:
             termios.tcsetattr(fd, termios.TCSADRAIN, saved)
+
+
+class Gamepad:
+    """A gamepad through Linux's joystick device (/dev/input/js*: 8-byte events, time u32 ms, value
+    s16, type u8 (1 button, 2 axis, 0x80 initial state), number u8), read in a thread: left stick
+    vx (up +) and vy (left +), right stick wz (left +), buttons 0 / 1 / 2 pick move / climb / recover,
+    button 3 stops (damping); `max_speed` m/s and `max_yaw` rad/s at full deflection. Axis and button
+    numbers are those of common XInput pads (Logitech F710, Xbox); change AXES / BUTTONS for others."""
+
+    AXES = {1: (0, -1.0), 0: (1, -1.0), 3: (2, -1.0)}  # axis number -> (command index, sign)
+    BUTTONS = {0: "move", 1: "climb", 2: "recover"}
+    STOP_BUTTON = 3
+    EVENT = "IhBB"
+
+    def __init__(self, loop: DeployLoop, device: str = "/dev/input/js0", max_speed: float = 1.0, max_yaw: float = 1.0):
+        import os
+        import threading
+
+        if not os.path.exists(device):
+            raise ConfigError(f"no gamepad at '{device}' (Linux joystick device); use --keyboard or --script")
+        self.loop, self.device = loop, device
+        self.limits = (max_speed, max_speed, max_yaw)
+        self.command, self.skill = [0.0, 0.0, 0.0], "move"
+        self._file = open(device, "rb")
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+
+    def at(self, t: float) -> Segment:  # the Script interface
+        return Segment(0.0, tuple(self.command), self.skill)
+
+    def handle(self, value: int, kind: int, number: int) -> None:
+        """One joystick event."""
+        kind &= ~0x80  # the initial-state flag: the same meaning
+        if kind == 2 and number in self.AXES:
+            axis, sign = self.AXES[number]
+            self.command[axis] = round(sign * value / 32767.0 * self.limits[axis], 3)
+        elif kind == 1 and value == 1:
+            if number in self.BUTTONS:
+                self.skill = self.BUTTONS[number]
+            elif number == self.STOP_BUTTON:
+                self.loop.safety.stop(time.monotonic())
+
+    def _read(self) -> None:
+        import struct
+
+        size = struct.calcsize(self.EVENT)
+        while chunk := self._file.read(size):
+            if len(chunk) == size:
+                _, value, kind, number = struct.unpack(self.EVENT, chunk)
+                self.handle(value, kind, number)

@@ -51,8 +51,8 @@ def sim2sim(onnx: str, script: str = "0:0.5,0,0", seconds: float = 10.0, task: s
     emulator = Emulator(model, lying=lying, seed=seed)
     emulator.data.qpos[0:2] += start_xy
     mujoco.mj_forward(emulator.model, emulator.data)
-    link = LocalLink(emulator, clock=time.monotonic if realtime else None)
-    clock = time.monotonic if realtime else link.now  # the loop's clock: the one the states are stamped with
+    link = LocalLink(emulator, clock=time.monotonic if realtime or viewer else None)
+    clock = time.monotonic if realtime or viewer else link.now  # the loop's clock: the one states are stamped with
     loop = DeployLoop(policy, link, plan, stand_s=stand_s)
     errors, speeds = [], []
     recorder = handle = None
@@ -89,14 +89,10 @@ def sim2sim(onnx: str, script: str = "0:0.5,0,0", seconds: float = 10.0, task: s
             mujoco.mj_kinematics(emulator.model, view_data)
             handle.sync()
 
-    def advance(dt: float) -> None:
-        wall = time.monotonic()
-        link.advance(dt)
-        if realtime or viewer:
-            time.sleep(max(0.0, dt - (time.monotonic() - wall)))
-
     try:
-        timing = loop.run(seconds, clock=clock, advance=advance, on_step=on_step)
+        # real time (or a viewer): paced at the control period on the wall clock; else as fast as it computes
+        paced = realtime or viewer
+        timing = loop.run(seconds, clock=clock, advance=link.advance, on_step=on_step, pace=paced)
     finally:
         if recorder is not None:
             recorder.close()
