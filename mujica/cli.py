@@ -170,6 +170,8 @@ def _sim2sim(args) -> None:
 
 def _deploy(args) -> None:
     import logging
+    import signal
+    import time
 
     from mujica.deploy.loop import DeployLoop, Gamepad, Keyboard, Script
     from mujica.deploy.onnx_policy import OnnxPolicy
@@ -179,25 +181,34 @@ def _deploy(args) -> None:
     script = Script.parse(args.script)
     from mujica.deploy.dds import DdsLink
 
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT):  # a closed terminal or a kill: damping first
+        signal.signal(sig, interrupt)
+    signal.signal(signal.SIGTSTP, signal.SIG_IGN)  # Ctrl-Z would freeze the robot on its last command
     link = DdsLink(domain_id=args.domain, interface=args.interface)
     loop = DeployLoop(policy, link, script, stand_s=args.stand_s)
+    keyboard = None
     if args.keyboard:
-        loop.script = Keyboard(loop)
+        loop.script = keyboard = Keyboard(loop)
         print("keys: " + Keyboard.KEYS)
     elif args.gamepad:
         loop.script = Gamepad(loop, args.gamepad)
+    timing = {}
     try:
         timing = loop.run(args.seconds)
     except KeyboardInterrupt:
         timing = loop.timing()
     finally:
-        import time
-
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut the damping short
         loop.safety.stop(time.monotonic())
-        for _ in range(25):  # half a second of damping before the link closes
+        for _ in range(int(round(1.0 / loop.dt))):  # a second of damping before the link closes
             link.write(loop.safety.command(time.monotonic(), link.read()))
             time.sleep(loop.dt)
         link.close()
+        if keyboard is not None:
+            keyboard.close()
     print(json.dumps({"timing": timing, "transitions": [f"t={t:.2f} {a.name} -> {b.name}: {why}"
                                                          for t, a, b, why in loop.safety.transitions]}))
 

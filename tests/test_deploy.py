@@ -157,3 +157,25 @@ def test_a_gamepad_s_events_become_commands_skills_and_a_stop(tmp_path, tiny_onn
     assert loop.safety.mode is Mode.DAMPING
     with pytest.raises(ConfigError, match="no gamepad"):
         Gamepad(loop, str(tmp_path / "none"))
+
+
+def test_the_loop_feeds_back_the_clipped_action_and_starts_each_engagement_afresh(tiny_onnx):
+    class Wild:
+        def __init__(self, policy):
+            self.spec, self.seen, self.resets = policy.spec, [], 0
+
+        def reset(self):
+            self.resets += 1
+
+        def __call__(self, obs):
+            self.seen.append(obs.copy())
+            return np.where(np.arange(16) % 2 == 0, 50.0, -50.0)  # far past the clip
+
+    link = LocalLink(Emulator())
+    policy = Wild(OnnxPolicy(tiny_onnx))
+    loop = DeployLoop(policy, link, Script.parse("0:0,0,0"), stand_s=0.1)
+    loop.run(0.3, clock=link.now, advance=link.advance)
+    actions = slice(6 + 3 + 16 + 16, 6 + 3 + 16 + 16 + 16)  # ang_vel, gravity, commands, joint_pos, joint_vel
+    clip = policy.spec["action"]["clip"]
+    assert policy.resets == 1 and np.all(policy.seen[0][actions] == 0.0)  # a fresh start: no last action
+    assert np.allclose(policy.seen[1][actions], np.where(np.arange(16) % 2 == 0, clip, -clip))

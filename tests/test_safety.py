@@ -45,8 +45,8 @@ def in_policy(spec, **kw):
     return layer, lines
 
 
-def assert_damping(cmd, kd=2.0):
-    assert np.all(cmd.kp == 0) and np.all(cmd.kd == kd)
+def assert_damping(cmd, kd=2.0, wheel_kd=0.5):
+    assert np.all(cmd.kp == 0) and np.all(cmd.kd[:LEGS] == kd) and np.all(cmd.kd[LEGS:] == wheel_kd)
     assert np.all(cmd.q == 0) and np.all(cmd.dq == 0) and np.all(cmd.tau == 0)
 
 
@@ -223,8 +223,10 @@ def test_the_stand_up_is_torque_limited_too(spec):
     layer.command(0.0, state(0.0, lying))
     cmd = layer.command(1.5, state(1.5, lying))  # the robot has not followed: a big error
     lo, hi = limits(lying, np.zeros(robot.NUM_JOINTS), spec)
-    tau = spec["action"]["kp"] * (cmd.q[:LEGS] - lying[:LEGS])
+    assert np.all(cmd.kp[:LEGS] == layer.stand_kp)
+    tau = cmd.kp[:LEGS] * (cmd.q[:LEGS] - lying[:LEGS])  # at rest: the stand-up's own kp is the whole torque
     assert np.all(tau <= hi[:LEGS] + 1e-9) and np.all(tau >= lo[:LEGS] - 1e-9)
+    assert np.any(np.isclose(tau, lo[:LEGS]) | np.isclose(tau, hi[:LEGS]))  # and some sit on the limit
     assert layer.limited == 4
 
 
@@ -261,3 +263,21 @@ def test_the_default_log_is_the_module_logger(spec, caplog):
     with caplog.at_level("INFO", logger="mujica.deploy.safety"):
         layer.start(1.0)
     assert caplog.messages == ["t=1.000 ZERO_TORQUE -> STAND_UP: start"]
+
+
+def test_a_stop_from_another_thread_is_never_undone_by_the_auto_engage(spec):
+    layer = SafetyLayer(spec, stand_s=0.1, log=lambda line: None)
+    layer.start(0.0)
+    layer.command(0.0, state(0.0))
+    layer.stop(0.05)  # the operator, between two steps
+    cmd = layer.command(0.2, state(0.2))  # the stand-up's end would engage the policy
+    assert layer.mode is Mode.DAMPING
+    assert_damping(cmd)
+
+
+def test_an_imu_that_reads_no_rotation_is_a_fault(spec):
+    layer, _ = in_policy(spec)
+    bad = state(2.1)
+    bad.imu_quat = np.zeros(4)
+    assert_damping(layer.command(2.1, bad, STAND.copy()))
+    assert "imu_quat" in layer.transitions[-1][3]

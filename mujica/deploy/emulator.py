@@ -84,9 +84,9 @@ class Emulator:
     """
 
     def __init__(self, model: mujoco.MjModel | None = None, base_height: float = 0.42, lying: bool = False,
-                 seed: int = 0):
+                 seed: int = 0, motor: MotorConfig | None = None):
         self.model = build_model(None) if model is None else model
-        self.cfg = MotorConfig()
+        self.cfg = motor or MotorConfig()  # the policy's own (its file's spec) in sim-to-sim
         configure_actuators(self.model, self.cfg)
         self.data = mujoco.MjData(self.model)
         self.dt = float(self.model.opt.timestep)

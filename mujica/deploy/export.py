@@ -30,7 +30,7 @@ ONNX_SCHEMA = 1
 # opset 17: the newest that onnxruntime builds for ARM (Jetson Orin, JetPack 5/6) all run
 DEFAULT_OPSET = 17
 ESTIMATE_PARTS = ("velocity", "collision_logits", "wheel_distance", "latent")
-PARITY_ATOL = 1e-4  # the export's own check; the tests hold it to 1e-5
+PARITY_ATOL = 1e-5  # the export's own check, as the tests'
 
 
 class _ExportedPolicy(nn.Module):

@@ -18,7 +18,7 @@ import time
 import numpy as np
 import torch
 
-from mujica import rotations
+from mujica import robot, rotations
 from mujica.config import ConfigError
 from mujica.deploy.safety import Mode, SafetyLayer
 from mujica.deploy.types import LowCmd, LowState, RobotInterface
@@ -29,6 +29,16 @@ SKILL_NAMES = ("move", "climb", "recover")
 
 
 @dataclasses.dataclass(frozen=True)
+def check_layout(spec: dict) -> None:
+    """The file's joint order and observation layout must be this code's: the loop builds one from the other."""
+    if list(spec["action"]["joint_order"]) != list(robot.JOINTS):
+        raise ConfigError("the policy's joint order differs from mujica.robot.JOINTS: it was exported by another version")
+    if [list(t) for t in spec["observation"]["terms"]] != [list(t) for t in observations.POLICY_TERMS]:
+        raise ConfigError("the policy's observation terms differ from this mujica's (mujica/env/observations.py)")
+    if not np.allclose(spec["action"]["default_joint_pos"], robot.DEFAULT_JOINT_POS):
+        raise ConfigError("the policy's default pose differs from mujica.robot.DEFAULT_JOINT_POS")
+
+
 class Segment:
     start_s: float  # from the moment the policy is engaged
     command: tuple[float, float, float]  # vx, vy (m/s), wz (rad/s), body frame
@@ -75,6 +85,7 @@ class DeployLoop:
     def __init__(self, policy, link: RobotInterface, script: Script, safety: SafetyLayer | None = None,
                  stand_s: float = 2.0):
         spec = policy.spec
+        check_layout(spec)
         self.policy, self.link, self.script, self.spec = policy, link, script, spec
         self.safety = safety or SafetyLayer(spec, stand_s=stand_s)
         self.dt = float(spec["control_dt"])
@@ -90,6 +101,7 @@ class DeployLoop:
         self.last_action = np.zeros(n)
         self.policy_since: float | None = None
         self.steps = 0
+        self.overruns = 0  # control steps that started more than a period late (the schedule then restarts)
         self.periods: list[float] = []
 
     # --- the pieces, each a pure function of its inputs ------------------------------------------------
@@ -139,6 +151,7 @@ class DeployLoop:
         when there is no `advance`, i.e. on a real robot); a simulated link unpaced runs as fast as it
         computes, its `clock` then reading the simulation's time. The control periods are kept."""
         pace = advance is None if pace is None else pace
+        self.wait_for_state(clock, sleep, advance)
         start = clock()
         self.safety.start(start)
         next_at = start
@@ -154,16 +167,36 @@ class DeployLoop:
             if advance is not None:
                 advance(self.dt)
             if pace:
-                next_at += self.dt  # absolute deadlines: a late step does not delay the ones after it
+                next_at += self.dt  # absolute deadlines: a slightly late step does not delay the next ones
+                if clock() - next_at > self.dt:  # a stall: restart the schedule rather than race to catch up
+                    self.overruns += 1
+                    next_at = clock()
                 sleep(max(0.0, next_at - clock()))
         return self.timing()
+
+    def wait_for_state(self, clock=time.monotonic, sleep=time.sleep, advance=None, timeout_s: float = 5.0) -> None:
+        """Send zero torque until a fresh LowState arrives (DDS discovery takes up to a second):
+        the stand-up must start from a state, not fault on the first step's missing one."""
+        end = clock() + timeout_s
+        while True:
+            state = self.link.read()
+            if state is not None and clock() - state.stamp <= self.safety.stale_s:
+                return
+            if clock() > end:
+                raise ConfigError(f"no LowState from the robot within {timeout_s:g} s: check --interface and --domain, "
+                                  "and that the robot (or `python -m mujica.deploy.dds`) is running")
+            self.link.write(LowCmd.zero_torque())
+            if advance is not None:
+                advance(self.dt)
+            else:
+                sleep(self.dt)
 
     def timing(self) -> dict:
         """Control-period statistics (ms) of the steps run so far."""
         if not self.periods:
             return {"steps": self.steps}
         p = np.array(self.periods) * 1e3
-        return {"steps": self.steps, "period_ms_p50": round(float(np.percentile(p, 50)), 3),
+        return {"steps": self.steps, "overruns": self.overruns, "period_ms_p50": round(float(np.percentile(p, 50)), 3),
                 "period_ms_p99": round(float(np.percentile(p, 99)), 3), "period_ms_max": round(float(p.max()), 3),
                 "jitter_ms_p99": round(float(np.percentile(np.abs(p - self.dt * 1e3), 99)), 3)}
 
@@ -174,14 +207,19 @@ class Keyboard:
     climb / recover, space stop (damping), x emergency stop, Ctrl-C quits (damping first)."""
 
     KEYS = "w/s vx, a/d vy, q/e wz, 0 zero, 1/2/3 move/climb/recover, space damping, x e-stop"
+    LIMITS = (1.0, 1.0, 1.0)  # m/s, m/s, rad/s: training's command ranges
 
     def __init__(self, loop: DeployLoop):
         import sys
         import threading
 
+        import termios
+
         self.loop, self.command, self.skill = loop, [0.0, 0.0, 0.0], "move"
         if not sys.stdin.isatty():
             raise ConfigError("--keyboard needs a terminal (stdin is not one); use --script instead")
+        self._fd = sys.stdin.fileno()
+        self._saved = termios.tcgetattr(self._fd)  # restored by close(), from the main thread
         self._thread = threading.Thread(target=self._read, daemon=True)
         self._thread.start()
 
@@ -194,26 +232,34 @@ class Keyboard:
         import tty
 
         steps = {"w": (0, 0.1), "s": (0, -0.1), "a": (1, 0.1), "d": (1, -0.1), "q": (2, 0.2), "e": (2, -0.2)}
-        fd = sys.stdin.fileno()
-        saved = termios.tcgetattr(fd)
         try:
-            tty.setcbreak(fd)
+            tty.setcbreak(self._fd)
             while True:
                 key = sys.stdin.read(1)
                 now = time.monotonic()
+                if not key:  # the terminal closed: no way left to command the robot
+                    self.loop.safety.stop(now)
+                    return
                 if key in steps:
                     axis, delta = steps[key]
-                    self.command[axis] = round(self.command[axis] + delta, 3)
+                    limit = self.LIMITS[axis]
+                    self.command[axis] = round(min(max(self.command[axis] + delta, -limit), limit), 3)
                 elif key == "0":
                     self.command = [0.0, 0.0, 0.0]
-                elif key in "123" and key:
+                elif key in "123":
                     self.skill = SKILL_NAMES["123".index(key)]
                 elif key == " ":
                     self.loop.safety.stop(now)
                 elif key == "x":
                     self.loop.safety.emergency_stop(now)
         finally:
-            termios.tcsetattr(fd, termios.TCSADRAIN, saved)
+            termios.tcsetattr(self._fd, termios.TCSADRAIN, self._saved)
+
+    def close(self) -> None:
+        """Give the terminal its settings back (the reading thread may never get to)."""
+        import termios
+
+        termios.tcsetattr(self._fd, termios.TCSADRAIN, self._saved)
 
 
 class Gamepad:

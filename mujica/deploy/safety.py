@@ -58,6 +58,9 @@ def _first_non_finite(state: LowState) -> str | None:
     """Name of the first non-finite number in the state ("joint_vel[4]"), or None."""
     if not np.isfinite(state.stamp):
         return "stamp"
+    norm = float(np.linalg.norm(np.asarray(state.imu_quat, dtype=np.float64)))
+    if np.isfinite(norm) and abs(norm - 1.0) > 0.05:  # an IMU not yet initialised reads zeros
+        return f"imu_quat (norm {norm:.3f}, not a rotation)"
     for name in _STATE_FIELDS:
         bad = np.flatnonzero(~np.isfinite(np.asarray(getattr(state, name), dtype=np.float64)))
         if bad.size:
@@ -120,7 +123,7 @@ class SafetyLayer:
             why = "stand-up not finished" if self._mode is Mode.STAND_UP else f"in {self._mode.name}, not STAND_UP"
             self._log(f"t={now:.3f} engage_policy refused: {why}")
             return False
-        return self._transition(now, Mode.POLICY, "policy engaged")
+        return self._transition(now, Mode.POLICY, "policy engaged", expect=Mode.STAND_UP)
 
     def stop(self, now: float) -> None:
         """-> DAMPING (an ESTOP stays latched)."""
@@ -161,15 +164,18 @@ class SafetyLayer:
         standing_up = self._mode is Mode.STAND_UP
         cmd = self._checked(goal, state, *((self.stand_kp, self.stand_kd) if standing_up else (self.kp, self.kd)))
         if self._mode is Mode.STAND_UP and self.auto_engage and self._stand_done(now):
-            self._transition(now, Mode.POLICY, "stand-up done")
-        # an emergency stop from another thread during this step wins over what was computed
-        return self._damping() if self._mode is Mode.ESTOP else cmd
+            self._transition(now, Mode.POLICY, "stand-up done", expect=Mode.STAND_UP)
+        if not (np.isfinite(cmd.q).all() and np.isfinite(cmd.dq).all()):
+            return self._fault(now, "non-finite command")
+        # a stop or an emergency stop from another thread during this step wins over what was computed
+        return self._damping() if self._mode in (Mode.ESTOP, Mode.DAMPING) else cmd
 
     # --- helpers ------------------------------------------------------------------------------------
-    def _transition(self, now: float, to: Mode, reason: str, force: bool = False) -> bool:
+    def _transition(self, now: float, to: Mode, reason: str, force: bool = False, expect: Mode | None = None) -> bool:
+        """expect: only from this mode (compare and set: a stop from another thread is never undone)."""
         with self._lock:
             frm = self._mode
-            if frm is to or (frm is Mode.ESTOP and not force):
+            if frm is to or (frm is Mode.ESTOP and not force) or (expect is not None and frm is not expect):
                 return frm is to
             self._mode = to
             self.transitions.append((now, frm, to, reason))
@@ -190,8 +196,9 @@ class SafetyLayer:
         return f"stale state ({(now - self._last_stamp) * 1e3:.0f} ms without LowState)"
 
     def _damping(self) -> LowCmd:
-        """Unitree's damping mode: no stiffness, zero velocity targets, no feed-forward."""
-        return LowCmd(kd=np.full(N, self.damping_kd))
+        """Unitree's damping mode: no stiffness, zero velocity targets, no feed-forward; the wheels at
+        their own velocity gain (the legs' damping kd on a rolling wheel would brake it hard)."""
+        return LowCmd(kd=np.concatenate([np.full(LEGS, self.damping_kd), np.full(N - LEGS, self.wheel_kd)]))
 
     def _stand_done(self, now: float) -> bool:
         return self._stand_t0 is not None and now - self._stand_t0 >= self.stand_s

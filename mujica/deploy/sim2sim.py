@@ -6,6 +6,7 @@ MuJoCo's viewer, or just the numbers.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import mujoco
@@ -16,6 +17,7 @@ from mujica.deploy.emulator import Emulator, LocalLink
 from mujica.deploy.loop import DeployLoop, Script
 from mujica.deploy.onnx_policy import OnnxPolicy
 from mujica.deploy.safety import Mode
+from mujica.motor import MotorConfig
 
 SETTLE_S = 1.0  # s after each command change that the tracking error does not count
 
@@ -48,7 +50,9 @@ def sim2sim(onnx: str, script: str = "0:0.5,0,0", seconds: float = 10.0, task: s
         layout = task_layout(TASK[task], [level], TaskConfig())
         model = build_model(layout.map)
         start_xy = layout.point(0, LEAD - 1.0).numpy().astype(np.float64)  # on the flat lead, facing the terrain
-    emulator = Emulator(model, lying=lying, seed=seed)
+    motor_fields = {f.name for f in dataclasses.fields(MotorConfig)}
+    motor = MotorConfig.from_dict({k: v for k, v in policy.spec["motor"].items() if k in motor_fields})
+    emulator = Emulator(model, lying=lying, seed=seed, motor=motor)  # the envelope the policy was trained with
     emulator.data.qpos[0:2] += start_xy
     mujoco.mj_forward(emulator.model, emulator.data)
     link = LocalLink(emulator, clock=time.monotonic if realtime or viewer else None)
