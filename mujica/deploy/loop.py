@@ -28,7 +28,6 @@ from mujica.env.config import ObsConfig
 SKILL_NAMES = ("move", "climb", "recover")
 
 
-@dataclasses.dataclass(frozen=True)
 def check_layout(spec: dict) -> None:
     """The file's joint order and observation layout must be this code's: the loop builds one from the other."""
     if list(spec["action"]["joint_order"]) != list(robot.JOINTS):
@@ -39,6 +38,7 @@ def check_layout(spec: dict) -> None:
         raise ConfigError("the policy's default pose differs from mujica.robot.DEFAULT_JOINT_POS")
 
 
+@dataclasses.dataclass(frozen=True)
 class Segment:
     start_s: float  # from the moment the policy is engaged
     command: tuple[float, float, float]  # vx, vy (m/s), wz (rad/s), body frame
