@@ -186,7 +186,11 @@ def test_server_in_another_process(loopback):
     finally:
         link.close()
         server.send_signal(signal.SIGINT)
-        out = server.communicate(timeout=10)[0]
+        try:
+            out = server.communicate(timeout=10)[0]
+        except subprocess.TimeoutExpired:  # the summary is printed before the process's teardown
+            server.kill()
+            out = server.communicate()[0]
     summary = re.search(r"(\d+) CRC errors, \d+ slips, base at ([\d.]+) m", out)
     assert summary, out
     assert int(summary.group(1)) == 1 and float(summary.group(2)) > 0.3, out

@@ -85,7 +85,8 @@ def test_a_link_that_goes_quiet_puts_the_loop_in_damping(tiny_onnx):
     sent = []
     link.write = sent.append  # what the loop sends from now on
     loop.step(link.now())
-    assert np.all(sent[-1].kp == 0) and np.all(sent[-1].kd == loop.safety.damping_kd)
+    assert np.all(sent[-1].kp == 0) and np.all(sent[-1].kd[:12] == loop.safety.damping_kd)
+    assert np.all(sent[-1].kd[12:] == loop.safety.wheel_kd)  # wheels damped at their own gain
 
 
 def test_non_finite_policy_output_is_damped(tiny_onnx):
@@ -129,7 +130,11 @@ def test_over_dds_on_loopback_the_robot_stands_up_and_drives_forward():
     finally:
         link.close()
         server.send_signal(signal.SIGINT)
-        out = server.communicate(timeout=10)[0]
+        try:
+            out = server.communicate(timeout=10)[0]
+        except subprocess.TimeoutExpired:  # the summary is printed before the process's teardown
+            server.kill()
+            out = server.communicate()[0]
     summary = re.search(r"(\d+) CRC errors, \d+ slips, base at ([\d.]+) m, x (-?[\d.]+) m", out)
     assert summary, out
     assert loop.safety.mode is Mode.POLICY, loop.safety.transitions

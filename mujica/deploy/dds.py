@@ -25,7 +25,9 @@ thread). `python -m mujica.deploy.dds` runs a server: a simulated robot on loopb
 import argparse
 import dataclasses
 import math
+import os
 import struct
+import sys
 import threading
 import time
 import zlib
@@ -548,3 +550,6 @@ def main(argv: list[str] | None = None) -> None:
 
 if __name__ == "__main__":
     main()
+    # the summary is out; skip the interpreter's teardown of DDS entities, which can stall for seconds
+    sys.stdout.flush()
+    os._exit(0)
