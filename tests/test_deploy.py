@@ -184,3 +184,35 @@ def test_the_loop_feeds_back_the_clipped_action_and_starts_each_engagement_afres
     clip = policy.spec["action"]["clip"]
     assert policy.resets == 1 and np.all(policy.seen[0][actions] == 0.0)  # a fresh start: no last action
     assert np.allclose(policy.seen[1][actions], np.where(np.arange(16) % 2 == 0, clip, -clip))
+
+
+def test_mujica_deploy_waits_for_the_robot_stands_it_up_drives_and_ends_in_damping():
+    """The command a robot owner runs, against the emulator on loopback DDS, both as processes."""
+    import json
+    import re
+    import signal
+    import subprocess
+    import sys
+
+    pytest.importorskip("cyclonedds", reason="DDS unavailable: the cyclonedds package is not installed")
+    domain = 100 + (os.getpid() + 25) % 100
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    server = subprocess.Popen([sys.executable, "-m", "mujica.deploy.dds", "--domain", str(domain), "--seconds", "60"],
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    try:  # started at once: the loop must wait for the first LowState itself
+        run = subprocess.run([sys.executable, "-m", "mujica.cli", "deploy", "--onnx", SHIPPED, "--domain", str(domain),
+                              "--script", "0:0.5,0,0", "--seconds", "5"], capture_output=True, text=True, env=env,
+                             timeout=60)
+    finally:
+        server.send_signal(signal.SIGINT)
+        try:
+            out = server.communicate(timeout=10)[0]
+        except subprocess.TimeoutExpired:
+            server.kill()
+            out = server.communicate()[0]
+    assert run.returncode == 0, run.stderr[-2000:]
+    result = json.loads(run.stdout.strip().splitlines()[-1])
+    steps = [t.split(" ", 1)[1] for t in result["transitions"]]
+    assert steps == ["ZERO_TORQUE -> STAND_UP: start", "STAND_UP -> POLICY: stand-up done", "POLICY -> DAMPING: stop"]
+    x = float(re.search(r"x (-?[\d.]+) m", out).group(1))
+    assert x > 0.5, out  # it drove forward before the damping
