@@ -36,3 +36,32 @@ def tiny_runs(tmp_path_factory):
             cfg = cfg.override(item)
         out[algo] = train(cfg)
     return out
+
+
+class EmulatorProcess:
+    """`python -m mujica.deploy.dds` (the emulated robot on DDS) in its own process, as the robot is; a
+    context manager: on exit it is interrupted and `output` holds its summary line(s)."""
+
+    def __init__(self, domain: int, seconds: float = 60.0):
+        import os
+        import subprocess
+        import sys
+
+        self.output = ""
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "mujica.deploy.dds", "--domain", str(domain), "--seconds", str(seconds)],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=dict(os.environ, OMP_NUM_THREADS="1"))
+
+    def __enter__(self) -> "EmulatorProcess":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import signal
+        import subprocess
+
+        self.process.send_signal(signal.SIGINT)
+        try:
+            self.output = self.process.communicate(timeout=10)[0]
+        except subprocess.TimeoutExpired:  # the summary is printed before the process's teardown
+            self.process.kill()
+            self.output = self.process.communicate()[0]

@@ -6,9 +6,6 @@ from __future__ import annotations
 import dataclasses
 import os
 import re
-import signal
-import subprocess
-import sys
 import time
 
 import numpy as np
@@ -22,6 +19,7 @@ except ImportError as err:  # mujica.deploy.dds raises one ImportError naming th
 from mujica import robot  # noqa: E402
 from mujica.deploy.emulator import Emulator, stand_command  # noqa: E402
 from mujica.deploy.types import LowCmd, LowState  # noqa: E402
+from conftest import EmulatorProcess  # noqa: E402
 
 DOMAIN = 100 + os.getpid() % 100  # away from the robot's domain 0 and from other test runs
 
@@ -169,28 +167,21 @@ def test_server_and_link_in_one_process(loopback):
 
 
 def test_server_in_another_process(loopback):
-    env = dict(os.environ, OMP_NUM_THREADS="1")
-    server = subprocess.Popen([sys.executable, "-m", "mujica.deploy.dds", "--domain", str(DOMAIN + 1),
-                               "--seconds", "20"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
-    link = dds.DdsLink(domain_id=DOMAIN + 1, check_crc=True)
-    try:
-        _first_state(link, 15.0)
-        n0, t0, tick0 = link.received, time.monotonic(), link.last_tick()
-        stamps = _stand_up(link, 1.2)
-        rate = (link.received - n0) / (time.monotonic() - t0)
-        bad = dds.low_cmd_message(LowCmd.zero_torque())
-        bad.crc ^= 1  # must be dropped: the robot stays up
-        link.publish(bad)
-        time.sleep(0.2)
-        tick1 = link.last_tick()
-    finally:
-        link.close()
-        server.send_signal(signal.SIGINT)
+    with EmulatorProcess(DOMAIN + 1, seconds=20) as server:
+        link = dds.DdsLink(domain_id=DOMAIN + 1, check_crc=True)
         try:
-            out = server.communicate(timeout=10)[0]
-        except subprocess.TimeoutExpired:  # the summary is printed before the process's teardown
-            server.kill()
-            out = server.communicate()[0]
+            _first_state(link, 15.0)
+            n0, t0, tick0 = link.received, time.monotonic(), link.last_tick()
+            stamps = _stand_up(link, 1.2)
+            rate = (link.received - n0) / (time.monotonic() - t0)
+            bad = dds.low_cmd_message(LowCmd.zero_torque())
+            bad.crc ^= 1  # must be dropped: the robot stays up
+            link.publish(bad)
+            time.sleep(0.2)
+            tick1 = link.last_tick()
+        finally:
+            link.close()
+    out = server.output
     summary = re.search(r"(\d+) CRC errors, \d+ slips, base at ([\d.]+) m", out)
     assert summary, out
     assert int(summary.group(1)) == 1 and float(summary.group(2)) > 0.3, out

@@ -19,6 +19,7 @@ from mujica.deploy.sim2sim import sim2sim
 from mujica.deploy.types import LowState
 from mujica.env import MujicaEnv
 from mujica.motor import Motor
+from conftest import EmulatorProcess
 
 SHIPPED = os.path.join(os.path.dirname(__file__), "..", "policies", "flat_move_p3o.onnx")
 
@@ -106,35 +107,25 @@ def test_non_finite_policy_output_is_damped(tiny_onnx):
 def test_over_dds_on_loopback_the_robot_stands_up_and_drives_forward():
     """The emulator in its own process (as the robot is), the deploy loop here, paced in real time."""
     import re
-    import signal
-    import subprocess
-    import sys
 
     try:
         from mujica.deploy import dds
     except ImportError as err:
         pytest.skip(f"DDS unavailable: {err}")
     domain = 100 + (os.getpid() + 50) % 100
-    server = subprocess.Popen([sys.executable, "-m", "mujica.deploy.dds", "--domain", str(domain), "--seconds", "60"],
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                              env=dict(os.environ, OMP_NUM_THREADS="1"))
-    link = dds.DdsLink(domain_id=domain)
-    try:
-        end = time.monotonic() + 20.0
-        while link.read() is None and time.monotonic() < end:
-            time.sleep(0.01)
-        if link.read() is None:
-            pytest.skip("DDS unavailable: no LowState came back on loopback within 20 s")
-        loop = DeployLoop(OnnxPolicy(SHIPPED), link, Script.parse("0:0.5,0,0"), stand_s=2.0)
-        timing = loop.run(5.0)  # real time: 2 s stand-up, 3 s driving
-    finally:
-        link.close()
-        server.send_signal(signal.SIGINT)
+    with EmulatorProcess(domain) as server:
+        link = dds.DdsLink(domain_id=domain)
         try:
-            out = server.communicate(timeout=10)[0]
-        except subprocess.TimeoutExpired:  # the summary is printed before the process's teardown
-            server.kill()
-            out = server.communicate()[0]
+            end = time.monotonic() + 20.0
+            while link.read() is None and time.monotonic() < end:
+                time.sleep(0.01)
+            if link.read() is None:
+                pytest.skip("DDS unavailable: no LowState came back on loopback within 20 s")
+            loop = DeployLoop(OnnxPolicy(SHIPPED), link, Script.parse("0:0.5,0,0"), stand_s=2.0)
+            timing = loop.run(5.0)  # real time: 2 s stand-up, 3 s driving
+        finally:
+            link.close()
+    out = server.output
     summary = re.search(r"(\d+) CRC errors, \d+ slips, base at ([\d.]+) m, x (-?[\d.]+) m", out)
     assert summary, out
     assert loop.safety.mode is Mode.POLICY, loop.safety.transitions
@@ -190,26 +181,16 @@ def test_mujica_deploy_waits_for_the_robot_stands_it_up_drives_and_ends_in_dampi
     """The command a robot owner runs, against the emulator on loopback DDS, both as processes."""
     import json
     import re
-    import signal
     import subprocess
     import sys
 
     pytest.importorskip("cyclonedds", reason="DDS unavailable: the cyclonedds package is not installed")
     domain = 100 + (os.getpid() + 25) % 100
-    env = dict(os.environ, OMP_NUM_THREADS="1")
-    server = subprocess.Popen([sys.executable, "-m", "mujica.deploy.dds", "--domain", str(domain), "--seconds", "60"],
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
-    try:  # started at once: the loop must wait for the first LowState itself
+    with EmulatorProcess(domain) as server:  # started at once: the loop must wait for the first LowState itself
         run = subprocess.run([sys.executable, "-m", "mujica.cli", "deploy", "--onnx", SHIPPED, "--domain", str(domain),
-                              "--script", "0:0.5,0,0", "--seconds", "5"], capture_output=True, text=True, env=env,
-                             timeout=60)
-    finally:
-        server.send_signal(signal.SIGINT)
-        try:
-            out = server.communicate(timeout=10)[0]
-        except subprocess.TimeoutExpired:
-            server.kill()
-            out = server.communicate()[0]
+                              "--script", "0:0.5,0,0", "--seconds", "5"], capture_output=True, text=True,
+                             env=dict(os.environ, OMP_NUM_THREADS="1"), timeout=60)
+    out = server.output
     assert run.returncode == 0, run.stderr[-2000:]
     result = json.loads(run.stdout.strip().splitlines()[-1])
     steps = [t.split(" ", 1)[1] for t in result["transitions"]]

@@ -207,7 +207,7 @@ def check_inputs(policy_path: str, out_dir: str, cfg: EvalConfig) -> Policy:
     return load_policy(policy_path)
 
 
-def _write_atomic(path: str, text: str) -> None:
+def write_atomic(path: str, text: str) -> None:
     tmp = f"{path}.tmp"
     with open(tmp, "w") as f:
         f.write(text)
@@ -247,8 +247,7 @@ def evaluate_policy(policy_path: str, out_dir: str, cfg: EvalConfig | None = Non
     os.replace(f"{npz}.tmp.npz", npz)
     results = {
         "format": RESULTS_FORMAT, "schema": RESULTS_SCHEMA,
-        "policy": {"path": os.path.abspath(policy_path), "label": label or _label(policy_path),
-                   "algo": spec.get("algo"), "budget": policy.budget},
+        "policy": policy_record(policy_path, policy, label),
         "protocol": {"tasks": list(cfg.tasks), "levels": list(cfg.levels), "seeds": list(range(cfg.seeds)),
                      "robots": cfg.robots, "backend": cfg.backend, "indicator": cfg.indicator, "sampled": cfg.sampled,
                      "quick": (cfg.seeds, tuple(cfg.levels), cfg.robots) == (QUICK["seeds"], QUICK["levels"], QUICK["robots"]),
@@ -258,9 +257,15 @@ def evaluate_policy(policy_path: str, out_dir: str, cfg: EvalConfig | None = Non
         "cells": cells,
         "torque_speed": {"file": "torque_speed.npz", "share_outside": summarize(npz)},
     }
-    _write_atomic(os.path.join(out_dir, "results.json"), json.dumps(results, indent=1))
+    write_atomic(os.path.join(out_dir, "results.json"), json.dumps(results, indent=1))
     _write_csv(os.path.join(out_dir, "results.csv"), cells)
     return results
+
+
+def policy_record(path: str, policy: Policy, label: str | None = None) -> dict:
+    """What an evaluation file says of its policy: path, label, algorithm, training budget."""
+    return {"path": os.path.abspath(path), "label": label or _label(path), "algo": policy.spec.get("algo"),
+            "budget": policy.budget}
 
 
 def _label(path: str) -> str:

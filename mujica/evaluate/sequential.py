@@ -33,7 +33,7 @@ from mujica.config import ConfigError, check_output_dir
 from mujica.env.rewards import tilt
 from mujica.env.skills import SKILLS
 from mujica.env.success import is_on_platform, is_standing
-from mujica.evaluate.run import EvalConfig, env_config, _label, _write_atomic
+from mujica.evaluate.run import EvalConfig, env_config, policy_record, write_atomic
 from mujica.evaluate.tasks import LEAD, TASK, climb_commands, move_commands, training_level
 from mujica.learn.policy import load_policy
 from mujica.terrain import STEP_WIDTH, Feature, Layout, pit_depth, stairs_step_height
@@ -173,8 +173,7 @@ def run_sequential(policy_path: str, out_dir: str, episodes: int = 100, indicato
         "format": SEQUENTIAL_FORMAT, "schema": 1, "stages": list(STAGES), "episodes": n,
         "stage_success": [round(float(completed[:, k].float().mean()), 4) for k in range(3)],
         "indicator": indicator,
-        "policy": {"path": os.path.abspath(policy_path), "label": label or _label(policy_path), "algo": spec.get("algo"),
-                   "budget": policy.budget},
+        "policy": policy_record(policy_path, policy, label),
         "course": {"level": LEVEL, "step_height": stairs_step_height(training_level(LEVEL)),
                    "wall": pit_depth(training_level(LEVEL)), "treads": TREADS, "drop_tread": DROP_TREAD,
                    "stage_window_s": stage_window_s, "recovery_window_s": within_r + hold_r},
@@ -184,5 +183,5 @@ def run_sequential(policy_path: str, out_dir: str, episodes: int = 100, indicato
         "time_s": round(time.perf_counter() - start_time, 1),
     }
     os.makedirs(out_dir, exist_ok=True)
-    _write_atomic(os.path.join(out_dir, "sequential.json"), json.dumps(results, indent=1))
+    write_atomic(os.path.join(out_dir, "sequential.json"), json.dumps(results, indent=1))
     return results
