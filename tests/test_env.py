@@ -72,7 +72,7 @@ def test_time_outs_reported(small_cfg):
 def test_base_contact_terminates_and_resets(small_cfg):
     env = MujicaEnv(small_cfg)
     upside_down = ResetState(
-        base_pos=torch.tensor([[0.0, 0.0, 0.06]]), base_quat=torch.tensor([[0.0, 1.0, 0.0, 0.0]]),
+        base_pos=torch.tensor([[0.0, 0.0, 0.05]]), base_quat=torch.tensor([[0.0, 1.0, 0.0, 0.0]]),
         joint_pos=torch.tensor([robot.DEFAULT_JOINT_POS]), joint_vel=torch.zeros(1, 16),
         base_lin_vel=torch.zeros(1, 3), base_ang_vel=torch.zeros(1, 3))
     env.sim.reset(torch.tensor([2]), upside_down)

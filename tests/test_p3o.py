@@ -119,7 +119,9 @@ def test_cost_gae_matches_reward_gae_for_the_same_numbers():
         agent.process_env_step(r, r[:, None], torch.tensor([0.0, float(t == 1), 0.0, 1.0]), torch.zeros(4))
     agent.compute_returns(torch.randn(4, 5, generator=g))
     s = agent.storage
-    assert torch.allclose(s.cost_advantages[..., 0], s.advantages)
+    assert torch.allclose(s.cost_returns[..., 0], s.returns)
+    # the cost advantages are the same GAE, centred (Eq. 10 keeps their units)
+    assert torch.allclose(s.cost_advantages[..., 0], s.advantages - s.advantages.mean(), atol=1e-6)
     assert torch.allclose(s.cost_returns[..., 0], s.returns)
     assert s.advantages.abs().sum() > 0
 

@@ -129,6 +129,8 @@ class ClimbSkill(Config):
     success_within_s: float = param(3.0, gt=0, doc="paper V-B: on the platform within 3 s of the start")
     success_hold_s: float = param(1.0, gt=0, doc="... and stable there (upright, no trunk contact) this long")
     platform_margin: float = param(0.05, ge=0, doc="m: the ground under the base within this of the pit's rim")
+    clock_start_distance: float = param(0.6, gt=0, doc="m from the wall where the 3 s begin in training: where "
+                                        "the evaluation starts its robots (TaskConfig.climb_start_distance)")
 
     def validate(self) -> None:
         if not 0 < self.speed[0] <= self.speed[1]:
@@ -224,8 +226,9 @@ class EnvConfig(Config):
     flat_skill: str = param("move", choices=("move", "recover"), doc="every robot's skill on flat ground "
                             "(the grid gives each row its own)")
     clip_actions: float = param(10.0, gt=0, doc="wide enough for 100 rad/s wheel targets; stops runaway means")
-    terminate_on_contact: tuple[str, ...] = param(("base", "head"), doc="the trunk touching ground ends a "
-                                                  "moving or climbing episode (recovery never terminates)")
+    terminate_on_contact: tuple[str, ...] = param(("base",), doc="paper Sec. V-A: a base collision ends a moving "
+                                                  "or climbing episode (recovery never terminates); not the head, "
+                                                  "which climbing uses to feel the ledge")
     commands: CommandConfig = nested(CommandConfig)
     obs: ObsConfig = nested(ObsConfig)
     skills: SkillsConfig = nested(SkillsConfig)

@@ -4,7 +4,10 @@ terrain) and a level (its column); at the end of each episode it moves up, down 
 Moving and climbing go up when the robot tracked its command for long enough and far enough:
 it covered at least `promote_distance` of the tile size (legged_gym: half a tile, i.e. it left the
 tile's centre and crossed into rougher ground) and survived at least `promote_time` of the episode.
-They go down when the distance covered was below `demote_ratio` of what the command asked for.
+They go down when the distance covered was below `demote_ratio` of what the command asked for: the
+displacement an ideal tracker would have made (`commanded_displacement`, the body-frame command
+turned by the robot's heading every step), not the path length, which is longer on the arcs that
+yaw-rate commands draw and would demote half of the perfect trackers.
 Rows whose skill is promoted by its goal (recovery: mujica/env/skills.py `standing`, upright near the
 standing posture) go up when the episode ended at the goal, and down otherwise. Past the top level a robot goes to a random level, as Isaac Lab does, so the hardest
 tiles stay populated without everything piling up there.
@@ -26,6 +29,14 @@ class CurriculumConfig(Config):
     promote_distance: float = param(0.5, gt=0, doc="fraction of the tile size covered (legged_gym: half)")
     promote_time: float = param(0.8, gt=0, le=1, doc="fraction of the episode survived")
     demote_ratio: float = param(0.5, gt=0, le=1, doc="legged_gym: below half the commanded distance")
+
+
+def commanded_displacement(yaw: torch.Tensor, commands: torch.Tensor, dt: float) -> torch.Tensor:
+    """(N, 2) world-frame displacement over dt of a robot at heading `yaw` (N,) that tracks its body-
+    frame command (vx, vy, wz) (N, 3) exactly; summed over an episode, the ideal tracker's."""
+    cos, sin = torch.cos(yaw), torch.sin(yaw)
+    vx, vy = commands[:, 0], commands[:, 1]
+    return torch.stack([cos * vx - sin * vy, sin * vx + cos * vy], 1) * dt
 
 
 class Curriculum:

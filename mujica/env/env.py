@@ -23,7 +23,7 @@ from mujica.env import rewards as terms
 from mujica import rotations
 from mujica.env.config import EnvConfig
 from mujica.env import observations
-from mujica.env.curriculum import Curriculum
+from mujica.env.curriculum import Curriculum, commanded_displacement
 from mujica.env.randomization import DomainRandomizer
 from mujica.env.skills import BY_NAME, REGISTRY, SKILLS, per_robot
 from mujica.env.success import SuccessTracker, episode_record
@@ -99,6 +99,8 @@ class MujicaEnv(VecEnv):
 
         n = self.num_envs
         self.episode_length_buf = torch.zeros(n, dtype=torch.long)
+        self.episode_step_limit = self.max_episode_steps.clone()  # this episode's length (spread_episode_starts)
+        self.full_episode = torch.ones(n, dtype=torch.bool)  # runs its skill's whole length from its start
         self.commands = torch.zeros(n, 3)
         self.command_timer = torch.zeros(n)
         self.climb_velocity_w = torch.zeros(n, 2)  # climbing: the command, fixed in the world frame
@@ -115,7 +117,7 @@ class MujicaEnv(VecEnv):
         self.episode_start_xy = torch.zeros(n, 2)
         self.start_ground = torch.zeros(n)  # ground height under the spawn point
         self.pit_depth = torch.zeros(n)  # climbing robots: their pit's depth
-        self.commanded_distance = torch.zeros(n)
+        self.commanded_xy = torch.zeros(n, 2)  # world displacement an ideal tracker of the commands would make
         self.at_limit_joint_steps = torch.zeros(n)  # this episode's joint-steps at the DC-motor limit
         self.active_joint_steps = torch.zeros(n)  # ... and with the motors on
         # without a curriculum: where each robot starts (set_starts) and a command script, if any
@@ -150,6 +152,7 @@ class MujicaEnv(VecEnv):
         self.passive_steps = per_robot(self.skill, [round(s.passive_s(cfg.skills) / self.dt) for s in REGISTRY])
         self.terminates_on_trunk = per_robot(self.skill, [s.terminates_on_trunk_contact for s in REGISTRY])
         self.starts_in_air = per_robot(self.skill, [s.start == "drop" for s in REGISTRY])
+        self.resamples_commands = per_robot(self.skill, [s.resamples_commands for s in REGISTRY])
         self._cost_mask = torch.stack(
             [per_robot(self.skill, [c in s.costs for s in REGISTRY]) for c in self.cost_names], 1).float()
         self.success.assign(self.skill)
@@ -180,6 +183,20 @@ class MujicaEnv(VecEnv):
         choice); the robots' tasks (rewards, commands, episodes) stay as assigned. Observations
         already returned are not changed: the next step's carry it."""
         self.zeta[env_ids.to(self.device), 0] = torch.as_tensor(value, dtype=self.zeta.dtype, device=self.device)
+
+    def spread_episode_starts(self) -> None:
+        """Start the current episodes at random points of their length (rsl_rl's init_at_random_ep_len),
+        so resets spread out instead of every robot timing out together. A skill that starts with a
+        passive fall keeps its fall and runs a shorter first episode instead. These first episodes are
+        not full (`full_episode`): their success and curriculum moves are not counted."""
+        with self._on_device():
+            fraction = torch.rand(self.num_envs, generator=self.generator)
+            falls = self.passive_steps > 0
+            self.episode_length_buf[:] = torch.where(falls, 0, (fraction * self.max_episode_steps).long())
+            after_fall = self.max_episode_steps - self.passive_steps
+            shortened = self.passive_steps + ((1.0 - fraction) * after_fall).long().clamp(min=1)
+            self.episode_step_limit[:] = torch.where(falls, shortened, self.max_episode_steps)
+            self.full_episode[:] = False
 
     # --- VecEnv ----------------------------------------------------------------------------
     def get_observations(self) -> TensorDict:
@@ -216,16 +233,18 @@ class MujicaEnv(VecEnv):
         self._track_air_time()
 
         self.terminated = (self.trunk_contact & self.terminates_on_trunk) | diverged
-        time_outs = (self.episode_length_buf >= self.max_episode_steps) & ~self.terminated
+        time_outs = (self.episode_length_buf >= self.episode_step_limit) & ~self.terminated
         reward = self._rewards()
-        costs = torch.stack([terms.COSTS[name](self) for name in self.cost_names], 1) * self._cost_mask
-        costs = torch.where(diverged[:, None], 0.0, costs)  # a failed simulation's state means nothing
+        # a cost applies to the robot-steps of the skills it constrains, with the motors on; a failed
+        # simulation's state means nothing
+        cost_applies = (self._cost_mask > 0) & (active & ~diverged)[:, None]
+        costs = torch.stack([terms.COSTS[name](self) for name in self.cost_names], 1) * cost_applies
         for s in SKILLS:
             for i, name in enumerate(self.cost_names):
                 self.episode_sums[f"{s}/{name}"] += costs[:, i] * self.is_skill[s]
         self.success.update(self)
 
-        self.commanded_distance += self.commands[:, :2].norm(dim=1) * self.dt
+        self.commanded_xy += commanded_displacement(rotations.yaw(self.base_quat), self.commands, self.dt)
         dones = self.terminated | time_outs
         done_ids = dones.nonzero().flatten()
         success = torch.zeros(self.num_envs, dtype=torch.bool)
@@ -236,10 +255,12 @@ class MujicaEnv(VecEnv):
         terminal = self._observations(done_ids)
         terminal["critic"][diverged[done_ids]] = 0.0
         terminal["policy"][diverged[done_ids]] = 0.0
-        extras = {"time_outs": time_outs, "costs": costs, "success": success, "diverged": diverged,
+        extras = {"time_outs": time_outs, "costs": costs, "cost_applies": cost_applies, "success": success,
+                  "diverged": diverged,
                   "terminal_ids": done_ids, "terminal_obs": terminal, "episodes": episodes,
                   "log": self._episode_log(episodes)}
-        self._update_curriculum(done_ids[~diverged[done_ids]])  # a failed simulation's position says nothing
+        # a failed simulation's position says nothing; a shortened first episode is no fair test
+        self._update_curriculum(done_ids[~diverged[done_ids] & self.full_episode[done_ids]])
         self.command_timer -= self.dt
         if self.command_script is None:
             self._resample_commands((self.command_timer <= 0).nonzero().flatten())
@@ -343,10 +364,12 @@ class MujicaEnv(VecEnv):
         self.success.reset(env_ids)
         self.episode_start_xy[env_ids] = base_pos[:, :2]
         self.start_ground[env_ids] = ground
-        self.commanded_distance[env_ids] = 0.0
+        self.commanded_xy[env_ids] = 0.0
         self.at_limit_joint_steps[env_ids] = 0.0
         self.active_joint_steps[env_ids] = 0.0
         self.episode_length_buf[env_ids] = 0
+        self.episode_step_limit[env_ids] = self.max_episode_steps[env_ids]
+        self.full_episode[env_ids] = True
         self.actions[env_ids] = 0.0
         self.last_actions[env_ids] = 0.0
         self.wheel_air_time[env_ids] = 0.0
@@ -386,7 +409,8 @@ class MujicaEnv(VecEnv):
             mine = skill == i
             commands = torch.where(mine[:, None], s.commands(self, env_ids, mine), commands)
         self.commands[env_ids] = commands
-        self.command_timer[env_ids] = self.cfg.commands.resample_time_s
+        self.command_timer[env_ids] = torch.where(self.resamples_commands[env_ids], self.cfg.commands.resample_time_s,
+                                                  torch.inf)
         self._follow_commands()
 
     def _follow_commands(self) -> None:
@@ -408,7 +432,7 @@ class MujicaEnv(VecEnv):
         self.curriculum.update(
             env_ids,
             distance=(self.base_pos[env_ids, :2] - self.episode_start_xy[env_ids]).norm(dim=1),
-            commanded_distance=self.commanded_distance[env_ids],
+            commanded_distance=self.commanded_xy[env_ids].norm(dim=1),
             survived_fraction=self.episode_length_buf[env_ids].float() / self.max_episode_steps[env_ids],
             tile_size=self.cfg.terrain.tile_size,
             at_goal=self.success.at_goal[env_ids],
@@ -491,7 +515,9 @@ class MujicaEnv(VecEnv):
                 log[f"/reward/{s}/{name}"] = float((self.episode_sums[f"{s}/{name}"][ids] / (steps[ids] * self.dt)).mean())
             for name in self.cost_names:
                 log[f"/cost/{s}/{name}"] = float((self.episode_sums[f"{s}/{name}"][ids] / steps[ids]).mean())
-            log[f"/success/{s}"] = float(episodes["success"][mine].float().mean())
+            full = mine & episodes["full"]  # a spread first episode's success says nothing
+            if full.any():
+                log[f"/success/{s}"] = float(episodes["success"][full].float().mean())
             log[f"/episode/{s}/fall_rate"] = float(episodes["fall"][mine].float().mean())
             log[f"/episode/{s}/time_out_rate"] = float(episodes["time_out"][mine].float().mean())
         if self.curriculum is not None:

@@ -45,14 +45,34 @@ def move_commands(env: "MujicaEnv", env_ids: torch.Tensor, mine: torch.Tensor) -
 
 def climb_commands(env: "MujicaEnv", env_ids: torch.Tensor, mine: torch.Tensor) -> torch.Tensor:
     """A speed towards a wall in a random world direction, wz = 0: kept in the world frame
-    (`climb_velocity_w`); `follow_climb_commands` turns it into the body frame every step."""
+    (`climb_velocity_w`); `follow_climb_commands` turns it into the body frame every step. Drawn once
+    per episode (`Skill.resamples_commands`). The success clock starts when a robot driving at that
+    speed would be as near the wall as the evaluation starts it (`ClimbSkill.clock_start_distance`)."""
     n = len(env_ids)
-    lo, hi = env.cfg.skills.climb.speed
+    cfg = env.cfg.skills.climb
+    lo, hi = cfg.speed
     heading = 2.0 * torch.pi * torch.rand(n, generator=env.generator)
     speed = lo + (hi - lo) * torch.rand(n, generator=env.generator)
-    velocity_w = torch.stack([torch.cos(heading), torch.sin(heading)], 1) * speed[:, None]
-    env.climb_velocity_w[env_ids] = torch.where(mine[:, None], velocity_w, 0.0)
+    direction = torch.stack([torch.cos(heading), torch.sin(heading)], 1)
+    env.climb_velocity_w[env_ids] = torch.where(mine[:, None], direction * speed[:, None], 0.0)
+    wall = wall_distance(env, env_ids, direction)
+    delay = ((wall - cfg.clock_start_distance).clamp(min=0.0) / speed).nan_to_num(0.0)
+    env.success.delay(env_ids[mine], delay[mine])
     return torch.zeros(n, 3)
+
+
+WALL_SEARCH = torch.arange(1, 161) * 0.05  # m along the command: pits are 2 x 4 m, so 8 m always reaches a wall
+
+
+def wall_distance(env: "MujicaEnv", env_ids: torch.Tensor, direction: torch.Tensor) -> torch.Tensor:
+    """(n,) m from each robot's base along `direction` (n, 2) to where the ground first rises half
+    its pit's depth above its start; NaN where it does not within WALL_SEARCH."""
+    reach = WALL_SEARCH.to(direction.device)
+    points = env.base_pos[env_ids, None, :2] + reach[None, :, None] * direction[:, None, :]
+    rise = env.terrain.height(points) - env.start_ground[env_ids, None]
+    above = rise > 0.5 * env.pit_depth[env_ids, None]
+    first = above.float().argmax(1)
+    return torch.where(above.any(1) & (env.pit_depth[env_ids] > 0), reach[first], torch.nan)
 
 
 def no_commands(env: "MujicaEnv", env_ids: torch.Tensor, mine: torch.Tensor) -> torch.Tensor:
@@ -90,6 +110,7 @@ class Skill:
     goal: Callable[["MujicaEnv"], torch.Tensor] | None  # None: moving's tracking rule decides success
     curriculum: str  # "distance": promoted by the distance covered; "goal": by ending the episode at its goal
     follow_commands: Callable[["MujicaEnv", torch.Tensor], None] | None = None  # per-step command update
+    resamples_commands: bool = True  # False: one command per episode (CommandConfig.resample_time_s is moving's)
     on_reset: Callable[["MujicaEnv", torch.Tensor, torch.Tensor], None] | None = None
 
     def config(self, skills: SkillsConfig) -> Config:
@@ -111,7 +132,7 @@ REGISTRY = (
           commands=move_commands, goal=None, curriculum="distance"),
     Skill("climb", start="standing", terminates_on_trunk_contact=True, costs=("dc_motor", "collision"),
           commands=climb_commands, goal=on_platform, curriculum="distance", follow_commands=follow_climb_commands,
-          on_reset=climb_reset),
+          on_reset=climb_reset, resamples_commands=False),  # a new direction could send it back over the pit
     Skill("recover", start="drop", terminates_on_trunk_contact=False, costs=("dc_motor",),
           commands=no_commands, goal=standing, curriculum="goal"),
 )

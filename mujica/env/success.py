@@ -11,7 +11,8 @@ episode and says at its end whether it succeeded:
   `MoveSkill.success_tolerance` (0.25 m/s, a quarter of the command);
 - climbing ("onto the platform within 3 s and maintaining stability"): on the platform - the ground
   under the base at the rim's height, upright, trunk clear - for `success_hold_s` without a break,
-  that stretch begun within `success_within_s` of the episode start;
+  that stretch begun within `success_within_s` of the episode start (in training, of the moment
+  the robot would be as near the wall as the evaluation starts it: `SuccessTracker.delay`);
 - recovery ("a stable standing pose similar to the nominal posture in 4 s"): standing - upright, the
   leg joints near the standing pose, the base not turning - for `success_hold_s`, begun within
   `success_within_s` after the passive fall (3.5 s + 0.5 s: inside the paper's 4 s).
@@ -86,6 +87,7 @@ class SuccessTracker:
         self.reached = torch.zeros(n, dtype=torch.bool)
         self.speed_error_sum = torch.zeros(n)
         self.speed_error_steps = torch.zeros(n)
+        self.delay_s = torch.zeros(n)  # per episode: when its success window opens (climbing: near the wall)
         self.at_goal = torch.zeros(n, dtype=torch.bool)
         self.settle_steps = round(cfg.move.success_settle_s / dt)
         self.assign(skill)
@@ -103,6 +105,11 @@ class SuccessTracker:
         self.reached[env_ids] = False
         self.speed_error_sum[env_ids] = 0.0
         self.speed_error_steps[env_ids] = 0.0
+        self.delay_s[env_ids] = 0.0
+
+    def delay(self, env_ids: torch.Tensor, seconds: torch.Tensor) -> None:
+        """Open the success window of env_ids' episodes `seconds` later (after their reset)."""
+        self.delay_s[env_ids] = seconds.to(self.delay_s)
 
     def goal(self, env: "MujicaEnv") -> torch.Tensor:
         """(N,) bool: each robot at its own skill's goal (never for a skill without one)."""
@@ -123,7 +130,7 @@ class SuccessTracker:
         included), planar speed error (m/s)."""
         self.streak = torch.where(at_goal, self.streak + 1, 0)
         started_s = (episode_steps - self.streak + 1).float() * self.dt  # the time of the streak's first state
-        self.reached |= (self.streak >= self.hold_steps) & (started_s <= self.start_by_s + 1e-6)
+        self.reached |= (self.streak >= self.hold_steps) & (started_s <= self.delay_s + self.start_by_s + 1e-6)
         settled = (episode_steps > self.settle_steps).float()
         self.speed_error_sum += speed_error * settled
         self.speed_error_steps += settled
@@ -142,13 +149,15 @@ class SuccessTracker:
 
 
 # --- the episode record ---------------------------------------------------------------------------------
-RECORD_FIELDS = ("skill", "success", "fall", "diverged", "time_out", "length_s", "tracking_error",
+RECORD_FIELDS = ("skill", "success", "fall", "diverged", "time_out", "full", "length_s", "tracking_error",
                  "violation_rate")
 
 
 def episode_record(env: "MujicaEnv", env_ids: torch.Tensor, time_outs: torch.Tensor, success: torch.Tensor) -> dict:
     """{field: (n,) tensor} of the episodes of env_ids, ending now (RECORD_FIELDS):
     fall = ended by a base collision (not a failed simulation, which is `diverged`);
+    full = the episode ran from its skill's start (not one of training's spread first episodes, whose
+    success is not counted);
     tracking_error = mean planar speed error after the settling (m/s, NaN if none);
     violation_rate = share of the episode's active joint-steps at the DC-motor limit."""
     diverged = env.diverged[env_ids]
@@ -159,6 +168,7 @@ def episode_record(env: "MujicaEnv", env_ids: torch.Tensor, time_outs: torch.Ten
         "fall": env.terminated[env_ids] & ~diverged,
         "diverged": diverged,
         "time_out": time_outs[env_ids],
+        "full": env.full_episode[env_ids],
         "length_s": env.episode_length_buf[env_ids].float() * env.dt,
         "tracking_error": env.success.tracking_error(env_ids),
         "violation_rate": torch.where(active > 0, env.at_limit_joint_steps[env_ids] / active.clamp(min=1.0), 0.0),

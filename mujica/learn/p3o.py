@@ -11,13 +11,19 @@ side. A reward critic and one separate critic per cost read the critic (privileg
 
 Choices the paper leaves open:
 - Limits are per-step cost rates d_i (`cost_limits`); the discounted limit is delta_i = d_i / (1-gamma).
-- J_Ci is estimated from the rollout batch as its mean per-step cost / (1 - gamma): the discounted
-  return of a cost paid at the batch's average rate every step. So (1-gamma)(J_Ci - delta_i) is
+- J_Ci is estimated from the rollout batch as its mean per-step cost / (1 - gamma), the mean taken
+  over the robot-steps the cost applies to (`cost_applies`: a skill it constrains, motors on): the
+  discounted return of a cost paid at that rate every step. So (1-gamma)(J_Ci - delta_i) is
   mean_cost_i - d_i, in the units of the limit.
-- Cost advantages are normalized like the reward's (centred, divided by the batch std). Both sides
-  are then unit-scaled, so kappa weighs constraint against reward whatever the raw cost scale;
-  centring also makes L_Ci zero at the old policy, so at the start of an update the gate opens
-  exactly when the batch's cost rate is over its limit.
+- Eq. 10 as written: L_Ci uses the cost advantages in their own units (the surrogate bound
+  (1-gamma)(J_C(pi') - J_C(pi)) <= E[ratio A_C] that P3O rests on holds for raw advantages), only
+  centred, so L_Ci is zero at the old policy and at the start of an update the gate opens exactly
+  when the batch's cost rate is over its limit. Dividing A_C by its std (`cost_advantage="scaled"`,
+  the earlier choice) puts L_Ci and the excess in different units. kappa is the penalty weight;
+  it can ramp up from `kappa_start` over `kappa_ramp_iterations` (NP3O's schedule): a skill that
+  needs peak torque is found first and made safe after.
+- The cost critics' value loss is not clipped: clip_param bounds a change of the normalized reward
+  value, while raw cost returns are O(10) early on.
 - Observations are normalized when collected (the normalizers learn in `act` only) and stored
   normalized: the update sees the inputs the rollout saw, so the first ratio is exactly 1.
 """
@@ -61,18 +67,18 @@ class P3OConfig(PPOConfig):
 
     gamma: float = param(0.99, gt=0, lt=1, doc="< 1: J_C = mean cost / (1 - gamma) must be finite")
     cost_value_loss_coef: float = param(1.0, ge=0, doc="weight of the summed cost-critic losses")
-    use_clipped_value_loss: bool = param(True, doc="rsl_rl's default, for the reward and cost critics")
-    kappa: float = param(
-        1.0, ge=0,
-        doc="penalty weight; the paper gives none. With unit-scaled advantages 1 weighs a violated "
-            "constraint like the reward; 0 is plain PPO",
-    )
+    use_clipped_value_loss: bool = param(True, doc="rsl_rl's default, for the reward critic (never the cost critics)")
+    kappa: float = param(1.0, ge=0, doc="penalty weight (final, after any ramp); the paper gives none. 0 is plain PPO")
+    kappa_start: float = param(1.0, ge=0, doc="kappa at iteration 0, ramped linearly to kappa")
+    kappa_ramp_iterations: int = param(0, ge=0, doc="iterations of the ramp; 0: kappa from the first iteration")
+    cost_advantage: str = param("centred", choices=("centred", "scaled"),
+                                doc="centred: Eq. 10's units; scaled: also divided by the batch std (earlier)")
     cost_limits: tuple[float, ...] = param(
         (0.02, 0.05), ge=0,
         doc="per-step cost rates d_i, one per cost: 0.02 joints at the limit per step (0.13 % of joint-steps, "
             "under the paper's < 3.5 %) and 0.05 leg contacts per step (docs/decisions.md)",
     )
-    normalize_advantage: bool = param(True, doc="centre and scale reward and cost advantages over the batch")
+    normalize_advantage: bool = param(True, doc="centre and scale the reward advantages over the batch")
 
 
 def gae(rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor, last_values: torch.Tensor,
@@ -164,6 +170,7 @@ class P3OStorage:
         self.actions, self.means, self.stds = z(num_actions), z(num_actions), z(num_actions)
         self.log_probs, self.values, self.rewards, self.dones = z(), z(), z(), z()
         self.cost_values, self.costs, self.raw_costs = z(num_costs), z(num_costs), z(num_costs)
+        self.cost_applies = z(num_costs)
         self.returns, self.advantages = z(), z()
         self.cost_returns, self.cost_advantages = z(num_costs), z(num_costs)
         self.step = 0
@@ -204,6 +211,7 @@ class P3O:
         self.actor, self.critic, self.cost_critics = m.actor, m.critic, m.cost_critics
         self.actor_obs_normalizer, self.critic_obs_normalizer = m.actor_obs_normalizer, m.critic_obs_normalizer
         self.learning_rate = cfg.learning_rate
+        self.updates = 0  # updates done: the kappa ramp's clock
         self.optimizer = torch.optim.Adam(m.parameters(), lr=self.learning_rate)
         # gradients are clipped per network, as rsl_rl clips actor and critic apart
         self._clip_groups = [list(m.actor.parameters()) + [m.log_std], list(m.critic.parameters())]
@@ -234,8 +242,9 @@ class P3O:
     @torch.no_grad()
     def process_env_step(self, rewards: torch.Tensor, costs: torch.Tensor, dones: torch.Tensor,
                          time_outs: torch.Tensor, terminal_critic_obs: torch.Tensor | None = None,
-                         terminal_ids: torch.Tensor | None = None) -> None:
-        """Record rewards (N,), costs (N, K) and episode ends (N,) of the step `act` began.
+                         terminal_ids: torch.Tensor | None = None, cost_applies: torch.Tensor | None = None) -> None:
+        """Record rewards (N,), costs (N, K) and episode ends (N,) of the step `act` began;
+        cost_applies (N, K): which robot-steps each cost constrains (None: all), for J_C.
         terminal_critic_obs: the last (raw) critic observations of the episodes that ended, rows
         terminal_ids; without them a time-out bootstraps from this step's own value (rsl_rl's
         approximation)."""
@@ -243,7 +252,8 @@ class P3O:
         t = s.step
         costs = costs.to(self.device, torch.float32).reshape(s.num_envs, self.num_costs)
         time_outs = time_outs.to(self.device, torch.float32)
-        s.raw_costs[t] = costs  # J_C is estimated from what was really paid
+        s.raw_costs[t] = costs  # J_C is estimated from what was really paid, where it applies
+        s.cost_applies[t] = 1.0 if cost_applies is None else cost_applies.to(self.device, torch.float32).reshape(costs.shape)
         # a time-out is no terminal state: add the value the episode would have gone on to collect
         next_values, next_cost_values = s.values[t].clone(), s.cost_values[t].clone()
         if terminal_critic_obs is not None and len(terminal_ids):
@@ -269,14 +279,16 @@ class P3O:
             )
         if cfg.normalize_advantage:
             s.advantages = _normalize(s.advantages)
-            s.cost_advantages = _normalize(s.cost_advantages)
+        centred = s.cost_advantages - s.cost_advantages.flatten(0, 1).mean(0)
+        s.cost_advantages = _normalize(s.cost_advantages) if cfg.cost_advantage == "scaled" else centred
 
     # --- update --------------------------------------------------------------------------------
 
-    def _value_loss(self, values: torch.Tensor, old_values: torch.Tensor, returns: torch.Tensor) -> torch.Tensor:
+    def _value_loss(self, values: torch.Tensor, old_values: torch.Tensor, returns: torch.Tensor,
+                    clip: bool) -> torch.Tensor:
         """Mean over the batch (dim 0) of rsl_rl's (optionally clipped) squared value error."""
         loss = (values - returns).pow(2)
-        if self.cfg.use_clipped_value_loss:
+        if clip:
             clipped = old_values + (values - old_values).clamp(-self.cfg.clip_param, self.cfg.clip_param)
             loss = torch.max(loss, (clipped - returns).pow(2))
         return loss.mean(0)
@@ -297,7 +309,9 @@ class P3O:
         names = ("actor_obs", "critic_obs", "actions", "means", "stds", "log_probs", "values", "returns",
                  "advantages", "cost_values", "cost_returns", "cost_advantages")
         batch = {n: getattr(s, n).flatten(0, 1) for n in names}
-        mean_costs = s.raw_costs.flatten(0, 1).mean(0)  # fixed for the whole update: J_C of this rollout
+        # fixed for the whole update: J_C of this rollout, over the robot-steps each cost applies to
+        mean_costs = s.raw_costs.flatten(0, 1).sum(0) / s.cost_applies.flatten(0, 1).sum(0).clamp(min=1.0)
+        kappa = self.kappa
         size = batch["values"].shape[0]
         mini = size // cfg.num_mini_batches
         sums: dict[str, float] = defaultdict(float)
@@ -315,9 +329,9 @@ class P3O:
                     self._adapt_learning_rate(kl)
 
                 policy_loss, info = p3o_loss(log_probs, mb["log_probs"], mb["advantages"], mb["cost_advantages"],
-                                             mean_costs, cfg.kappa, cfg.gamma, cfg.cost_limits, cfg.clip_param)
-                value_loss = self._value_loss(values, mb["values"], mb["returns"])
-                cost_value_loss = self._value_loss(cost_values, mb["cost_values"], mb["cost_returns"]).sum()
+                                             mean_costs, kappa, cfg.gamma, cfg.cost_limits, cfg.clip_param)
+                value_loss = self._value_loss(values, mb["values"], mb["returns"], cfg.use_clipped_value_loss)
+                cost_value_loss = self._value_loss(cost_values, mb["cost_values"], mb["cost_returns"], False).sum()
                 loss = (policy_loss + cfg.value_loss_coef * value_loss
                         + cfg.cost_value_loss_coef * cost_value_loss - cfg.entropy_coef * entropy)
                 if not torch.isfinite(loss):  # stop before the step: NaN weights would poison every later update
@@ -344,11 +358,20 @@ class P3O:
         n = cfg.num_learning_epochs * cfg.num_mini_batches
         out = {key: v / n for key, v in sums.items()}
         out["learning_rate"] = self.learning_rate
-        out["kappa"] = cfg.kappa
+        out["kappa"] = kappa
+        self.updates += 1
         for i in range(self.num_costs):
             out[f"mean_cost_{i}"] = mean_costs[i].item()
         s.clear()
         return out
+
+    @property
+    def kappa(self) -> float:
+        """The penalty weight of the next update: kappa_start ramped linearly to kappa."""
+        cfg = self.cfg
+        if self.updates >= cfg.kappa_ramp_iterations:
+            return cfg.kappa
+        return cfg.kappa_start + (cfg.kappa - cfg.kappa_start) * self.updates / cfg.kappa_ramp_iterations
 
     # --- inference and checkpoints -------------------------------------------------------------
 
@@ -360,11 +383,12 @@ class P3O:
     def state_dict(self) -> dict:
         """A copy (later updates do not change it) of networks, normalizers, optimizer and learning rate."""
         return copy.deepcopy({"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
-                              "learning_rate": self.learning_rate})
+                              "learning_rate": self.learning_rate, "updates": self.updates})
 
     def load_state_dict(self, state: dict) -> None:
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.learning_rate = state["learning_rate"]
+        self.updates = state.get("updates", 0)  # checkpoints before the kappa ramp: its clock never ran
         for group in self.optimizer.param_groups:
             group["lr"] = self.learning_rate

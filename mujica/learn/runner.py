@@ -72,10 +72,7 @@ class P3ORunner:
         self.writer: SummaryWriter | None = None  # made when training starts: a refused run writes nothing
         self.wall_s = 0.0  # training time over all sessions of this run, for the budget
         self.last_checkpoint: str | None = None
-        # episodes start at random points of their length (as rsl_rl's init_at_random_ep_len), so
-        # resets spread out instead of all robots timing out together; a resume restores the real ones
-        fraction = torch.rand(n, generator=env.generator)
-        env.episode_length_buf[:] = (fraction * env.max_episode_steps).long()
+        env.spread_episode_starts()  # resets spread over the episode length; a resume restores the real ones
 
     # --- one iteration ----------------------------------------------------------------------------
     @torch.no_grad()
@@ -96,7 +93,8 @@ class P3ORunner:
             all_failed |= extras["diverged"].all()  # read once after the rollout: no sync per step
             obs = obs.to(self.device)
             ids, terminal = extras["terminal_ids"], extras["terminal_obs"]
-            alg.process_env_step(rewards, extras["costs"], dones, extras["time_outs"], terminal["critic"], ids)
+            alg.process_env_step(rewards, extras["costs"], dones, extras["time_outs"], terminal["critic"], ids,
+                                 extras["cost_applies"])
             # o_{t+1} of an ending episode is its own last observation, not the next episode's first
             next_obs = obs["policy"].clone()
             next_obs[ids] = terminal["policy"].to(self.device)
