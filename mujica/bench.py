@@ -10,6 +10,7 @@ import torch
 from mujica import robot
 from mujica.config import ConfigError
 from mujica.env import EnvConfig, MujicaEnv
+from mujica.evaluate.curves import read_scalars, steps_per_iteration
 from mujica.learn.p3o import P3OConfig
 from mujica.terrain import TerrainConfig
 
@@ -227,29 +228,6 @@ def _run_parallel(commands: list[list[str]], parallel: int) -> list[str]:
     return outputs
 
 
-def read_scalars(log_dir: str) -> dict[str, tuple[list[int], list[float]]]:
-    """Every TensorBoard scalar of a run, tags without a leading '/': {tag: (iterations, values)}."""
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
-    acc = EventAccumulator(log_dir, size_guidance={"scalars": 0})
-    acc.Reload()
-    out = {}
-    for tag in acc.Tags()["scalars"]:
-        events = acc.Scalars(tag)
-        out[tag.lstrip("/")] = ([e.step for e in events], [e.value for e in events])
-    return out
-
-
-def _steps_per_iteration(run_dir: str) -> int:
-    """Environment steps per iteration of a run, from the config.json `mujica train` wrote there."""
-    import json
-    import os
-
-    with open(os.path.join(run_dir, "config.json")) as f:
-        cfg = json.load(f)
-    return cfg["env"]["num_envs"] * cfg["num_steps_per_env"]
-
-
 def plot_curves(runs: dict[str, list[dict]], tags: tuple[str, ...], steps_per_iteration: int, out: str) -> dict:
     """One panel per tag: for each label, the mean over its runs (`read_scalars` dicts) against
     environment steps, shaded between their min and max. Returns {(label, tag): [each run's mean of
@@ -306,7 +284,7 @@ def bench_compare(iterations: int = 150, seeds: int = 2, num_envs: int = 1024, l
     for key, line in zip(keys, lines):
         run_dir = json.loads(line)["run_dir"]  # `mujica train` ends with its run folder
         curves[key] = read_scalars(run_dir)
-        steps_per_iteration = _steps_per_iteration(run_dir)
+        steps_per_iteration = steps_per_iteration(run_dir)
     result = {"iterations": iterations, "seeds": seeds, "env_steps": iterations * steps_per_iteration,
               "log_root": log_root}
     labels = {"p3o": "p3o (kappa=0)", "ppo": "ppo (rsl_rl)"}
@@ -338,7 +316,7 @@ def bench_constraint(minutes: float = 30.0, num_envs: int = 1024, eval_seconds: 
 
     p3o, ppo = (json.loads(line) for line in lines)
     runs = {f"p3o (limit {dc_limit})": [read_scalars(p3o["log_dir"])], "ppo (rsl_rl)": [read_scalars(ppo["log_dir"])]}
-    plot_curves(runs, CONSTRAINED, _steps_per_iteration(p3o["log_dir"]), out)
+    plot_curves(runs, CONSTRAINED, steps_per_iteration(p3o["log_dir"]), out)
     ratio = lambda a, b: round(a / max(b, 1e-9), 4)  # noqa: E731
     return {"dc_limit": dc_limit, "plot": out, "p3o": p3o, "ppo": ppo,
             "violation_ratio": ratio(p3o["violation_rate"], ppo["violation_rate"]),

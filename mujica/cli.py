@@ -1,4 +1,4 @@
-"""The `mujica` command: train | presets | eval | report | play | export | sim2sim | deploy | bench | terrain. Thin: parse, check, build from
+"""The `mujica` command: train | presets | eval | report | play | export | sim2sim | deploy | bench | curves | terrain. Thin: parse, check, build from
 presets, run."""
 
 from __future__ import annotations
@@ -105,6 +105,17 @@ def _bench(args) -> None:
         result = bench.bench_learn(minutes=args.minutes, num_envs=args.num_envs, eval_seconds=args.eval_seconds,
                                    overrides=tuple(args.set), preset_name=args.preset or "flat")
     print(json.dumps(result))
+
+
+def _curves(args) -> None:
+    from mujica.evaluate.curves import learning_curves, parse_runs
+    from mujica.evaluate.tasks import check_tasks
+
+    check_output_file(args.out, "--out", (".png",))
+    check_tasks(args.tasks, args.levels)
+    runs = parse_runs(args.runs)
+    curves = learning_curves(runs, args.tasks, args.levels, args.robots, args.tags, args.out, args.every)
+    print(json.dumps({"out": args.out, "checkpoints": len(curves["scores"])}))
 
 
 def _eval_config(args):
@@ -325,6 +336,16 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", help="compare, constraint: the plot (default compare.png, constraint.png)")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="learn: config overrides")
     p.set_defaults(func=_bench)
+
+    p = sub.add_parser("curves", help="learning curves by the evaluation protocol: every checkpoint of runs, scored")
+    p.add_argument("runs", nargs="+", metavar="[LABEL=]RUN_DIR", help="runs sharing a label are seeds of one curve")
+    p.add_argument("--tasks", nargs="+", required=True, metavar="TASK", help="evaluation tasks, e.g. slope_recovery")
+    p.add_argument("--levels", nargs="+", type=int, default=[1], metavar="L", help="evaluation levels (default 1)")
+    p.add_argument("--robots", type=positive_int, default=32, help="robots per task and level (default 32)")
+    p.add_argument("--tags", nargs="*", default=[], help="training scalars beside them; * averages the matches")
+    p.add_argument("--every", type=positive_int, default=1, help="score every N-th checkpoint (and the last)")
+    p.add_argument("--out", default="curves.png", help="the plot; .json and .csv beside it")
+    p.set_defaults(func=_curves)
 
     p = sub.add_parser("terrain", help="look at the terrain grid")
     p.add_argument("what", choices=("preview",))

@@ -1,0 +1,175 @@
+"""`mujica curves`: learning curves by the paper's protocol. Every checkpoint of a run is scored on
+evaluation tasks with the mean action (as deployed, unlike training's logged success, which uses
+sampled actions: a stand within 0.5 rad and 0.5 rad/s is out of reach with the exploration noise),
+and plotted against environment steps beside chosen training scalars.
+
+Runs given as `label=folder` share a curve when their labels match (seeds): the line is their mean,
+the band their range. Scalar tags may hold `*`: the mean over the matching tags (one per terrain, say).
+"""
+
+from __future__ import annotations
+
+import csv
+import fnmatch
+import json
+import os
+import re
+
+import numpy as np
+
+from mujica.config import ConfigError
+
+_MODEL = re.compile(r"^model_(\d+)\.pt$")
+
+
+def read_scalars(log_dir: str) -> dict[str, tuple[list[int], list[float]]]:
+    """Every TensorBoard scalar of a run, tags without a leading '/': {tag: (iterations, values)}."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(log_dir, size_guidance={"scalars": 0})
+    acc.Reload()
+    out = {}
+    for tag in acc.Tags()["scalars"]:
+        events = acc.Scalars(tag)
+        out[tag.lstrip("/")] = ([e.step for e in events], [e.value for e in events])
+    return out
+
+
+def scalar(scalars: dict, pattern: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """(iterations, values) of a tag, or the mean over the tags matching a `*` pattern (over the
+    iterations all of them logged); None when nothing matches."""
+    tags = sorted(t for t in scalars if fnmatch.fnmatchcase(t, pattern))
+    if not tags:
+        return None
+    common = sorted(set.intersection(*(set(scalars[t][0]) for t in tags)))
+    values = [dict(zip(*scalars[t])) for t in tags]
+    return np.array(common), np.array([np.mean([v[i] for v in values]) for i in common])
+
+
+def parse_runs(items: list[str]) -> dict[str, list[str]]:
+    """{label: [run folders]} from `label=folder` or bare folders (labelled by their name)."""
+    runs: dict[str, list[str]] = {}
+    for item in items:
+        label, _, folder = item.rpartition("=") if "=" in item else (os.path.basename(item.rstrip("/")), "", item)
+        if not os.path.isdir(folder):
+            raise ConfigError(f"no run folder '{folder}'")
+        if not any(_MODEL.match(f) for f in os.listdir(folder)):
+            raise ConfigError(f"run folder '{folder}' holds no checkpoint (model_<N>.pt)")
+        runs.setdefault(label, []).append(folder)
+    return runs
+
+
+def checkpoints(folder: str, every: int = 1) -> list[tuple[int, str]]:
+    """(iteration, path) of a run's checkpoints, oldest first, every `every`-th one and the last."""
+    found = sorted((int(m.group(1)), os.path.join(folder, f)) for f in os.listdir(folder) if (m := _MODEL.match(f)))
+    return [c for k, c in enumerate(found) if k % every == 0 or k == len(found) - 1]
+
+
+def score_checkpoint(path: str, tasks: list[str], levels: list[int], robots: int) -> dict:
+    """{task: {"success": [per level], "violation_rate": [...], "fall_rate": [...]}} and the budget."""
+    from mujica.evaluate.run import EvalConfig, run_task, summarize_cells
+    from mujica.evaluate.tasks import TASK
+    from mujica.learn.policy import load_policy
+
+    policy = load_policy(path)
+    cfg = EvalConfig(tasks=tuple(tasks), levels=tuple(levels), seeds=1, robots=robots, num_threads=1)
+    out = {"steps": policy.budget.get("env_steps"), "wall_s": policy.budget.get("wall_s")}
+    for name in tasks:
+        cells = summarize_cells(name, levels, [run_task(path, policy.spec, TASK[name], cfg, seed=0)])
+        out[name] = {k: [c[k] for c in cells] for k in ("success", "violation_rate", "fall_rate")}
+    return out
+
+
+def learning_curves(runs: dict[str, list[str]], tasks: list[str], levels: list[int], robots: int,
+                    tags: list[str], out: str, every: int = 1) -> dict:
+    """Score every checkpoint, plot success per task (one panel per task and level) and the tags
+    against environment steps; writes `out` (.png), and beside it .json and .csv with the numbers."""
+    from tqdm import tqdm
+
+    todo = [(label, folder, it, path) for label, folders in runs.items() for folder in folders
+            for it, path in checkpoints(folder, every)]
+    scores = []
+    for label, folder, it, path in tqdm(todo, desc="checkpoints", unit="ckpt"):
+        scores.append({"label": label, "run": folder, "iteration": it, **score_checkpoint(path, tasks, levels, robots)})
+    curves = {"tasks": tasks, "levels": levels, "robots": robots, "scores": scores, "tags": {}}
+    for label, folders in runs.items():
+        for folder in folders:
+            scalars = read_scalars(folder)
+            steps = steps_per_iteration(folder)
+            for tag in tags:
+                series = scalar(scalars, tag)
+                if series is not None:
+                    curves["tags"].setdefault(tag, []).append(
+                        {"label": label, "run": folder, "steps": ((series[0] + 1) * steps).tolist(),
+                         "values": series[1].tolist()})
+    _plot(curves, out)
+    stem = os.path.splitext(out)[0]
+    with open(f"{stem}.json", "w") as f:
+        json.dump(curves, f, indent=1)
+    with open(f"{stem}.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["label", "run", "iteration", "env_steps", "task", "level", "success", "violation_rate", "fall_rate"])
+        for s in scores:
+            for task in tasks:
+                for k, level in enumerate(levels):
+                    w.writerow([s["label"], s["run"], s["iteration"], s["steps"], task, level, s[task]["success"][k],
+                                s[task]["violation_rate"][k], s[task]["fall_rate"][k]])
+    return curves
+
+
+def steps_per_iteration(run_dir: str) -> int:
+    """Environment steps per iteration of a run, from the config.json `mujica train` wrote there."""
+    with open(os.path.join(run_dir, "config.json")) as f:
+        cfg = json.load(f)
+    return cfg["env"]["num_envs"] * cfg["num_steps_per_env"]
+
+
+def _band(ax, series: list[tuple[np.ndarray, np.ndarray]], label: str, colour: str) -> None:
+    """Mean over runs on the first run's x (the runs of one label share their checkpoint steps)."""
+    n = min(len(x) for x, _ in series)
+    x = series[0][0][:n]
+    y = np.array([v[:n] for _, v in series], dtype=float)
+    ax.plot(x, y.mean(0), color=colour, label=f"{label} ({len(series)} run{'s' if len(series) > 1 else ''})")
+    if len(series) > 1:
+        ax.fill_between(x, y.min(0), y.max(0), color=colour, alpha=0.25)
+
+
+def _plot(curves: dict, out: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = [(t, k) for t in curves["tasks"] for k in range(len(curves["levels"]))] + list(curves["tags"])
+    cols = min(3, len(panels))
+    rows = -(-len(panels) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 3.6 * rows), squeeze=False)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    labels = list(dict.fromkeys(s["label"] for s in curves["scores"]))
+    for ax, panel in zip(axes.flat, panels):
+        for label, colour in zip(labels, colours):
+            if isinstance(panel, tuple):
+                task, k = panel
+                by_run: dict[str, list] = {}
+                for s in curves["scores"]:
+                    if s["label"] == label:
+                        by_run.setdefault(s["run"], []).append((s["steps"], s[task]["success"][k]))
+                series = [(np.array([p[0] for p in v]), np.array([p[1] for p in v])) for v in by_run.values()]
+                ax.set_title(f"{task}, level {curves['levels'][k]}: success (mean action)")
+                ax.set_ylim(-0.03, 1.03)
+            else:
+                series = [(np.array(r["steps"]), np.array(r["values"])) for r in curves["tags"][panel]
+                          if r["label"] == label]
+                ax.set_title(panel)
+            if series:
+                _band(ax, series, label, colour)
+        ax.set_xlabel("environment steps")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    for ax in list(axes.flat)[len(panels):]:
+        ax.axis("off")
+    fig.tight_layout()
+    tmp = f"{out}.tmp.png"
+    fig.savefig(tmp, dpi=90)
+    plt.close(fig)
+    os.replace(tmp, out)

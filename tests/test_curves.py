@@ -1,0 +1,45 @@
+"""`mujica curves`: every checkpoint of a run scored by the evaluation protocol, plotted."""
+
+import json
+import os
+import shutil
+
+import pytest
+
+from mujica.config import ConfigError
+from mujica.evaluate.curves import checkpoints, learning_curves, parse_runs, read_scalars, scalar
+
+
+def test_checkpoints_scored_by_the_protocol_and_plotted(tiny_runs, tmp_path):
+    source = tiny_runs["p3o"].log_dir
+    assert [it for it, _ in checkpoints(source)] == [1, 2]
+    assert [it for it, _ in checkpoints(source, every=5)] == [1, 2]  # the first, every 5th, and the last
+    run = str(tmp_path / "run")
+    shutil.copytree(source, run)
+    os.remove(os.path.join(run, "model_1.pt"))  # one checkpoint keeps the test short
+    runs = parse_runs([f"tiny={run}"])
+    assert runs == {"tiny": [run]}
+    out = str(tmp_path / "curves.png")
+    curves = learning_curves(runs, ["slope_recovery"], [1], robots=1, tags=["p3o/mean_cost_*"], out=out)
+    assert os.path.getsize(out) > 10_000
+    assert [(s["iteration"], s["steps"]) for s in curves["scores"]] == [(2, 2 * 16 * 8)]  # its own budget
+    success = curves["scores"][0]["slope_recovery"]["success"]
+    assert len(success) == 1 and success[0] in (0.0, 1.0)
+    with open(tmp_path / "curves.json") as f:
+        assert json.load(f)["tasks"] == ["slope_recovery"]
+    assert (tmp_path / "curves.csv").read_text().count("\n") == 2  # header + one checkpoint
+    # the wildcard averages the matching tags (here: the two costs' rates)
+    scalars = read_scalars(run)
+    tags = [t for t in scalars if t.startswith("p3o/mean_cost_")]
+    assert len(tags) == 2
+    steps, mean = scalar(scalars, "p3o/mean_cost_*")
+    first = [dict(zip(*scalars[t]))[steps[0]] for t in tags]
+    assert mean[0] == pytest.approx(sum(first) / len(first))
+    assert scalar(scalars, "no/such/*") is None
+
+
+def test_bad_runs_are_named(tmp_path):
+    with pytest.raises(ConfigError, match="no run folder"):
+        parse_runs([str(tmp_path / "missing")])
+    with pytest.raises(ConfigError, match="holds no checkpoint"):
+        parse_runs([f"x={tmp_path}"])
