@@ -240,3 +240,34 @@ def test_kappa_ramps_from_its_start_to_its_final_value():
     other.load_state_dict(state)
     assert other.kappa == 1.0 and other.updates == 6
     assert _agent().kappa == 1.0  # no ramp: the full weight from the first update
+
+
+# --- recovery's goal is reachable: the standing pose's own sag, the curriculum under exploration noise ---------
+def test_a_robot_standing_on_the_default_targets_meets_the_standing_test(small_cfg):
+    """PD at Kp 40 sags under the robot's weight: the default pose's targets leave the legs 0.57 rad
+    (norm) off the pose. The success test must call that standing, or recovery can never succeed."""
+    from mujica.env.success import standing
+
+    env = MujicaEnv(small_cfg.override("num_envs=32").override("commands.lin_vel_x=(0.0, 0.0)")
+                    .override("commands.lin_vel_y=(0.0, 0.0)").override("commands.ang_vel_z=(0.0, 0.0)"))
+    env.restart()
+    share = []
+    for step in range(100):
+        env.step(torch.zeros(32, 16))
+        if step >= 50:  # settled
+            share.append(standing(env).float().mean())
+    assert float(torch.stack(share).mean()) >= 0.9
+
+
+def test_the_recovery_curriculum_does_not_ask_for_steadiness(small_cfg):
+    from mujica.env.success import in_standing_pose, standing
+
+    env = MujicaEnv(mixed_grid(small_cfg))
+    env.projected_gravity = torch.tensor([[0.0, 0.0, -1.0]]).repeat(env.num_envs, 1)
+    env.joint_pos = env.default_joint_pos.repeat(env.num_envs, 1)
+    env.base_ang_vel_b = torch.tensor([[2.0, 0.0, 0.0]]).repeat(env.num_envs, 1)  # rocking, as noise makes it
+    assert not bool(standing(env).any())
+    assert bool(in_standing_pose(env).all())
+    env.success.at_goal = torch.zeros(env.num_envs, dtype=torch.bool)
+    goal = env._curriculum_goal()
+    assert torch.equal(goal, env.is_skill["recover"])  # recovery robots by their pose; others by their own rule

@@ -151,9 +151,11 @@ class RecoverSkill(Config):
     success_within_s: float = param(3.5, ge=0, doc="s after the fall: a stand reached by then and held for "
                                     "success_hold_s lies within the paper's 4 s")
     success_hold_s: float = param(0.5, gt=0, doc="s: 'stable' standing")
-    pose_tolerance: float = param(0.5, gt=0, doc="rad, norm of the leg-joint error to the standing pose "
-                                  "(also the curriculum's test)")
-    max_ang_vel: float = param(0.5, gt=0, doc="rad/s: 'stable', the base no longer turning")
+    pose_tolerance: float = param(1.0, gt=0, doc="rad, norm of the 12 leg joints' error to the standing pose "
+                                  "(0.29 rad RMS): the default pose's own PD sag under the robot's weight is 0.57 "
+                                  "(median; 0.79 p90), so 0.5 failed robots standing still (docs/decisions.md)")
+    max_ang_vel: float = param(0.5, gt=0, doc="rad/s: 'stable', the base no longer turning (success only: the "
+                               "curriculum judges training's sampled actions, whose noise alone rocks the base at ~2)")
 
     def validate(self) -> None:
         if self.free_fall_s >= self.episode_length_s:

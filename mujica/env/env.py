@@ -435,8 +435,17 @@ class MujicaEnv(VecEnv):
             commanded_distance=self.commanded_xy[env_ids].norm(dim=1),
             survived_fraction=self.episode_length_buf[env_ids].float() / self.max_episode_steps[env_ids],
             tile_size=self.cfg.terrain.tile_size,
-            at_goal=self.success.at_goal[env_ids],
+            at_goal=self._curriculum_goal()[env_ids],
         )
+
+    def _curriculum_goal(self) -> torch.Tensor:
+        """(N,) bool: each robot at its skill's curriculum goal now (its success goal unless the skill
+        names another: recovery's leaves out the steadiness that exploration noise rules out)."""
+        at_goal = self.success.at_goal
+        for i, s in enumerate(REGISTRY):
+            if s.curriculum_goal is not None:
+                at_goal = torch.where(self.skill == i, s.curriculum_goal(self), at_goal)
+        return at_goal
 
     # --- observations ----------------------------------------------------------------------
     def _observations(self, ids: torch.Tensor | None = None) -> TensorDict:

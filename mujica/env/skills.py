@@ -24,7 +24,7 @@ import torch
 from mujica import rotations
 from mujica.config import Config
 from mujica.env.config import RewardConfig, SkillsConfig
-from mujica.env.success import on_platform, standing
+from mujica.env.success import in_standing_pose, on_platform, standing
 from mujica.terrain import pit_depth
 
 if TYPE_CHECKING:
@@ -110,6 +110,7 @@ class Skill:
     goal: Callable[["MujicaEnv"], torch.Tensor] | None  # None: moving's tracking rule decides success
     curriculum: str  # "distance": promoted by the distance covered; "goal": by ending the episode at its goal
     follow_commands: Callable[["MujicaEnv", torch.Tensor], None] | None = None  # per-step command update
+    curriculum_goal: Callable[["MujicaEnv"], torch.Tensor] | None = None  # "goal" curriculum's test (None: goal)
     resamples_commands: bool = True  # False: one command per episode (CommandConfig.resample_time_s is moving's)
     on_reset: Callable[["MujicaEnv", torch.Tensor, torch.Tensor], None] | None = None
 
@@ -134,7 +135,7 @@ REGISTRY = (
           commands=climb_commands, goal=on_platform, curriculum="distance", follow_commands=follow_climb_commands,
           on_reset=climb_reset, resamples_commands=False),  # a new direction could send it back over the pit
     Skill("recover", start="drop", terminates_on_trunk_contact=False, costs=("dc_motor",),
-          commands=no_commands, goal=standing, curriculum="goal"),
+          commands=no_commands, goal=standing, curriculum="goal", curriculum_goal=in_standing_pose),
 )
 SKILLS = tuple(s.name for s in REGISTRY)
 BY_NAME = {s.name: s for s in REGISTRY}

@@ -60,6 +60,16 @@ def standing(env: "MujicaEnv") -> torch.Tensor:
                        pose_tolerance=rec.pose_tolerance, max_ang_vel=rec.max_ang_vel)
 
 
+def in_standing_pose(env: "MujicaEnv") -> torch.Tensor:
+    """`standing` without the steadiness test: the recovery curriculum's "within a certain range of
+    the standard standing posture" (paper Sec. V-A), fair to training's sampled actions."""
+    rec = env.cfg.skills.recover
+    legs = robot.NUM_LEG_JOINTS
+    return is_standing(env.projected_gravity, env.joint_pos[:, :legs] - env.default_joint_pos[:legs],
+                       env.base_ang_vel_b, upright_angle=env.cfg.rewards.upright_angle,
+                       pose_tolerance=rec.pose_tolerance, max_ang_vel=torch.inf)
+
+
 def on_platform(env: "MujicaEnv") -> torch.Tensor:
     """Out of the pit: the platform's top is the spawn ground plus the pit depth (its wall height)."""
     rim = env.start_ground + env.pit_depth - env.cfg.skills.climb.platform_margin
