@@ -1,4 +1,5 @@
-"""The state estimator: Sinkhorn codes, the SwAV loss, the networks, the learner and the history."""
+"""The state estimator: Sinkhorn codes, the SwAV loss, the networks, their memory (carried or
+window), the learner and the history, old configs read as window ones."""
 
 import dataclasses
 import io
@@ -8,6 +9,8 @@ import torch
 import torch.nn.functional as F
 
 from mujica.config import ConfigError
+from mujica.learn.checkpoint import CheckpointError, check_compatible
+from mujica.learn.config import TrainConfig
 from mujica.learn.estimator import (EstimatorConfig, EstimatorLearner, ObservationHistory, StateEstimator,
                                     sinkhorn, swav_loss)
 
@@ -18,6 +21,25 @@ def test_config_bounds():
     with pytest.raises(ConfigError, match="history"):
         EstimatorConfig(history=0)
     assert EstimatorConfig().history == 6  # the paper's H
+    with pytest.raises(ConfigError, match="memory"):
+        EstimatorConfig(memory="forever")
+
+
+def test_configs_saved_before_the_memory_field_read_as_window():
+    assert EstimatorConfig().memory == "carried"  # the default: paper Eq. 5
+    old = EstimatorConfig().to_dict()
+    del old["memory"]
+    assert EstimatorConfig.from_dict(old).memory == "window"
+    assert EstimatorConfig.from_dict(EstimatorConfig().to_dict()).memory == "carried"  # a new file keeps its own
+    train = TrainConfig().to_dict()
+    del train["estimator"]["memory"]
+    assert TrainConfig.from_dict(train).estimator.memory == "window"  # nested, as in a checkpoint's header
+    assert TrainConfig().override("estimator.gru_hidden=32").estimator.memory == "carried"
+    # an old checkpoint resumes as the window run it was, and only as that
+    window = TrainConfig().override("estimator.memory='window'")
+    check_compatible(train, window.to_dict(), "old.pt")
+    with pytest.raises(CheckpointError, match="estimator.memory='window' -> 'carried'"):
+        check_compatible(train, TrainConfig().to_dict(), "old.pt")
 
 
 def test_sinkhorn_marginals():
@@ -74,16 +96,17 @@ def test_swav_loss_is_swapped_and_symmetric():
     assert all(t.grad is not None and t.grad.abs().sum() > 0 for t in (a, b, protos))
 
 
-def test_estimator_shapes_and_features():
-    est = StateEstimator(58, SMALL)
+@pytest.mark.parametrize("memory", ["carried", "window"])
+def test_estimator_shapes_and_features(memory):
+    est = StateEstimator(58, dataclasses.replace(SMALL, memory=memory))
     hist = torch.randn(5, 6, 58)
-    out = est(hist)
-    assert out.shape == (5, 3 + 18 + 4 + 8) and est.num_features == out.shape[1]
+    out, hidden = est(hist)
+    assert out.shape == (5, 3 + 18 + 4 + 8) and est.num_features == out.shape[1] and hidden.shape == (5, 32)
     parts = est.split(out)
     sizes = {k: v.shape[1] for k, v in parts.items()}
     assert sizes == dict(velocity=3, collision_logits=18, wheel_distance=4, latent=8)
     assert est.reference(hist[:, -1]).shape == (5, 8) and est.prototypes.shape == (8, 8)
-    feats = est.features(hist)
+    feats = est.to_features(out)
     assert feats.shape == out.shape
     probs, latent = feats[:, 3:21], feats[:, 25:]
     assert ((probs >= 0) & (probs <= 1)).all()
@@ -93,8 +116,65 @@ def test_estimator_shapes_and_features():
         est(torch.randn(5, 6, 57))
 
 
+def _streams(g, num_obs=12, steps=10):
+    """Two robots' observations (steps, 2, O): different in the first 4 steps, the same after, so
+    their last 6-frame windows are equal."""
+    obs = torch.randn(steps, 2, num_obs, generator=g)
+    obs[4:, 1] = obs[4:, 0]
+    return obs
+
+
+def _run(est, obs):
+    """The estimator's outputs (steps, N, F) over a stream, window and hidden state kept as `Policy` keeps them."""
+    hist = ObservationHistory(obs.shape[1], 6, obs.shape[2])
+    hist.reset(torch.arange(obs.shape[1]), obs[0])
+    out, hidden = est(hist.data)
+    outs = [out]
+    for o in obs[1:]:
+        hist.push(o)
+        out, hidden = est(hist.data, hidden)
+        outs.append(out)
+    assert torch.equal(hist.data[0], hist.data[1])  # the last windows are the same
+    return torch.stack(outs)
+
+
+@torch.no_grad()
+def test_the_carried_memory_reaches_beyond_the_window_and_the_window_one_does_not():
+    torch.manual_seed(0)
+    obs = _streams(torch.Generator().manual_seed(1))
+    carried = _run(StateEstimator(12, SMALL), obs)
+    assert (carried[-1, 0] - carried[-1, 1]).abs().max() > 1e-4  # remembers steps that left the window
+    window = _run(StateEstimator(12, dataclasses.replace(SMALL, memory="window")), obs)
+    assert torch.equal(window[-1, 0], window[-1, 1])
+    assert not torch.equal(window[3, 0], window[3, 1])  # while they differ inside the window, both see it
+
+
+def test_a_sequence_is_the_steps_run_one_by_one_and_its_gradients_cross_the_steps():
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(2)
+    est = StateEstimator(12, SMALL)
+    history = torch.randn(8, 3, 6, 12, generator=g).requires_grad_()
+    h0 = torch.randn(3, 32, generator=g)
+    starts = torch.zeros(8, 3, dtype=torch.bool)
+    starts[5, 1] = True  # robot 1's episode restarts at step 5
+    out = est.sequence(history, h0, starts)
+    h, expected = h0, []
+    for t in range(8):
+        step, h = est(history[t], torch.where(starts[t, :, None], 0.0, h))
+        expected.append(step)
+    torch.testing.assert_close(out, torch.stack(expected), rtol=0, atol=1e-6)
+    grad, = torch.autograd.grad(out[-1].sum(), history)
+    assert grad[0, 0].abs().sum() > 0  # step 7 learns from step 0 through h
+    assert grad[:5, 1].abs().sum() == 0 and grad[5:, 1].abs().sum() > 0  # but not across an episode start
+    # a window estimator's sequence is its steps, each on its own
+    est = StateEstimator(12, dataclasses.replace(SMALL, memory="window"))
+    grad, = torch.autograd.grad(est.sequence(history, h0, starts)[-1].sum(), history)
+    assert grad[:-1].abs().sum() == 0
+
+
 class _Toy:
-    """Velocity linear in the last frame, collisions thresholded projections of it."""
+    """Velocity linear in the last frame, collisions thresholded projections of it: rollouts of
+    `steps` x `n` independent windows (one episode each)."""
 
     def __init__(self, num_obs=12, seed=0):
         self.g = torch.Generator().manual_seed(seed)
@@ -103,13 +183,16 @@ class _Toy:
         self.col_w = torch.randn(num_obs, 18, generator=self.g)
         self.wheel_w = torch.randn(num_obs, 4, generator=self.g) * 0.05
 
-    def batch(self, n=256):
-        hist = torch.randn(n, 6, self.num_obs, generator=self.g)
-        last = hist[:, -1]
+    def batch(self, n=64, steps=4):
+        hist = torch.randn(steps, n, 6, self.num_obs, generator=self.g)
+        last = hist[:, :, -1]
         # a threshold above 0 makes the classes unbalanced: a base rate to beat
         col = (last @ self.col_w > 0.5 * self.col_w.norm(dim=0)).float()
-        return (hist, torch.randn(n, self.num_obs, generator=self.g), last @ self.vel_w, col,
-                last @ self.wheel_w, torch.ones(n, dtype=torch.bool))
+        starts = torch.zeros(steps, n, dtype=torch.bool)
+        starts[0] = True
+        return (hist, torch.zeros(steps, n, SMALL.gru_hidden), starts,
+                torch.randn(steps, n, self.num_obs, generator=self.g), last @ self.vel_w, col, last @ self.wheel_w,
+                torch.ones(steps, n, dtype=torch.bool))
 
 
 def test_learner_learns_velocity_and_collisions():
@@ -129,16 +212,52 @@ def test_learner_learns_velocity_and_collisions():
 def test_learner_ignores_invalid_samples():
     torch.manual_seed(0)
     toy = _Toy()
-    hist, nxt, vel, col, wheel, valid = toy.batch(64)
-    valid[::3] = False
+    hist, hidden, starts, nxt, vel, col, wheel, valid = toy.batch(16)
+    valid[:, ::3] = False  # some robots have no valid sample at all: their minibatch may hold none
+    valid[1::2, 1] = False
     for t in (nxt, vel, col, wheel):
         t[~valid] = float("nan")
     learner = EstimatorLearner(toy.num_obs, SMALL)
-    stats = learner.update(hist, nxt, vel, col, wheel, valid)
+    stats = learner.update(hist, hidden, starts, nxt, vel, col, wheel, valid)
     assert all(torch.isfinite(torch.tensor(v)) for v in stats.values()), stats
     assert all(torch.isfinite(p).all() for p in learner.estimator.parameters())
-    nothing = learner.update(hist, nxt, vel, col, wheel, torch.zeros(64, dtype=torch.bool))
+    nothing = learner.update(hist, hidden, starts, nxt, vel, col, wheel, torch.zeros_like(valid))
     assert all(v != v for v in nothing.values())  # NaN: nothing to learn from
+
+
+def _pulse_rollout(g, n=128, steps=12, num_obs=8):
+    """Episodes whose first observation holds the velocity c (3) and whose later ones are noise; the
+    target is c at every step. Only steps 6.. count (`valid`): their windows no longer hold c, so
+    only a memory longer than the window can know it."""
+    c = torch.randn(n, 3, generator=g)
+    hist, windows = ObservationHistory(n, 6, num_obs), []
+    for t in range(steps):
+        obs = 0.1 * torch.randn(n, num_obs, generator=g)
+        if t == 0:
+            obs[:, :3] = c
+            hist.reset(torch.arange(n), obs)
+        else:
+            hist.push(obs)
+        windows.append(hist.data)
+    starts, valid = torch.zeros(steps, n, dtype=torch.bool), torch.zeros(steps, n, dtype=torch.bool)
+    starts[0], valid[6:] = True, True
+    return (torch.stack(windows), torch.zeros(steps, n, SMALL.gru_hidden), starts,
+            torch.randn(steps, n, num_obs, generator=g), c.expand(steps, n, 3), torch.zeros(steps, n, 18),
+            torch.zeros(steps, n, 4), valid)
+
+
+@pytest.mark.parametrize("memory", ["carried", "window"])
+def test_the_update_teaches_the_carried_memory_what_left_the_window(memory):
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(1)
+    cfg = dataclasses.replace(SMALL, memory=memory, learning_rate=3e-3, num_mini_batches=1)
+    learner = EstimatorLearner(8, cfg, generator=torch.Generator().manual_seed(0))
+    stats = [learner.update(*_pulse_rollout(g)) for _ in range(120)]
+    error, zero = (sum(s[k] for s in stats[-10:]) / 10 for k in ("velocity_error", "zero_velocity_error"))
+    if memory == "carried":
+        assert error < 0.2 * zero, (error, zero)
+    else:  # the window cannot: it stays at doing nothing
+        assert error > 0.9 * zero, (error, zero)
 
 
 def test_history_reset_and_push():
@@ -174,7 +293,7 @@ def test_state_dict_round_trip_and_resume():
     torch.manual_seed(123)  # a different initialisation, overwritten by the load
     c = EstimatorLearner(toy.num_obs, SMALL, generator=torch.Generator().manual_seed(99))
     c.load_state_dict(torch.load(buf))
-    torch.testing.assert_close(c.estimator(batches[0][0]), a.estimator(batches[0][0]), rtol=0, atol=0)
+    torch.testing.assert_close(c.estimator(batches[0][0][0]), a.estimator(batches[0][0][0]), rtol=0, atol=0)
     for b in batches[3:]:
         sa, sc = a.update(*b), c.update(*b)
         assert sa == sc

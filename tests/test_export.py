@@ -1,5 +1,6 @@
-"""ONNX export of trained policies: parity with the torch `Policy` on observations of the environment
-(both algorithms), `OnnxPolicy`'s own window, the metadata round trip, refusals, and a runtime
+"""ONNX export of trained policies: parity with the torch `Policy` on sequences of observations of the
+environment (both algorithms; the carried estimator state step to step), `OnnxPolicy`'s own window and
+hidden state, the shipped schema-1 window export, the metadata round trip, refusals, and a runtime
 module that never imports torch."""
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from mujica.learn.policy import load_policy
 
 ATOL = 1e-5
 STEPS = 25
+SHIPPED = os.path.join(os.path.dirname(__file__), "..", "policies", "flat_move_p3o")
 
 
 @pytest.fixture(scope="module")
@@ -62,15 +64,16 @@ def test_onnx_matches_the_torch_policy_on_recorded_windows(exported, recording, 
     for obs, fresh in recording:
         policy.reset(fresh)
         expected = policy(obs).numpy()
-        window = policy.window if policy.estimator is not None else obs[:, None]  # PPO keeps no window
-        actions, estimate = runtime.run_window(window.numpy())
-        worst = max(worst, float(np.abs(actions - expected).max()))
-        if algo == "p3o":
+        if algo == "p3o":  # the torch policy's window and h_{t-1}: the graph must give its h_t
+            actions, estimate, hidden = runtime.run_window(policy.window.numpy(), policy.hidden_in.numpy())
+            np.testing.assert_allclose(hidden, policy.hidden.numpy(), atol=ATOL)
             parts = runtime.split(estimate)
             for name, value in policy.last_estimate.items():
                 np.testing.assert_allclose(parts[name], value.numpy(), atol=ATOL)
-        else:
-            assert estimate.shape == (8, 1) and not estimate.any()
+        else:  # PPO keeps no window, nor a hidden state
+            actions, estimate, hidden = runtime.run_window(obs[:, None].numpy())
+            assert estimate.shape == (8, 1) and not estimate.any() and hidden is None
+        worst = max(worst, float(np.abs(actions - expected).max()))
     assert worst <= ATOL, worst
 
 
@@ -88,6 +91,7 @@ def test_onnx_policy_keeps_the_window_as_the_torch_policy_does(exported, recordi
         np.testing.assert_allclose(got, expected, atol=ATOL)
         if algo == "p3o":
             np.testing.assert_allclose(runtime.window, policy.window[0].numpy(), atol=0)
+            np.testing.assert_allclose(runtime.hidden, policy.hidden.numpy(), atol=ATOL)  # carried, reset at 6
             for name, value in policy.last_estimate.items():
                 np.testing.assert_allclose(runtime.last_estimate[name], value[0].numpy(), atol=ATOL)
         else:
@@ -105,13 +109,39 @@ def test_metadata_round_trips_the_spec_and_the_budget(exported):
     assert json.loads(props["control_dt"]) == pytest.approx(0.02)
     assert json.loads(props["skill_indicators"]) == {"move": 0.0, "climb": 1.0, "recover": -1.0}
     meta = json.loads(props["mujica"])
-    assert meta["inputs"] == {"window": [6, 58], "newest": "last"} and meta["mujica_version"]
+    assert meta["inputs"] == {"window": [6, 58], "newest": "last", "hidden": 64} and meta["mujica_version"]
+    assert meta["outputs"]["next_hidden"] == [64] and meta["spec"]["estimator"]["memory"] == "carried"
+    assert summary["inputs"]["hidden"] == summary["outputs"]["next_hidden"] == ["batch", 64]
     assert [n for n, _ in meta["outputs"]["estimate"]["parts"]] == ["velocity", "collision_logits",
                                                                      "wheel_distance", "latent"]
     assert summary["bytes"] == os.path.getsize(path) and summary["opset"] == 17
     assert OnnxPolicy(exported["ppo"][1]).metadata["outputs"]["estimate"]["parts"] is None
     # the GRU is one ONNX node, not a loop
     assert "GRU" in {node.op_type for node in onnx.load(path).graph.node}
+
+
+def test_the_shipped_window_export_still_runs_as_its_policy_file_does(recording):
+    """policies/flat_move_p3o.onnx (schema 1) and the .pt it was exported from (policy schema 1), both
+    written before the carried memory: the window estimator on both sides, the same actions."""
+    runtime, policy = OnnxPolicy(SHIPPED + ".onnx"), load_policy(SHIPPED + ".pt", num_envs=1)
+    assert runtime.metadata["schema"] == 1 and runtime.hidden_size is None
+    assert [i.name for i in runtime.session.get_inputs()] == ["window"]
+    for step, (obs, _) in enumerate(recording):
+        if step == 12:
+            policy.reset(), runtime.reset()
+        np.testing.assert_allclose(runtime(obs[0].numpy()), policy(obs[:1])[0].numpy(), atol=ATOL)
+
+
+def test_a_window_memory_export_is_the_graph_it_was(recording, tmp_path):
+    """The shipped policy file exported again: no hidden state, the shipped export's outputs."""
+    summary = export_onnx(SHIPPED + ".pt", str(tmp_path / "again.onnx"))
+    again, shipped = OnnxPolicy(str(tmp_path / "again.onnx")), OnnxPolicy(SHIPPED + ".onnx")
+    assert again.hidden_size is None and "hidden" not in summary["inputs"] and again.metadata["schema"] == 2
+    assert [i.name for i in again.session.get_inputs()] == ["window"]
+    assert again.metadata["inputs"] == shipped.metadata["inputs"]
+    assert again.metadata["outputs"] == shipped.metadata["outputs"]
+    for obs, _ in recording:
+        np.testing.assert_allclose(again(obs[0].numpy()), shipped(obs[0].numpy()), atol=ATOL)
 
 
 def test_bad_outputs_are_refused_before_loading(tmp_path):

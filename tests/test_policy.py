@@ -1,5 +1,6 @@
 """The policy on its own: load_policy from a checkpoint of each algorithm or a policy file, in a
-process that never builds (nor imports) the environment; save_policy round trips; schemas."""
+process that never builds (nor imports) the environment; save_policy round trips; the estimator's
+hidden state per robot; schemas, the shipped schema-1 (window-memory) policy included."""
 
 import os
 import subprocess
@@ -10,7 +11,9 @@ import torch
 
 from mujica.env import observations
 from mujica.learn.checkpoint import CheckpointError
-from mujica.learn.policy import load_policy, save_policy
+from mujica.learn.policy import POLICY_SCHEMA, load_policy, save_policy
+
+SHIPPED = os.path.join(os.path.dirname(__file__), "..", "policies", "flat_move_p3o.pt")
 
 @pytest.fixture(scope="module")
 def runs(tiny_runs):
@@ -75,13 +78,14 @@ def test_policy_files_round_trip_with_spec_and_budget(runs, tmp_path):
     assert policy.budget["iterations"] == 2 and policy.budget["code_revision"]
     assert set(policy.budget["machine"]) >= {"host", "cpu", "cores", "torch"}
     obs = torch.randn(2, 58)
-    from_checkpoint = load_policy(runs["p3o"].last_checkpoint, num_envs=2)
-    assert torch.equal(policy(obs), from_checkpoint(obs))
+    expected = load_policy(runs["p3o"].last_checkpoint, num_envs=2)(obs)  # a fresh policy's first step
+    assert torch.equal(policy(obs), expected)
     # the file is small: networks only, no environment or optimizer state
     assert os.path.getsize(shipped) < os.path.getsize(runs["p3o"].last_checkpoint) / 3
     copy = str(tmp_path / "again.pt")
     save_policy(copy, policy, policy.budget)
-    assert torch.equal(load_policy(copy, num_envs=2)(obs), from_checkpoint(obs))
+    assert torch.load(copy, weights_only=False)["schema"] == POLICY_SCHEMA
+    assert torch.equal(load_policy(copy, num_envs=2)(obs), expected)
 
 
 def test_the_skill_indicator_input_and_shapes(runs):
@@ -99,7 +103,7 @@ def test_older_schemas_and_foreign_files_are_refused_saying_what_changed(runs, t
     state = torch.load(os.path.join(runs["p3o"].log_dir, "policy.pt"), weights_only=False)
     state["schema"] = 0
     torch.save(state, tmp_path / "old_policy.pt")
-    with pytest.raises(CheckpointError, match="policy '.*old_policy.pt' is of schema 0, this mujica reads 1"):
+    with pytest.raises(CheckpointError, match="policy '.*old_policy.pt' is of schema 0, this mujica reads 1, 2"):
         load_policy(str(tmp_path / "old_policy.pt"))
     checkpoint = torch.load(runs["p3o"].last_checkpoint, weights_only=False)
     del checkpoint["mujica_checkpoint"]  # the layout before schema 1
@@ -111,3 +115,38 @@ def test_older_schemas_and_foreign_files_are_refused_saying_what_changed(runs, t
         load_policy(str(tmp_path / "foreign.pt"))
     with pytest.raises(CheckpointError, match="no policy file"):
         load_policy(str(tmp_path / "missing.pt"))
+
+
+def _streams(steps=10):
+    """Observations (steps, 2, 58) of two robots: different in the first 4 steps, the same after (their
+    last 6-frame windows are equal)."""
+    obs = 0.3 * torch.randn(steps, 2, 58, generator=torch.Generator().manual_seed(4))
+    obs[4:, 1] = obs[4:, 0]
+    return obs
+
+
+def test_the_policy_carries_each_robot_s_estimator_state_and_reset_zeroes_it(runs):
+    policy = load_policy(runs["p3o"].last_checkpoint, num_envs=2)
+    assert policy.estimator.cfg.memory == "carried" and policy.hidden.shape == (2, 64) and not policy.hidden.any()
+    obs = _streams()
+    for o in obs:
+        actions = policy(o)
+    assert torch.equal(policy.window[0], policy.window[1])
+    assert not torch.equal(actions[0], actions[1])  # the same window, another past: other features, actions
+    assert not torch.equal(policy.last_estimate["velocity"][0], policy.last_estimate["velocity"][1])
+    # reset(ids) zeroes those robots' state: robot 1 then acts as a fresh policy does, robot 0 carries on
+    policy.reset(torch.tensor([1]))
+    fresh = load_policy(runs["p3o"].last_checkpoint, num_envs=2)
+    after = policy(obs[-1])
+    assert torch.equal(after[1], fresh(obs[-1])[1]) and not torch.equal(after[0], after[1])
+    assert not policy.hidden_in[1].any() and policy.hidden_in[0].any() and policy.started.tolist() == [False, True]
+
+
+def test_the_shipped_schema_1_policy_loads_as_the_window_estimator_it_was_trained_with():
+    state = torch.load(SHIPPED, weights_only=False)
+    assert state["schema"] == 1 and "memory" not in state["spec"]["estimator"] and POLICY_SCHEMA == 2
+    policy = load_policy(SHIPPED, num_envs=2)
+    assert policy.estimator.cfg.memory == "window"
+    for o in _streams():
+        actions = policy(o)
+    assert torch.equal(actions[0], actions[1])  # the window is all it remembers

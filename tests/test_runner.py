@@ -1,5 +1,5 @@
-"""The P3O runner's rollout: observation windows at episode boundaries, the estimator's o_{t+1},
-the deployable policy."""
+"""The P3O runner's rollout: observation windows at episode boundaries, the estimator's o_{t+1}, its
+hidden states and episode starts, the deployable policy."""
 
 import torch
 
@@ -34,6 +34,23 @@ def test_windows_hold_only_the_current_episode_and_o_next_is_the_terminal_one(sm
     assert torch.all(d["valid"])
 
 
+def test_the_rollout_stores_the_hidden_states_the_update_replays(small_cfg):
+    runner = make_runner(small_cfg)
+    runner.env.episode_length_buf[:] = 0  # every episode starts at step 0 and again at step 4
+    runner._collect()
+    d, est = runner.est_data, runner.estimator.estimator
+    assert d["starts"][0].all() and d["starts"][4].all() and not d["starts"][[1, 2, 3, 5]].any()
+    assert not d["hidden"][d["starts"]].any()  # an episode starts with no memory
+    with torch.no_grad():
+        for t in range(5):  # h_{t-1} of each step is the step before's h_t: the recurrence the update replays
+            h = torch.where(d["starts"][t + 1, :, None], 0.0, est(d["history"][t], d["hidden"][t])[1])
+            torch.testing.assert_close(h, d["hidden"][t + 1], rtol=0, atol=1e-6)
+        out = est.sequence(d["history"], d["hidden"][0], d["starts"])
+    torch.testing.assert_close(est.split(out[-1]), runner.policy.last_estimate, rtol=0, atol=1e-6)
+    stats = runner._update_estimator()
+    assert all(v == v for v in stats.values())
+
+
 def test_inference_policy_matches_the_training_actor(small_cfg):
     runner = make_runner(small_cfg)
     runner.learn(1)
@@ -41,7 +58,8 @@ def test_inference_policy_matches_the_training_actor(small_cfg):
     obs = runner.env.get_observations()
     actions = policy(obs)
     assert actions.shape == (8, 16) and torch.isfinite(actions).all()
-    features = runner.estimator.estimator.features(policy.history.data)
+    est = runner.estimator.estimator
+    features = est.to_features(est(policy.history.data)[0])  # a fresh policy's first step: zero hidden state
     expected = runner.alg.policy_inference(torch.cat([features, obs["policy"]], 1))
     assert torch.allclose(actions, expected)
     assert set(policy.last_estimate) == {"velocity", "collision_logits", "wheel_distance", "latent"}

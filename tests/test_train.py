@@ -11,6 +11,7 @@ from mujica import cli
 from mujica.config import ConfigError
 from mujica.learn.checkpoint import latest_checkpoint
 from mujica.learn.config import TrainConfig
+from mujica.learn.policy import load_policy
 from mujica.presets import preset
 from mujica.train import prepare, train
 
@@ -53,6 +54,19 @@ def test_p3o_resume_gives_the_same_next_iteration_as_an_uninterrupted_run(tmp_pa
     a, b = all_parameters(straight), all_parameters(resumed)
     assert all(torch.equal(a[k], b[k]) for k in a)
     assert torch.equal(straight.env.get_observations()["critic"], resumed.env.get_observations()["critic"])
+
+
+def test_a_checkpoint_from_before_the_carried_memory_resumes_as_the_window_run_it_was(tmp_path):
+    run = train(tiny(tmp_path, iterations=2, **{"estimator.memory": "window"}))
+    path = os.path.join(run.log_dir, "model_2.pt")
+    state = torch.load(path, weights_only=False)
+    del state["policy_hidden"], state["mujica_checkpoint"]["config"]["estimator"]["memory"]  # as written before
+    torch.save(state, path)
+    assert load_policy(path).estimator.cfg.memory == "window"
+    with pytest.raises(ConfigError, match="estimator.memory='window' -> 'carried'"):
+        train(tiny(tmp_path, iterations=3), resume=run.log_dir)  # it is not a carried-memory run
+    resumed = train(resume=run.log_dir, iterations=3)
+    assert resumed.iteration == 3 and resumed.cfg.estimator.memory == "window"
 
 
 def test_p3o_checkpoint_from_another_config_refused(tmp_path):

@@ -1,7 +1,8 @@
 """Run an exported policy (`mujica.deploy.export`) with onnxruntime, on the robot's computer.
 
 `OnnxPolicy` keeps one robot's observation window the way `mujica.learn.policy.Policy` does
-(newest last; an episode's first observation fills the whole window) and returns the mean actions.
+(newest last; an episode's first observation fills the whole window), and for a carried-memory
+estimator its GRU state (zeros at an episode's start), and returns the mean actions.
 This module imports neither torch nor any mujica module that does: the robot may not have torch,
 so every layout fact (the indicator's index, the estimate's parts) comes from the file's metadata.
 """
@@ -17,7 +18,8 @@ import onnxruntime as ort
 from mujica.config import ConfigError
 
 ONNX_FORMAT = "mujica-onnx"
-ONNX_SCHEMA = 1
+ONNX_SCHEMA = 2
+READS_SCHEMAS = (1, 2)  # schema 1 exports have no hidden state (window memory): they run as they did
 
 
 class OnnxPolicyError(ConfigError):
@@ -35,7 +37,8 @@ def _indicator_index(spec: dict) -> int:
 
 
 class OnnxPolicy:
-    """One robot's policy: observation (58,) -> mean actions (16,), with its observation window.
+    """One robot's policy: observation (58,) -> mean actions (16,), with its observation window and,
+    where the export has a "hidden" input, the estimator's GRU state `hidden` (1, G).
 
     `last_estimate` holds the estimator's parts (velocity, collision_logits, wheel_distance, latent)
     after each call, or None for a policy without an estimator (PPO)."""
@@ -59,9 +62,9 @@ class OnnxPolicy:
         if not ours:
             raise OnnxPolicyError(f"'{path}' is not a mujica policy export (no 'mujica' metadata of format "
                                   f"'{ONNX_FORMAT}')")
-        if meta.get("schema") != ONNX_SCHEMA:
+        if meta.get("schema") not in READS_SCHEMAS:
             raise OnnxPolicyError(f"'{path}' is a mujica export of schema {meta.get('schema')}, this mujica reads "
-                                  f"{ONNX_SCHEMA}: export the policy again with this version")
+                                  f"{', '.join(map(str, READS_SCHEMAS))}: export the policy again with this version")
         self.metadata = meta
         self.spec: dict = meta["spec"]
         self.budget: dict = meta["budget"]
@@ -70,12 +73,15 @@ class OnnxPolicy:
         parts = meta["outputs"]["estimate"]["parts"]
         self._parts = [(name, int(size)) for name, size in parts] if parts else None
         self.indicator_index = _indicator_index(self.spec)
+        self.hidden_size: int | None = meta["inputs"].get("hidden")  # None: the window is all the memory
         self.window = np.zeros((self.history, self.num_obs), dtype=np.float32)
+        self.hidden = np.zeros((1, self.hidden_size or 0), dtype=np.float32)
         self._fresh = True
         self.last_estimate: dict[str, np.ndarray] | None = None
 
     def reset(self) -> None:
-        """The next observation starts a new episode: it fills the whole window."""
+        """The next observation starts a new episode: it fills the whole window, the GRU state restarts
+        from zero."""
         self._fresh = True
 
     def split(self, estimate: np.ndarray) -> dict[str, np.ndarray] | None:
@@ -85,13 +91,17 @@ class OnnxPolicy:
         bounds = np.cumsum([size for _, size in self._parts])[:-1]
         return dict(zip((name for name, _ in self._parts), np.split(estimate, bounds, axis=-1)))
 
-    def run_window(self, window: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Windows (B, H, 58), newest last -> (actions (B, 16), estimate (B, E)); no state is touched."""
+    def run_window(self, window: np.ndarray, hidden: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
+        """Windows (B, H, 58), newest last, and for a carried memory h_{t-1} (B, G) (None: zeros, an
+        episode's start) -> (actions (B, 16), estimate (B, E), h_t (B, G) or None); no state is touched."""
         window = np.ascontiguousarray(window, dtype=np.float32)
         if window.ndim != 3 or window.shape[1:] != (self.history, self.num_obs):
             raise ValueError(f"windows must be (B, {self.history}, {self.num_obs}), got {window.shape}")
-        actions, estimate = self.session.run(None, {"window": window})
-        return actions, estimate
+        if self.hidden_size is None:
+            return (*self.session.run(None, {"window": window}), None)
+        if hidden is None:
+            hidden = np.zeros((len(window), self.hidden_size), dtype=np.float32)
+        return tuple(self.session.run(None, {"window": window, "hidden": np.ascontiguousarray(hidden, np.float32)}))
 
     def __call__(self, obs: np.ndarray, skill_indicator: float | None = None) -> np.ndarray:
         """Push `obs` (58,) (its zeta replaced by `skill_indicator` when given), return the actions (16,)."""
@@ -102,10 +112,13 @@ class OnnxPolicy:
             obs[self.indicator_index] = skill_indicator
         if self._fresh:
             self.window[:] = obs
+            self.hidden[:] = 0.0
             self._fresh = False
         else:
             self.window[:-1] = self.window[1:]  # numpy copies overlapping slices safely
             self.window[-1] = obs
-        actions, estimate = self.run_window(self.window[None])
+        actions, estimate, hidden = self.run_window(self.window[None], self.hidden)
+        if hidden is not None:
+            self.hidden = hidden
         self.last_estimate = self.split(estimate[0])
         return actions[0]

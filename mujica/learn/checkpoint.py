@@ -17,6 +17,7 @@ import subprocess
 import torch
 
 from mujica.config import ConfigError
+from mujica.learn.config import TrainConfig
 
 SCHEMA = 1
 HEADER = "mujica_checkpoint"
@@ -147,7 +148,9 @@ def config_differences(saved: dict, current: dict, prefix: str = "") -> list[str
 
 def check_compatible(saved: dict, current: dict, path: str, may_change: tuple[str, ...] = ("iterations",)) -> None:
     """A resume continues the run as it was configured: refuse a config that changes anything
-    else, naming the fields."""
+    else, naming the fields. `saved` is compared as read, so a field an older file lacks counts with
+    the value it meant then (estimator.memory: "window")."""
+    saved = TrainConfig.from_dict(saved).to_dict()
     changed = [f for f in config_differences(saved, current) if f not in may_change]
     if changed:
         shown = ", ".join(f"{f}={_get(saved, f)!r} -> {_get(current, f)!r}" for f in changed[:3])

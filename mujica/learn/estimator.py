@@ -1,14 +1,20 @@
 """The state estimator of MUJICA (paper Sec. IV-A, Eq. 5-7), trained the way HIM trains its own.
 
-An online encoder reads the last H observations (an MLP per frame, then a GRU over the window)
-and predicts f_t = [v_hat (3), c_hat (num_segments), u_hat (num_wheels), e_hat (L)]:
-base linear velocity in the body frame, one collision probability per robot segment, the
-wheel-ground distances and a latent. A reference encoder maps the successor observation o_{t+1}
-to a latent e_t; a SwAV loss (Caron et al. 2020) ties e_hat to e_t, so e_hat learns what the
-next observation will reveal. The explicit parts are regressed (MSE) or classified (BCE).
+An online encoder reads the last H observations and predicts
+f_t = [v_hat (3), c_hat (num_segments), u_hat (num_wheels), e_hat (L)]: base linear velocity in the
+body frame, one collision probability per robot segment, the wheel-ground distances and a latent.
+A reference encoder maps the successor observation o_{t+1} to a latent e_t; a SwAV loss (Caron et
+al. 2020) ties e_hat to e_t, so e_hat learns what the next observation will reveal. The explicit
+parts are regressed (MSE) or classified (BCE).
 
-The GRU re-runs the window from a zero hidden state every step: the window is the memory, and
-`ObservationHistory` refills it at each episode start, so nothing leaks across episodes.
+Its memory (`EstimatorConfig.memory`):
+- "carried", Eq. 5: f_t = GRU(NN(o_{t-H:t}), f_{t-1}). A fully connected NN reads the flattened
+  window and one GRU step carries the hidden state h from policy step to policy step; the caller keeps
+  h per robot and zeroes it at each episode start. Trained by backpropagation through each robot's
+  rollout (`sequence`).
+- "window", the earlier stateless variant: an MLP per frame, then the GRU over the window from a zero
+  state every step, so the memory is the window alone (H = 6 steps, 0.12 s).
+`ObservationHistory` refills the window at each episode start, so nothing leaks across episodes.
 """
 
 from __future__ import annotations
@@ -29,7 +35,11 @@ class EstimatorConfig(Config):
     to keep the update cheap on 2 CPU cores."""
 
     history: int = param(6, ge=1, doc="paper: H = 6 past observations")
-    frame_dims: tuple[int, ...] = param((64,), ge=1, nonempty=True, doc="per-frame MLP before the GRU; small, HIM-like")
+    memory: str = param("carried", choices=("carried", "window"),
+                        doc="carried: the GRU state goes from step to step, as Eq. 5 carries f_{t-1}; window: "
+                            "the earlier stateless variant, the GRU re-run over the window from zero")
+    frame_dims: tuple[int, ...] = param((64,), ge=1, nonempty=True,
+                                        doc="the MLP NN before the GRU (per frame in window mode); small, HIM-like")
     gru_hidden: int = param(64, ge=1, doc="GRU width: 64 keeps the rollout and update cheap on 2 cores "
                             "(docs/decisions.md)")
     latent_dim: int = param(16, ge=1, doc="size L of e_hat / e_t; HIM uses 16")
@@ -46,7 +56,15 @@ class EstimatorConfig(Config):
                                          "velocity's scale")
     swav_weight: float = param(1.0, ge=0, doc="weight of the SwAV loss")
     num_epochs: int = param(1, ge=1, doc="passes over a rollout; one keeps the update cheap")
-    num_mini_batches: int = param(4, ge=1, doc="as PPO's minibatches of the same rollout")
+    num_mini_batches: int = param(4, ge=1, doc="as PPO's minibatches of the same rollout (split by robot: "
+                                  "each keeps its whole sequence)")
+
+    @classmethod
+    def from_dict(cls, data: dict, prefix: str = "") -> "EstimatorConfig":
+        # saved before `memory` existed (checkpoints, policy files, config.json): trained with the window
+        if isinstance(data, dict) and "memory" not in data:
+            data = {**data, "memory": "window"}
+        return super().from_dict(data, prefix)
 
 
 def _mlp(dims: list[int]) -> nn.Sequential:
@@ -86,15 +104,16 @@ def swav_loss(online: torch.Tensor, target: torch.Tensor, prototypes: torch.Tens
 
 
 class StateEstimator(nn.Module):
-    """Online encoder (frame MLP + GRU + linear head), reference encoder and SwAV prototypes."""
+    """Online encoder (MLP + GRU + linear head), reference encoder and SwAV prototypes."""
 
     def __init__(self, num_obs: int, cfg: EstimatorConfig | None = None, num_segments: int = 18, num_wheels: int = 4):
         super().__init__()
         self.cfg = cfg = cfg or EstimatorConfig()
         self.num_obs, self.num_segments, self.num_wheels = num_obs, num_segments, num_wheels
-        frame_dims, reference_dims = [num_obs, *cfg.frame_dims], [num_obs, *cfg.reference_dims]
+        num_in = num_obs * cfg.history if cfg.memory == "carried" else num_obs  # NN reads the whole window
+        frame_dims, reference_dims = [num_in, *cfg.frame_dims], [num_obs, *cfg.reference_dims]
         self.frame = _mlp(frame_dims)
-        self.gru = nn.GRU(frame_dims[-1], cfg.gru_hidden, batch_first=True)
+        self.gru = nn.GRU(frame_dims[-1], cfg.gru_hidden, batch_first=True)  # one ONNX GRU node in both modes
         self.head = nn.Linear(cfg.gru_hidden, self.num_features)
         self.reference = nn.Sequential(_mlp(reference_dims), nn.Linear(reference_dims[-1], cfg.latent_dim))
         self.prototypes = nn.Parameter(torch.randn(cfg.num_prototypes, cfg.latent_dim))
@@ -103,25 +122,38 @@ class StateEstimator(nn.Module):
     def num_features(self) -> int:
         return 3 + self.num_segments + self.num_wheels + self.cfg.latent_dim
 
-    def forward(self, history: torch.Tensor) -> torch.Tensor:
-        """(B, H, num_obs), newest frame last -> (B, num_features); the collision part is logits."""
+    def forward(self, history: torch.Tensor, hidden: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, H, num_obs), newest frame last, and h_{t-1} (B, gru_hidden) (None: zeros, an episode's
+        start) -> (B, num_features), the collision part logits, and h_t. In window mode h_{t-1} is not
+        read: the GRU starts from zero over the window."""
         if history.dim() != 3 or history.shape[-1] != self.num_obs:
             raise ValueError(f"history must be (B, H, {self.num_obs}), got {tuple(history.shape)}")
-        _, h = self.gru(self.frame(history))  # zero initial state: the window is the memory
-        return self.head(h[-1])
+        if self.cfg.memory == "window":
+            _, h = self.gru(self.frame(history))
+        else:
+            _, h = self.gru(self.frame(history.flatten(1))[:, None], None if hidden is None else hidden[None])
+        return self.head(h[-1]), h[-1]
+
+    def sequence(self, history: torch.Tensor, hidden: torch.Tensor, starts: torch.Tensor) -> torch.Tensor:
+        """A rollout's outputs (T, B, num_features) from its windows (T, B, H, num_obs), h before its
+        first step (B, gru_hidden) and the episode starts (T, B), where h restarts from zero. Carried:
+        step by step as the policy ran, so gradients flow through h across the T steps."""
+        if self.cfg.memory == "window":  # no state between steps: one batched call
+            return self(history.flatten(0, 1))[0].unflatten(0, starts.shape)
+        outs = []
+        for window, start in zip(history, starts):
+            out, hidden = self(window, torch.where(start[:, None], 0.0, hidden))
+            outs.append(out)
+        return torch.stack(outs)
 
     def split(self, out: torch.Tensor) -> dict[str, torch.Tensor]:
         sizes = (3, self.num_segments, self.num_wheels, self.cfg.latent_dim)
         names = ("velocity", "collision_logits", "wheel_distance", "latent")
         return dict(zip(names, out.split(sizes, dim=-1)))
 
-    def features(self, history: torch.Tensor) -> torch.Tensor:
-        """What the actor consumes: [v_hat, collision probabilities, u_hat, unit latent]. Not
-        detached: the caller decides whether the policy loss may reach the estimator."""
-        return self.to_features(self.forward(history))
-
     def to_features(self, out: torch.Tensor) -> torch.Tensor:
-        """`features` from an output of `forward`."""
+        """What the actor consumes, from an output of `forward`: [v_hat, collision probabilities, u_hat,
+        unit latent]. Not detached: the caller decides whether the policy loss may reach the estimator."""
         parts = self.split(out)
         return torch.cat([parts["velocity"], torch.sigmoid(parts["collision_logits"]),
                           parts["wheel_distance"], F.normalize(parts["latent"], dim=-1)], dim=-1)
@@ -139,37 +171,46 @@ class EstimatorLearner:
         # minibatch order comes from this CPU generator only (not the global RNG): reproducible
         self.generator = generator if generator is not None else torch.Generator().manual_seed(0)
 
-    def update(self, history: torch.Tensor, next_obs: torch.Tensor, velocity: torch.Tensor,
-               collision: torch.Tensor, wheel_distance: torch.Tensor, valid: torch.Tensor) -> dict[str, float]:
-        """Train on the samples where `valid` (o_{t+1} is from the same episode); the others,
-        whatever their values, are dropped first. Returns means over the minibatches (the
-        errors are on the predictions made before each step). With no valid sample it trains
-        nothing and returns NaNs."""
+    def update(self, history: torch.Tensor, hidden: torch.Tensor, starts: torch.Tensor, next_obs: torch.Tensor,
+               velocity: torch.Tensor, collision: torch.Tensor, wheel_distance: torch.Tensor,
+               valid: torch.Tensor) -> dict[str, float]:
+        """Train on a rollout, every tensor (T, N, ...) by step and robot: the windows, h_{t-1} each
+        step read (the GRU restarts from step 0's and recomputes the rest, with gradients: truncated
+        backpropagation through the rollout), the episode starts, o_{t+1} and the true state.
+        Minibatches split the robots, so each keeps its whole sequence. Samples not `valid` (o_{t+1}
+        from another episode, a diverged simulation) stay in the recurrence but not in the losses,
+        whatever their targets. Returns means over the valid samples (the errors are on the
+        predictions made before each step); with none it trains nothing and returns NaNs."""
         cfg = self.cfg
-        idx = valid.to(self.device).nonzero().squeeze(-1)
-        data = [t.to(self.device)[idx] for t in (history, next_obs, velocity, collision.float(), wheel_distance)]
-        n = len(idx)
+        history, hidden, starts, valid = (t.to(self.device) for t in (history, hidden[0], starts, valid))
+        targets = [t.to(self.device) for t in (next_obs, velocity, collision.float(), wheel_distance)]
+        n = int(valid.sum())
         keys = ("velocity_loss", "collision_loss", "wheel_distance_loss", "swav_loss", "total_loss",
                 "velocity_error", "collision_accuracy")
         if n == 0:
             return {k: float("nan") for k in (*keys, "zero_velocity_error", "collision_base_rate")}
         sums = dict.fromkeys(keys, 0.0)
         for _ in range(cfg.num_epochs):
-            perm = torch.randperm(n, generator=self.generator).to(self.device)
+            perm = torch.randperm(valid.shape[1], generator=self.generator).to(self.device)
             for mb in perm.chunk(cfg.num_mini_batches):
-                stats = self._step(*(t[mb] for t in data))
+                v = valid[:, mb]
+                count = int(v.sum())
+                if count == 0:  # nothing to learn from: every loss would be a mean over nothing
+                    continue
+                outputs = self.estimator.sequence(history[:, mb], hidden[mb], starts[:, mb])
+                stats = self._step(outputs[v], *(t[:, mb][v] for t in targets))
                 for k in keys:
-                    sums[k] += stats[k] * len(mb)  # weighted: the last chunk may be smaller
+                    sums[k] += stats[k] * count  # weighted: minibatches hold different numbers of valid samples
         out = {k: v / (n * cfg.num_epochs) for k, v in sums.items()}
         # references that need no model: how good doing nothing would be
-        out["zero_velocity_error"] = data[2].norm(dim=-1).mean().item()
-        rate = data[3].mean(0)
+        out["zero_velocity_error"] = targets[1][valid].norm(dim=-1).mean().item()
+        rate = targets[2][valid].mean(0)
         out["collision_base_rate"] = torch.maximum(rate, 1 - rate).mean().item()
         return out
 
-    def _step(self, history, next_obs, velocity, collision, wheel_distance) -> dict[str, float]:
+    def _step(self, out, next_obs, velocity, collision, wheel_distance) -> dict[str, float]:
         cfg, est = self.cfg, self.estimator
-        pred = est.split(est(history))
+        pred = est.split(out)
         losses = {
             "velocity_loss": F.mse_loss(pred["velocity"], velocity),
             "collision_loss": F.binary_cross_entropy_with_logits(pred["collision_logits"], collision),

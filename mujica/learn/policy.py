@@ -22,9 +22,13 @@ from mujica.learn.checkpoint import CheckpointError, atomic_save, load_checkpoin
 from mujica.learn.estimator import EstimatorConfig, ObservationHistory, StateEstimator
 
 POLICY_FORMAT = "mujica-policy"
-POLICY_SCHEMA = 1
-# what each schema changed, for the message that refuses an older file
-POLICY_CHANGES: dict[int, str] = {}
+POLICY_SCHEMA = 2
+# what each schema changed, for the message that refuses a file this reader cannot read
+POLICY_CHANGES: dict[int, str] = {
+    2: "the estimator's memory (spec estimator.memory): a schema-1 reader would run a carried-memory "
+       "estimator as a window one",
+}
+READS_SCHEMAS = (1, 2)  # schema 1 has no memory field: its estimators are window ones (EstimatorConfig.from_dict)
 
 
 class Policy:
@@ -32,10 +36,11 @@ class Policy:
     with `noise_std` (the actor's trained per-action noise): the policy whose expected costs P3O
     constrains.
 
-    With an estimator, the last `history` observations of each robot feed it (newest last) and its
-    features f_t go to the actor beside o_t; `reset(ids)` marks robots whose episodes restart, so
-    their window refills with their next observation. `last_estimate` holds the estimator's parts
-    (velocity, collision logits, wheel distances, latent) after each call."""
+    With an estimator, the last `history` observations of each robot feed it (newest last) with its
+    GRU state `hidden` (N, gru_hidden), carried from call to call, and its features f_t go to the
+    actor beside o_t; `reset(ids)` marks robots whose episodes restart, so their window refills with
+    their next observation and their GRU state restarts from zero. `last_estimate` holds the
+    estimator's parts (velocity, collision logits, wheel distances, latent) after each call."""
 
     def __init__(self, actor: torch.nn.Module, normalizer: torch.nn.Module, estimator: StateEstimator | None = None,
                  num_envs: int = 1, num_obs: int = observations.NUM_POLICY_OBS, history: int = 1,
@@ -48,6 +53,7 @@ class Policy:
         self.num_obs, self.spec = num_obs, spec or {}
         self.history = ObservationHistory(num_envs, history if estimator is not None else 1, num_obs, self.device)
         self._fresh = torch.ones(num_envs, dtype=torch.bool, device=self.device)
+        self.hidden = torch.zeros(num_envs, estimator.cfg.gru_hidden if estimator is not None else 0, device=self.device)
         self.noise_std = noise_std
         self.std = noise_std if sampled else None
         self.generator = torch.Generator(device=self.device).manual_seed(seed) if sampled else None
@@ -67,14 +73,18 @@ class Policy:
 
     @torch.no_grad()
     def features(self, policy_obs: torch.Tensor) -> torch.Tensor:
-        """Push o_t, then the estimator's f_t (N, F) from the window."""
+        """Push o_t, then the estimator's f_t (N, F) from the window and h_{t-1}; h_t is kept. What it
+        read stays for its training data: `window` (N, H, O), `hidden_in` (h_{t-1}) and `started`
+        (the robots whose episode starts with o_t)."""
         self.history.push(policy_obs)
-        fresh = self._fresh.nonzero().flatten()
+        self.started = self._fresh.clone()
+        fresh = self.started.nonzero().flatten()
         if len(fresh):
             self.history.reset(fresh, policy_obs[fresh])
             self._fresh[:] = False
-        self.window = self.history.data  # (N, H, O): what the estimator read, for its training data
-        out = self.estimator(self.window)
+        self.hidden = torch.where(self.started[:, None], 0.0, self.hidden)  # as `StateEstimator.sequence`
+        self.window, self.hidden_in = self.history.data, self.hidden
+        out, self.hidden = self.estimator(self.window, self.hidden)
         self.last_estimate = self.estimator.split(out)
         return self.estimator.to_features(out)
 
@@ -185,10 +195,10 @@ def load_policy(path: str, num_envs: int = 1, device: str = "cpu", sampled: bool
     except Exception as err:
         raise CheckpointError(f"'{path}' cannot be read ({type(err).__name__}: {err})") from err
     if isinstance(state, dict) and state.get("format") == POLICY_FORMAT:
-        if state["schema"] != POLICY_SCHEMA:
+        if state["schema"] not in READS_SCHEMAS:
             why = POLICY_CHANGES.get(state["schema"], "written by a newer mujica: update this one")
             raise CheckpointError(f"policy '{path}' is of schema {state['schema']}, this mujica reads "
-                                  f"{POLICY_SCHEMA}: {why}")
+                                  f"{', '.join(map(str, READS_SCHEMAS))}: {why}")
         parts = (state["spec"], state["actor"], state["normalizer"], state["estimator"], state["noise_std"])
         budget = state["budget"]
     else:

@@ -4,7 +4,8 @@ One iteration: roll out `num_steps_per_env` steps (the actor reads the estimator
 critics read the privileged observation), update the estimator on the rollout, update P3O, log,
 and every `save_interval` iterations write a checkpoint. A checkpoint holds everything that evolves
 (networks, optimizers, normalizers, the environment with its simulation, curriculum and timers, the
-observation windows, every random generator), so `resume` continues exactly where it stopped.
+observation windows and estimator states, every random generator), so `resume` continues exactly
+where it stopped.
 A run whose robots all diverge, or whose losses or weights become non-finite, stops with
 `TrainingDiverged` instead of training on.
 """
@@ -58,10 +59,12 @@ class P3ORunner:
         self.policy = Policy(self.alg.actor, self.alg.actor_obs_normalizer, self.estimator.estimator, n, num_obs,
                              cfg.estimator.history, self.device, spec=self.spec)
         z = lambda *shape: torch.zeros(steps, n, *shape, device=self.device)  # noqa: E731
-        # what the estimator learns from, per rollout step: its window, o_{t+1} and the true state at t
+        # what the estimator learns from, per rollout step: its window, h_{t-1}, the episode starts,
+        # o_{t+1} and the true state at t (named as `EstimatorLearner.update`'s arguments)
         self.est_data = {
-            "history": z(cfg.estimator.history, num_obs), "next_obs": z(num_obs), "velocity": z(3),
-            "collision": z(len(robot.SEGMENTS)), "wheel_distance": z(4),
+            "history": z(cfg.estimator.history, num_obs), "hidden": z(cfg.estimator.gru_hidden),
+            "starts": torch.zeros(steps, n, dtype=torch.bool, device=self.device), "next_obs": z(num_obs),
+            "velocity": z(3), "collision": z(len(robot.SEGMENTS)), "wheel_distance": z(4),
             "valid": torch.zeros(steps, n, dtype=torch.bool, device=self.device),
         }
         self.iteration = 0  # the next iteration to run
@@ -85,7 +88,8 @@ class P3ORunner:
         all_failed = torch.zeros((), dtype=torch.bool, device=env.device)
         for t in range(self.cfg.num_steps_per_env):
             features = self.policy.features(obs["policy"])
-            d["history"][t] = self.policy.window
+            d["history"][t], d["hidden"][t] = self.policy.window, self.policy.hidden_in
+            d["starts"][t] = self.policy.started
             d["velocity"][t], d["wheel_distance"][t] = env.base_lin_vel_b, env.wheel_ground_distance
             d["collision"][t] = env.contact.float()
             actions = alg.act(torch.cat([features, obs["policy"]], 1), obs["critic"])
@@ -124,10 +128,7 @@ class P3ORunner:
         self._length[ended] = 0.0
 
     def _update_estimator(self) -> dict[str, float]:
-        d = self.est_data
-        flat = {k: v.flatten(0, 1) for k, v in d.items()}
-        return self.estimator.update(flat["history"], flat["next_obs"], flat["velocity"], flat["collision"],
-                                     flat["wheel_distance"], flat["valid"])
+        return self.estimator.update(**self.est_data)  # (steps, robots, ...): whole sequences per robot
 
     def learn(self, num_iterations: int, should_stop: Callable[[], bool] | None = None) -> bool:
         """Run until `num_iterations` in total are done, or until `should_stop()` (asked after each
@@ -216,6 +217,7 @@ class P3ORunner:
             "env": self.env.state_dict(),
             "policy_history": self.policy.history.data,
             "policy_fresh": self.policy._fresh.clone(),
+            "policy_hidden": self.policy.hidden.clone(),
             "episodes": (list(self.episode_returns), list(self.episode_lengths), self._return.clone(),
                          self._length.clone()),
             "torch_rng": torch.get_rng_state(),
@@ -243,6 +245,8 @@ class P3ORunner:
         self.env.load_state_dict(state["env"])
         self.policy.history._buf = state["policy_history"].clone()
         self.policy._fresh = state["policy_fresh"].clone()
+        # checkpoints from before the carried memory have none: they are window runs, which never read it
+        self.policy.hidden = state.get("policy_hidden", self.policy.hidden).clone()
         returns, lengths, self._return, self._length = state["episodes"]
         self.episode_returns.clear(), self.episode_returns.extend(returns)
         self.episode_lengths.clear(), self.episode_lengths.extend(lengths)
