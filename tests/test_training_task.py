@@ -239,7 +239,7 @@ def test_kappa_ramps_from_its_start_to_its_final_value():
     other = _agent(kappa=1.0, kappa_start=0.1, kappa_ramp_iterations=4)
     other.load_state_dict(state)
     assert other.kappa == 1.0 and other.updates == 6
-    assert _agent().kappa == 1.0  # no ramp: the full weight from the first update
+    assert _agent(kappa_ramp_iterations=0).kappa == 1.0  # no ramp: the full weight from the first update
 
 
 # --- recovery's goal is reachable: the standing pose's own sag, the curriculum under exploration noise ---------

@@ -69,14 +69,17 @@ class P3OConfig(PPOConfig):
     cost_value_loss_coef: float = param(1.0, ge=0, doc="weight of the summed cost-critic losses")
     use_clipped_value_loss: bool = param(True, doc="rsl_rl's default, for the reward critic (never the cost critics)")
     kappa: float = param(1.0, ge=0, doc="penalty weight (final, after any ramp); the paper gives none. 0 is plain PPO")
-    kappa_start: float = param(1.0, ge=0, doc="kappa at iteration 0, ramped linearly to kappa")
-    kappa_ramp_iterations: int = param(0, ge=0, doc="iterations of the ramp; 0: kappa from the first iteration")
+    kappa_start: float = param(0.1, ge=0, doc="kappa at iteration 0, ramped linearly to kappa (NP3O's schedule): "
+                               "recovery alone, 45 min: more upright and stand reward than kappa 1 throughout "
+                               "(docs/decisions.md)")
+    kappa_ramp_iterations: int = param(200, ge=0, doc="iterations of the ramp; 0: kappa from the first iteration")
     cost_advantage: str = param("centred", choices=("centred", "scaled"),
                                 doc="centred: Eq. 10's units; scaled: also divided by the batch std (earlier)")
     cost_limits: tuple[float, ...] = param(
-        (0.02, 0.05), ge=0,
-        doc="per-step cost rates d_i, one per cost: 0.02 joints at the limit per step (0.13 % of joint-steps, "
-            "under the paper's < 3.5 %) and 0.05 leg contacts per step (docs/decisions.md)",
+        (0.08, 0.05), ge=0,
+        doc="per-step cost rates d_i, one per cost: 0.08 joints at the limit per step (0.5 % of joint-steps: "
+            "half the shipped policy's 1 % floor, under the paper's < 3.5 %; standing up from a fall on the "
+            "default targets alone costs 0.18) and 0.05 leg contacts per step (docs/decisions.md)",
     )
     normalize_advantage: bool = param(True, doc="centre and scale the reward advantages over the batch")
 
