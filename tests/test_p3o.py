@@ -172,7 +172,7 @@ def run_bandit(kappa, updates=50, num_envs=64, num_steps=4, seed=0):
     the cost almost always; a tight limit must push the actions below 0."""
     torch.manual_seed(seed)
     g = torch.Generator().manual_seed(seed)
-    cfg = P3OConfig(kappa=kappa, cost_limits=(0.05,), num_learning_epochs=2, num_mini_batches=2)
+    cfg = P3OConfig(kappa=kappa, kappa_ramp_iterations=0, cost_limits=(0.05,), num_learning_epochs=2, num_mini_batches=2)
     agent = P3O(2, 2, 1, 1, cfg, (16, 16), (16, 16), 1.0, num_envs, num_steps, generator=g)
     rewards, costs = [], []
     for _ in range(updates):
