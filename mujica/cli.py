@@ -235,6 +235,16 @@ def _terrain(args) -> None:
     print(terrain_preview(cfg, args.out))
 
 
+def _resolve_names(args) -> None:
+    """--policy / --onnx may name a shipped policy (policies/NAME.pt, policies/NAME.onnx)."""
+    from mujica.learn.policy import resolve_policy
+
+    if getattr(args, "policy", None):
+        args.policy = resolve_policy(args.policy)
+    if getattr(args, "onnx", None):
+        args.onnx = resolve_policy(args.onnx, ".onnx")
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="mujica", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -255,7 +265,8 @@ def main(argv: list[str] | None = None) -> None:
     p.set_defaults(func=_presets)
 
     p = sub.add_parser("eval", help="the paper's evaluation of a policy: success per task and level (or --sequential)")
-    p.add_argument("--policy", required=True, help="a policy file (policy.pt) or a training checkpoint (P3O or PPO)")
+    p.add_argument("--policy", required=True, help="a policy file (policy.pt), a training checkpoint (P3O or PPO) "
+                   "or a shipped policy's name (policies/NAME.pt)")
     p.add_argument("--tasks", nargs="+", metavar="TASK", help="default: all five (stairs_moving slope_moving "
                    "stairs_recovery slope_recovery platform_climbing)")
     p.add_argument("--levels", nargs="+", type=int, metavar="L", help="evaluation levels 1-10 (default all)")
@@ -358,6 +369,7 @@ def main(argv: list[str] | None = None) -> None:
     from mujica.learn.runner import TrainingDiverged
 
     try:
+        _resolve_names(args)
         args.func(args)
     except CheckpointError as err:
         sys.exit(f"mujica: {err}")

@@ -150,3 +150,15 @@ def test_the_shipped_schema_1_policy_loads_as_the_window_estimator_it_was_traine
     for o in _streams():
         actions = policy(o)
     assert torch.equal(actions[0], actions[1])  # the window is all it remembers
+
+
+def test_shipped_policies_are_found_by_name(tmp_path, monkeypatch):
+    from mujica.learn.policy import resolve_policy
+
+    monkeypatch.chdir(tmp_path)  # not the repository: found beside the mujica source
+    found = resolve_policy("flat_move_p3o")
+    assert found.endswith(os.path.join("policies", "flat_move_p3o.pt")) and os.path.isfile(found)
+    assert resolve_policy("flat_move_p3o", ".onnx").endswith("flat_move_p3o.onnx")
+    assert resolve_policy("some/run/model_5.pt") == "some/run/model_5.pt"  # paths pass through, checked later
+    with pytest.raises(CheckpointError, match=r"no policy file or shipped policy 'nope' \(shipped: .*flat_move_p3o"):
+        resolve_policy("nope")

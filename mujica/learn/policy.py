@@ -185,6 +185,23 @@ def _from_checkpoint(state: dict, header: dict) -> tuple[dict, dict, dict, dict 
     return spec, actor, normalizer, None, std
 
 
+SHIPPED_DIRS = ("policies", os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "policies"))
+
+
+def resolve_policy(name_or_path: str, suffix: str = ".pt") -> str:
+    """A file path as given, or a shipped policy by name (`flat_move_p3o` -> policies/flat_move_p3o.pt,
+    in the working folder or beside the mujica source); unknown names fail with the list of names."""
+    if os.path.exists(name_or_path) or os.sep in name_or_path or name_or_path.endswith((".pt", ".onnx")):
+        return name_or_path
+    for folder in SHIPPED_DIRS:
+        candidate = os.path.join(folder, name_or_path + suffix)
+        if os.path.isfile(candidate):
+            return os.path.normpath(candidate)
+    names = sorted({f.removesuffix(suffix) for d in SHIPPED_DIRS if os.path.isdir(d) for f in os.listdir(d)
+                    if f.endswith(suffix)})
+    raise CheckpointError(f"no policy file or shipped policy '{name_or_path}' (shipped: {', '.join(names) or 'none'})")
+
+
 def load_policy(path: str, num_envs: int = 1, device: str = "cpu", sampled: bool = False, seed: int = 0) -> Policy:
     """A `Policy` for `num_envs` robots from a policy file or a training checkpoint (P3O or PPO).
     sampled: actions drawn around the mean with the trained noise std, seeded by `seed`."""
