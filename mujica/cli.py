@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import sys
 
 from mujica.config import ConfigError, check_output_file
@@ -36,12 +37,16 @@ def _train(args) -> None:
         if given:
             raise ConfigError(f"{given[0]} cannot be used with --resume: a resume continues the run with its own "
                               f"configuration (only --iterations and --minutes may be given)")
-        runner = train(resume=args.resume, iterations=args.iterations, minutes=args.minutes)
+        runner = train(resume=args.resume, iterations=args.iterations, minutes=args.minutes, command=_command_line())
     else:
-        runner = train(_train_config(args), iterations=args.iterations, minutes=args.minutes)
+        runner = train(_train_config(args), iterations=args.iterations, minutes=args.minutes, command=_command_line())
     for line in summary(runner):
         print(line)
     print(json.dumps({"run_dir": runner.log_dir, "iteration": runner.iteration, "checkpoint": runner.last_checkpoint}))
+
+
+def _command_line() -> str:
+    return "mujica " + shlex.join(sys.argv[1:])
 
 
 def _train_config(args):
@@ -105,6 +110,12 @@ def _bench(args) -> None:
         result = bench.bench_learn(minutes=args.minutes, num_envs=args.num_envs, eval_seconds=args.eval_seconds,
                                    overrides=tuple(args.set), preset_name=args.preset or "flat")
     print(json.dumps(result))
+
+
+def _ship(args) -> None:
+    from mujica.ship import ship
+
+    print(json.dumps(ship(args.source, args.name, args.out, args.eval_dir, args.report, args.note)))
 
 
 def _curves(args) -> None:
@@ -357,6 +368,16 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--every", type=positive_int, default=1, help="score every N-th checkpoint (and the last)")
     p.add_argument("--out", default="curves.png", help="the plot; .json and .csv beside it")
     p.set_defaults(func=_curves)
+
+    p = sub.add_parser("ship", help="a trained policy into policies/: policy file, ONNX, card (config, commands, "
+                                    "budget), evaluation")
+    p.add_argument("source", help="a run folder (its newest checkpoint) or a checkpoint")
+    p.add_argument("--name", required=True, help="policies/NAME.pt, NAME.onnx, NAME.json")
+    p.add_argument("--eval", dest="eval_dir", help="a mujica eval folder to include (results.json)")
+    p.add_argument("--report", help="a mujica report folder to include (report.md and figures)")
+    p.add_argument("--note", default="", help="one line for the card: what it can and cannot do yet")
+    p.add_argument("--out", default="policies", help="the folder (default policies/)")
+    p.set_defaults(func=_ship)
 
     p = sub.add_parser("terrain", help="look at the terrain grid")
     p.add_argument("what", choices=("preview",))

@@ -76,6 +76,9 @@ def _resolve_resume(resume: str) -> tuple[str, dict, dict]:
     raise checkpoint.CheckpointError(f"--resume '{resume}': no such run folder or checkpoint file")
 
 
+COMMANDS_FILE = "commands.txt"
+
+
 def prepare(cfg: TrainConfig | None = None, resume: str | None = None, iterations: int | None = None):
     """Build a run without training: (runner, log_dir, branched_from). Everything is checked before
     anything is written; a resumed run's configuration comes from its checkpoint."""
@@ -142,14 +145,18 @@ def _stop_on_signals():
 
 
 def train(cfg: TrainConfig | None = None, resume: str | None = None, iterations: int | None = None,
-          minutes: float | None = None):
+          minutes: float | None = None, command: str | None = None):
     """Train stage 1 until cfg.iterations are done in total, or for `minutes` of wall time, or until
     a signal; checkpoint the last iteration and write the policy file. `resume` is a run folder or
     checkpoint to continue (its own configuration is used; `iterations` may raise the total).
+    `command`: the command line, appended to the run's commands.txt with the time and iteration.
     Returns the runner; `runner.stopped` is True when it ended early (time or signal)."""
     if minutes is not None and not minutes > 0:
         raise ConfigError(f"--minutes must be > 0, got {minutes}")
     runner, log_dir, branched_from = prepare(cfg, resume, iterations)
+    if command is not None:  # every session of a run, as typed: what a shipped policy cites
+        with open(os.path.join(log_dir, COMMANDS_FILE), "a") as f:
+            f.write(f"{time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())}  iteration {runner.iteration}  {command}\n")
     if branched_from:
         print(f"resuming from {branched_from['checkpoint']} (iteration {branched_from['iteration']}) into a new "
               f"run folder, so the newer checkpoints stay: {log_dir}")

@@ -13,13 +13,11 @@ import csv
 import fnmatch
 import json
 import os
-import re
 
 import numpy as np
 
 from mujica.config import ConfigError
-
-_MODEL = re.compile(r"^model_(\d+)\.pt$")
+from mujica.learn.checkpoint import checkpoint_files
 
 
 def read_scalars(log_dir: str) -> dict[str, tuple[list[int], list[float]]]:
@@ -53,7 +51,7 @@ def parse_runs(items: list[str]) -> dict[str, list[str]]:
         label, _, folder = item.rpartition("=") if "=" in item else (os.path.basename(item.rstrip("/")), "", item)
         if not os.path.isdir(folder):
             raise ConfigError(f"no run folder '{folder}'")
-        if not any(_MODEL.match(f) for f in os.listdir(folder)):
+        if not checkpoint_files(folder):
             raise ConfigError(f"run folder '{folder}' holds no checkpoint (model_<N>.pt)")
         runs.setdefault(label, []).append(folder)
     return runs
@@ -61,7 +59,7 @@ def parse_runs(items: list[str]) -> dict[str, list[str]]:
 
 def checkpoints(folder: str, every: int = 1) -> list[tuple[int, str]]:
     """(iteration, path) of a run's checkpoints, oldest first, every `every`-th one and the last."""
-    found = sorted((int(m.group(1)), os.path.join(folder, f)) for f in os.listdir(folder) if (m := _MODEL.match(f)))
+    found = checkpoint_files(folder)
     return [c for k, c in enumerate(found) if k % every == 0 or k == len(found) - 1]
 
 
