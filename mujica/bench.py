@@ -1,5 +1,6 @@
-"""Benchmarks: `mujica bench env` (environment cost against raw physics) and `mujica bench learn`
-(train flat-ground moving for a time budget, then evaluate tracking and falls)."""
+"""Benchmarks: `mujica bench env` (environment cost against raw physics), `mujica bench learn`
+(train flat-ground moving for a time budget, then evaluate tracking and falls), `compare`,
+`constraint`, and `methods` (the paper's methods trained at one budget, evaluated and reported)."""
 
 from __future__ import annotations
 
@@ -109,12 +110,15 @@ def evaluate(policy, cfg: EnvConfig, seconds: float = 20.0, settle_s: float = 1.
         true_velocity, true_contact = env.base_lin_vel_b.clone(), env.contact.float()
         actions = policy(obs)
         estimate = getattr(policy, "last_estimate", None)
-        if estimate is not None:
-            est["v"] += float((estimate["velocity"].cpu() - true_velocity).norm(dim=1).sum())
-            est["zero"] += float(true_velocity.norm(dim=1).sum())
-            est["correct"] += ((estimate["collision_logits"].cpu() > 0).float() == true_contact).float().sum(0)
-            est["contact"] += true_contact.sum(0)
+        if estimate is not None:  # the heads it has (an ablated one is not there)
+            if "velocity" in estimate:
+                est["v"] += float((estimate["velocity"].cpu() - true_velocity).norm(dim=1).sum())
+                est["zero"] += float(true_velocity.norm(dim=1).sum())
+            if "collision_logits" in estimate:
+                est["correct"] += ((estimate["collision_logits"].cpu() > 0).float() == true_contact).float().sum(0)
+                est["contact"] += true_contact.sum(0)
             est["n"] += env.num_envs
+            est["heads"] = set(estimate)
         obs, _, dones, extras = env.step(actions)
         if hasattr(policy, "reset"):
             policy.reset(extras["terminal_ids"])
@@ -141,12 +145,12 @@ def evaluate(policy, cfg: EnvConfig, seconds: float = 20.0, settle_s: float = 1.
     if est["n"]:
         n = est["n"]
         rate = est["contact"] / n
-        result.update({
-            "estimator_velocity_error": round(est["v"] / n, 4),
-            "zero_velocity_error": round(est["zero"] / n, 4),
-            "estimator_collision_accuracy": round(float(est["correct"].sum() / (n * len(rate))), 4),
-            "collision_base_rate": round(float(torch.maximum(rate, 1 - rate).mean()), 4),
-        })
+        if "velocity" in est["heads"]:
+            result.update({"estimator_velocity_error": round(est["v"] / n, 4),
+                           "zero_velocity_error": round(est["zero"] / n, 4)})
+        if "collision_logits" in est["heads"]:
+            result.update({"estimator_collision_accuracy": round(float(est["correct"].sum() / (n * len(rate))), 4),
+                           "collision_base_rate": round(float(torch.maximum(rate, 1 - rate).mean()), 4)})
     return result
 
 
@@ -284,12 +288,12 @@ def bench_compare(iterations: int = 150, seeds: int = 2, num_envs: int = 1024, l
     for key, line in zip(keys, lines):
         run_dir = json.loads(line)["run_dir"]  # `mujica train` ends with its run folder
         curves[key] = read_scalars(run_dir)
-        steps_per_iteration = steps_per_iteration(run_dir)
-    result = {"iterations": iterations, "seeds": seeds, "env_steps": iterations * steps_per_iteration,
+        per_iteration = steps_per_iteration(run_dir)  # its own name: the function's would make it a local
+    result = {"iterations": iterations, "seeds": seeds, "env_steps": iterations * per_iteration,
               "log_root": log_root}
     labels = {"p3o": "p3o (kappa=0)", "ppo": "ppo (rsl_rl)"}
     finals = plot_curves({labels[a]: [curves[(a, s)] for s in range(seeds)] for a in labels}, COMPARED,
-                         steps_per_iteration, out)
+                         per_iteration, out)
     result.update({f"{a}/{tag}": finals[(label, tag)] for a, label in labels.items() for tag in COMPARED
                    if (label, tag) in finals})
     result["plot"] = out
@@ -321,3 +325,130 @@ def bench_constraint(minutes: float = 30.0, num_envs: int = 1024, eval_seconds: 
     return {"dc_limit": dc_limit, "plot": out, "p3o": p3o, "ppo": ppo,
             "violation_ratio": ratio(p3o["violation_rate"], ppo["violation_rate"]),
             "sampled_violation_ratio": ratio(p3o["sampled"]["violation_rate"], ppo["sampled"]["violation_rate"])}
+
+
+# --- the paper's methods side by side (issue 16) ---------------------------------------------------------
+SEQUENTIAL_METHODS = ("mujica", "no-indicator-shared", "no-indicator-separate")  # Table III's rows (ours: oracle zeta)
+
+
+def _method_run(log_root: str) -> str | None:
+    """The run folder of one (method, seed): the newest folder under its log_root with a checkpoint."""
+    import os
+
+    from mujica.learn.checkpoint import checkpoint_files
+
+    if not os.path.isdir(log_root):
+        return None
+    folders = [os.path.join(log_root, name) for name in sorted(os.listdir(log_root))]  # time-stamped: oldest first
+    folders = [f for f in folders if os.path.isdir(f) and checkpoint_files(f)]
+    return folders[-1] if folders else None
+
+
+def method_configs(methods: tuple[str, ...], seeds: int, out: str, steps: int | None = None,
+                   overrides: tuple[str, ...] = ()) -> dict:
+    """{(method, seed): TrainConfig}, every one built (and so checked) before anything trains: each
+    method's preset with the overrides, its seed, its own log_root under out/runs, and for a step budget
+    the iterations that reach it."""
+    import math
+    import os
+
+    from mujica.presets import METHODS, preset
+
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise ConfigError(f"unknown method '{unknown[0]}' (methods: {', '.join(METHODS)})")
+    configs = {}
+    for method in methods:
+        for seed in range(seeds):
+            cfg = preset(method)
+            log_root = os.path.join(out, "runs", f"{method}-seed{seed}")
+            for item in (*overrides, f"env.seed={seed}", f"log_root={log_root!r}"):
+                cfg = cfg.override(item)
+            if steps is not None:  # the same environment steps for every method, whatever its batch
+                cfg = cfg.override(f"iterations={math.ceil(steps / (cfg.env.num_envs * cfg.num_steps_per_env))}")
+            configs[(method, seed)] = cfg
+    return configs
+
+
+def bench_methods(methods: tuple[str, ...] | None = None, budget_minutes: float | None = None,
+                  steps: int | None = None, seeds: int = 2, out: str = "methods", overrides: tuple[str, ...] = (),
+                  eval_cfg=None, sequential_episodes: int = 100, quiet: bool = False,
+                  command: str | None = None) -> dict:
+    """Train each method (mujica/presets.py METHODS) at the same budget, `budget_minutes` of training
+    time or `steps` environment steps, one run after another; then `mujica eval` each policy (and the
+    sequential course for Table III's methods) and `mujica report` across all into out/report.
+
+    Resumable: each (method, seed) trains in its own folder out/runs/<method>-seed<k>; called again, a
+    run that has its budget is left as it is, one that has not resumes (refused if its configuration
+    changed), an evaluation of the policy as it is now is kept. A signal stops after the current run's
+    checkpoint, before the next one starts."""
+    import os
+
+    from mujica.config import check_output_dir
+    from mujica.evaluate.report import write_report
+    from mujica.evaluate.run import EvalConfig, evaluate_policy
+    from mujica.evaluate.sequential import run_sequential
+    from mujica.learn import checkpoint
+    from mujica.learn.policy import load_policy, save_policy
+    from mujica.presets import METHODS
+    from mujica.train import train
+
+    if (budget_minutes is None) == (steps is None):
+        raise ConfigError("bench methods needs one budget: --budget-minutes M or --steps S")
+    check_output_dir(out, "--out")
+    configs = method_configs(tuple(methods or METHODS), seeds, out, steps, overrides)
+    eval_cfg = eval_cfg or EvalConfig()
+    result = {"budget": {"minutes": budget_minutes, "env_steps": steps}, "seeds": seeds, "runs": {}}
+    for (method, seed), cfg in configs.items():
+        key = f"{method}-seed{seed}"
+        run_dir = _method_run(cfg.log_root)
+        header = checkpoint.latest_checkpoint(run_dir)[2] if run_dir else None
+        spent = header["budget"]["wall_s"] / 60.0 if header else 0.0
+        done = header is not None and (header["iteration"] >= cfg.iterations
+                                       or (budget_minutes is not None and spent >= budget_minutes))
+        if not done:
+            minutes = None if budget_minutes is None else budget_minutes - spent
+            runner = train(cfg, resume=run_dir, iterations=cfg.iterations if run_dir else None, minutes=minutes,
+                           command=f"{command or 'mujica bench methods'}  # {key}")
+            run_dir = runner.log_dir
+            if runner.signalled:
+                result["stopped"] = key
+                return result
+        policy_path = os.path.join(run_dir, "policy.pt")
+        if not os.path.isfile(policy_path):  # a session killed between its last checkpoint and its policy file
+            policy = load_policy(checkpoint.latest_checkpoint(run_dir)[0])
+            save_policy(policy_path, policy, policy.budget)
+        result["runs"][key] = {"method": method, "seed": seed, "run_dir": run_dir, "policy": policy_path,
+                               "budget": load_policy(policy_path).budget}
+    eval_dirs = []
+    for key, run in result["runs"].items():
+        eval_dir = os.path.join(out, "eval", key)
+        eval_dirs.append(eval_dir)
+        sequential = run["method"] in SEQUENTIAL_METHODS and sequential_episodes > 0
+        if _evaluated(eval_dir, run["budget"], sequential):
+            continue
+        label = f"{run['method']} seed {run['seed']}"
+        evaluate_policy(run["policy"], eval_dir, eval_cfg, label=label, quiet=quiet)
+        if sequential:
+            run_sequential(run["policy"], eval_dir, episodes=sequential_episodes, cfg=eval_cfg, label=label,
+                           quiet=quiet)
+    result["eval_dirs"] = eval_dirs
+    result["report"] = write_report(eval_dirs, os.path.join(out, "report"))
+    return result
+
+
+def _evaluated(eval_dir: str, budget: dict, sequential: bool) -> bool:
+    """An evaluation (and, where asked for, the sequential course) of the policy at this budget."""
+    import json
+    import os
+
+    names = ("results.json", "sequential.json") if sequential else ("results.json",)
+    for name in names:
+        try:
+            with open(os.path.join(eval_dir, name)) as f:
+                saved = json.load(f)
+        except (OSError, ValueError):
+            return False
+        if saved.get("policy", {}).get("budget", {}).get("env_steps") != budget["env_steps"]:
+            return False
+    return True

@@ -87,29 +87,46 @@ def _presets(args) -> None:
     width = max(len(name) for name in PRESETS)
     for name, p in PRESETS.items():
         print(f"{name:<{width}}  {p.summary}")
+        if p.paper:  # one of the paper's methods: in its own words
+            print(f"{'':<{width}}  paper: \"{p.paper}\"")
 
 
 def _bench(args) -> None:
     from mujica import bench
 
+    if args.what == "methods":
+        print(json.dumps(_bench_methods(args)))
+        return
+    num_envs = args.num_envs or 1024  # the cpu preset's robots
     if args.what in ("compare", "constraint"):
         out = args.out or f"{args.what}.png"
         check_output_file(out, "--out", (".png",))
     if args.what == "env":
         from mujica.sim import default_backend
 
-        result = bench.bench_env(args.num_envs, seconds=args.seconds, terrain=args.terrain,
+        result = bench.bench_env(num_envs, seconds=args.seconds, terrain=args.terrain,
                                  backend=args.backend or default_backend())
     elif args.what == "compare":
-        result = bench.bench_compare(iterations=args.iterations, seeds=args.seeds, num_envs=args.num_envs,
+        result = bench.bench_compare(iterations=args.iterations, seeds=args.seeds, num_envs=num_envs,
                                      out=out, overrides=tuple(args.set))
     elif args.what == "constraint":
-        result = bench.bench_constraint(minutes=args.minutes, num_envs=args.num_envs, eval_seconds=args.eval_seconds,
+        result = bench.bench_constraint(minutes=args.minutes, num_envs=num_envs, eval_seconds=args.eval_seconds,
                                         dc_limit=args.dc_limit, out=out, overrides=tuple(args.set))
     else:
-        result = bench.bench_learn(minutes=args.minutes, num_envs=args.num_envs, eval_seconds=args.eval_seconds,
+        result = bench.bench_learn(minutes=args.minutes, num_envs=num_envs, eval_seconds=args.eval_seconds,
                                    overrides=tuple(args.set), preset_name=args.preset or "flat")
     print(json.dumps(result))
+
+
+def _bench_methods(args) -> dict:
+    from mujica.bench import bench_methods
+    from mujica.evaluate.run import EvalConfig, quick
+
+    overrides = ((f"env.num_envs={args.num_envs}",) if args.num_envs else ()) + tuple(args.set)
+    return bench_methods(tuple(args.methods or ()), budget_minutes=args.budget_minutes, steps=args.steps,
+                         seeds=args.seeds, out=args.out or "methods", overrides=overrides,
+                         eval_cfg=quick(EvalConfig()) if args.quick else EvalConfig(),
+                         sequential_episodes=args.episodes, command=_command_line())
 
 
 def _ship(args) -> None:
@@ -342,9 +359,10 @@ def main(argv: list[str] | None = None) -> None:
     p.set_defaults(func=_deploy)
 
     p = sub.add_parser("bench", help="measure the environment or a learning run")
-    p.add_argument("what", choices=("env", "learn", "compare", "constraint"),
-                   help="compare: P3O (kappa=0) vs rsl_rl PPO curves; constraint: violation rates of both")
-    p.add_argument("--num-envs", type=positive_int, default=1024)
+    p.add_argument("what", choices=("env", "learn", "compare", "constraint", "methods"),
+                   help="compare: P3O (kappa=0) vs rsl_rl PPO curves; constraint: violation rates of both; methods: "
+                        "the paper's methods (mujica presets) trained at one budget, evaluated, reported")
+    p.add_argument("--num-envs", type=positive_int, help="robots (default 1024; methods: each preset's own)")
     p.add_argument("--seconds", type=positive_float, default=10.0, help="env: time for each of the two measurements")
     p.add_argument("--terrain", choices=("flat", "grid"), default="flat", help="env: flat ground or the terrain grid")
     p.add_argument("--backend", choices=("cpu", "warp"), help="env: physics (default: warp when CUDA is available)")
@@ -354,9 +372,16 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--iterations", type=positive_int, default=150, help="compare: iterations per run (the step budget)")
     p.add_argument("--dc-limit", type=positive_float, default=0.01,
                    help="constraint: P3O's DC-motor limit, joints at the limit per step")
-    p.add_argument("--seeds", type=positive_int, default=2, help="compare: seeds per algorithm")
-    p.add_argument("--out", help="compare, constraint: the plot (default compare.png, constraint.png)")
-    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="learn: config overrides")
+    p.add_argument("--seeds", type=positive_int, default=2, help="compare, methods: training seeds per algorithm / method")
+    p.add_argument("--methods", nargs="+", metavar="METHOD", help="methods: which (default all the paper's methods)")
+    p.add_argument("--budget-minutes", type=positive_float, help="methods: training time per run (or --steps)")
+    p.add_argument("--steps", type=positive_int, help="methods: environment steps per run (or --budget-minutes)")
+    p.add_argument("--quick", action="store_true", help="methods: evaluate with eval --quick's protocol")
+    p.add_argument("--episodes", type=positive_int, default=100, help="methods: sequential-course episodes (Table III)")
+    p.add_argument("--out", help="compare, constraint: the plot (default compare.png, constraint.png); methods: the "
+                                 "folder (default methods/: runs/, eval/, report/)")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="learn, methods: training config overrides")
     p.set_defaults(func=_bench)
 
     p = sub.add_parser("curves", help="learning curves by the evaluation protocol: every checkpoint of runs, scored")

@@ -54,7 +54,10 @@ class MotorConfig(Config):
     leg_action_scale: float = param(0.25, gt=0, doc="rad per unit action: legged_gym / robot_lab standard")
     wheel_action_scale: float = param(10.0, gt=0, doc="rad/s per unit action: HIMLoco; 1 m/s is ~11.6 rad/s")
     knee_fraction: float = param(0.5, gt=0, lt=1, doc="end of the flat region, fraction of no-load speed (Fig. 3)")
-    envelope: bool = param(True, doc="False: the 'without DC-motor constraint' ablation, constant peak cap only")
+    envelope: bool = param(True, doc="False: the 'without DC-motor constraint' ablation, a constant cap only")
+    torque_cap: float = param(0.0, ge=0, doc="N*m, envelope=False only: every motor's constant limit; 0 keeps each "
+                              "motor's peak torque (23.7 / 35.55). The paper's unconstrained thighs pass 100 "
+                              "(Fig. 5): no-dc-constraint sets it (docs/decisions.md)")
 
 
 def calf_factor(calf_pos: torch.Tensor) -> torch.Tensor:
@@ -98,10 +101,17 @@ def model_peak_torque() -> tuple[float, ...]:
     return tuple(calf if i in robot.CALF_IDS else p for i, p in enumerate(robot.PEAK_TORQUE))
 
 
+def free_torque_limit(cfg: MotorConfig) -> tuple[float, ...]:
+    """envelope=False: each motor's constant torque limit (N*m), `torque_cap` or else its peak torque."""
+    return (cfg.torque_cap,) * robot.NUM_JOINTS if cfg.torque_cap > 0 else robot.PEAK_TORQUE
+
+
 def actuator_constants(cfg: MotorConfig) -> dict[str, tuple[float, ...]]:
     """Per actuator (SDK order): the dcmotor's R, K, kp, kd, Vmax and current-limit torque `peak`.
-    envelope=False (the ablation) leaves the voltage unclamped: only the constant peak cap remains."""
+    envelope=False (the ablation) leaves the voltage unclamped: only the constant cap
+    (`free_torque_limit`) remains; R and K stay the motor's (without a voltage limit they cancel)."""
     peak = model_peak_torque() if cfg.envelope else robot.PEAK_TORQUE
+    limit = peak if cfg.envelope else free_torque_limit(cfg)
     legs = robot.NUM_LEG_JOINTS
     out: dict[str, list[float]] = {k: [] for k in ("R", "K", "kp", "kd", "vmax", "peak")}
     for i in range(robot.NUM_JOINTS):
@@ -112,7 +122,7 @@ def actuator_constants(cfg: MotorConfig) -> dict[str, tuple[float, ...]]:
         out["kp"].append(cfg.kp if i < legs else 0.0)
         out["kd"].append(cfg.kd if i < legs else cfg.wheel_kd)
         out["vmax"].append(NOMINAL_VOLTAGE if cfg.envelope else 0.0)
-        out["peak"].append(peak[i])
+        out["peak"].append(limit[i])
     return {k: tuple(v) for k, v in out.items()}
 
 
@@ -150,6 +160,7 @@ class Motor:
         # the calves' winding resistance at full peak (factor 1): R scales as 1 / factor
         self._calf_r_full = torch.tensor([c["R"][i] * c["peak"][i] / robot.PEAK_TORQUE[i] for i in calf], device=device)
         self._calf_peak = robot.PEAK_TORQUE[robot.CALF_IDS[0]]
+        self._free_limit = torch.tensor(free_torque_limit(cfg), device=device)  # envelope=False: the cap
 
     def write(self, sim, gain: torch.Tensor, active: torch.Tensor, q: torch.Tensor) -> None:
         """Before a policy step: per robot, the randomized gains (zero, with no voltage limit, while
@@ -193,7 +204,8 @@ class Motor:
         if self.cfg.envelope:
             lo, hi = env_min, env_max
         else:
-            lo, hi = torque_limits(q, qd, envelope=False)
+            hi = self._free_limit.to(qd.dtype).expand_as(qd)
+            lo = -hi
         applied = torch.minimum(torch.maximum(desired, lo), hi)
         return MotorOutput(desired, applied, at_limit)
 

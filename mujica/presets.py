@@ -1,8 +1,10 @@
 """Named training configurations: `mujica train --preset NAME`, `mujica presets` lists them.
 
 Each preset is one entry: a name, one line saying what it trains, and a function returning its
-`TrainConfig`. Benchmarks build their runs from these names; the paper's baselines and ablations
-are each one more entry. Only presets that train are listed.
+`TrainConfig`. Benchmarks build their runs from these names. The paper's methods (issue 16: its Fig. 6
+baselines and ablations, Fig. 5's unconstrained policy, Table III's policies without the indicator)
+are entries too, each carrying the paper's own words (`paper`); every difference from `mujica` is a
+config field. Only presets that train are listed.
 """
 
 from __future__ import annotations
@@ -15,12 +17,17 @@ from mujica.env.config import EnvConfig
 from mujica.learn.config import TrainConfig
 from mujica.learn.estimator import EstimatorConfig
 
+# no-dc-constraint's torque limit, N*m: above Fig. 5's +-100 axis (the paper's unconstrained thighs
+# pass it), while our PD's worst requests (~400) stay capped; see docs/decisions.md, Methods
+UNCONSTRAINED_TORQUE_CAP = 200.0
+
 
 @dataclasses.dataclass(frozen=True)
 class Preset:
     name: str
     summary: str
     build: Callable[[], TrainConfig]
+    paper: str = ""  # a method of the paper: its name and description there (Sec. V-B, V-C)
 
 
 def _cpu() -> TrainConfig:
@@ -46,20 +53,82 @@ def _flat_kappa0() -> TrainConfig:
     return cfg.override("p3o.kappa=0.0")
 
 
+def _ppo() -> TrainConfig:
+    return _cpu().override("algo='ppo'")
+
+
+# --- the paper's methods: `mujica` changed in named fields ------------------------------------------
+def _without_head(head: str) -> Callable[[], TrainConfig]:
+    def build() -> TrainConfig:
+        cfg = _cpu()
+        heads = tuple(h for h in cfg.estimator.heads if h != head)
+        return dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator, heads=heads))
+    return build
+
+
+def _without_indicator(shared_reward: bool) -> Callable[[], TrainConfig]:
+    def build() -> TrainConfig:
+        cfg = _cpu().override("env.obs.skill_indicator=False")
+        if shared_reward:
+            cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, rewards=cfg.env.rewards.shared()))
+        return cfg
+    return build
+
+
+def _without_dc_constraint() -> TrainConfig:
+    cfg = _cpu()
+    motor = dataclasses.replace(cfg.env.motor, envelope=False, torque_cap=UNCONSTRAINED_TORQUE_CAP)
+    kept = tuple(c for c in cfg.constraints if c != "dc_motor")
+    limits = tuple(cfg.p3o.cost_limits[cfg.constraints.index(c)] for c in kept)
+    # a constraint and its limit go together (P3O refuses one without the other)
+    return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, motor=motor), constraints=kept,
+                               p3o=dataclasses.replace(cfg.p3o, cost_limits=limits))
+
+
 PRESETS = {p.name: p for p in (
     Preset("cpu", "stage 1 as the paper trains it (P3O + state estimator, all three skills on the terrain "
                   "grid with its curriculum), sized for 2 CPU cores", _cpu),
     Preset("paper", "the paper's stage 1 (Sec. V-A): 4,096 robots x 30,000 iterations, larger networks; "
                     "for a GPU", _paper),
     Preset("ppo", "rsl_rl's PPO and runner, unmodified, on the cpu preset's grid: the paper's vanilla "
-                  "baseline (actor on o_t, critic on the privileged state)", lambda: _cpu().override("algo='ppo'")),
+                  "baseline (actor on o_t, critic on the privileged state)", _ppo),
     Preset("flat", "P3O + state estimator, omnidirectional moving only, on flat ground (bench learn, "
                    "bench constraint)", _flat()),
     Preset("flat-ppo", "rsl_rl's PPO on flat-ground moving (the baseline of bench learn, compare, "
                        "constraint)", _flat(algo="ppo")),
     Preset("flat-kappa0", "P3O with kappa = 0 on flat-ground moving: PPO's update in our code, "
                           "estimator included (bench compare)", _flat_kappa0),
+    # the paper's methods (issue 16)
+    Preset("mujica", "ours: the cpu preset (P3O with the DC-motor and collision constraints, the estimator's "
+                     "velocity, wheel-height and collision heads and its SwAV latent, the skill indicator)", _cpu,
+           paper="MUJICA (Ours): Training with all modules."),
+    Preset("no-velocity", "mujica without the estimator's velocity head: not predicted, not trained, not given "
+                          "to the actor (3 values fewer)", _without_head("velocity"),
+           paper="MUJICA w/o Velocity: Training without base linear velocity estimation."),
+    Preset("no-wheel-height", "mujica without the wheel-ground distance head (4 values fewer)",
+           _without_head("wheel_distance"),
+           paper="MUJICA w/o Wheel Height: Training without wheel-ground distance estimation."),
+    Preset("no-collision", "mujica without the segment collision head (18 values fewer)", _without_head("collision"),
+           paper="MUJICA w/o Collision: Training without robot segment collision estimation."),
+    Preset("vanilla-ppo", "the ppo preset: rsl_rl's PPO and runner, no estimator, no constraint cost (the "
+                          "motors keep their envelope); actor on o_t, critic on the privileged observation "
+                          "(Eq. 3) as ours: 'only proprioception' is what the deployed policy reads, the critic "
+                          "is training-only, so only the actor's inputs and the learner differ", _ppo,
+           paper="Vanilla PPO: Training with only proprioception."),
+    Preset("no-indicator-shared", "mujica with zeta held at 0 for every robot, and every skill's robots on one "
+                                  "reward: the union of the three skills' terms", _without_indicator(True),
+           paper="w/o indicator (shared reward): Training without the skill indicator and with unified "
+                 "rewards across all tasks."),
+    Preset("no-indicator-separate", "mujica with zeta held at 0 for every robot, each skill's own reward kept",
+           _without_indicator(False),
+           paper="w/o indicator (separate reward): Training without the skill indicator and with reward "
+                 "terms differing by tasks."),
+    Preset("no-dc-constraint", f"mujica without the DC-motor constraint: no torque-speed envelope (a constant "
+                               f"{UNCONSTRAINED_TORQUE_CAP:.0f} N*m cap) and no DC-motor cost in P3O; the "
+                               f"collision constraint stays", _without_dc_constraint,
+           paper="Fig. 5 (a)-(d): results without DC-motor constraints."),
 )}
+METHODS = tuple(name for name, p in PRESETS.items() if p.paper)  # the paper's methods, ours first
 
 
 def preset(name: str) -> TrainConfig:

@@ -442,14 +442,13 @@ def test_value_loss_takes_the_larger_of_the_unclipped_and_clipped_errors():
     returns = torch.tensor([1.0, 1.0, -0.3, 0.0])
     # unclipped (v - R)^2: 0, 0.81, 0.04, 0.25; clipped v: 0.2, 0.1, -0.2, 0.8 -> (.. - R)^2: 0.64, 0.81, 0.01, 0.64
     expected = (0.64 + 0.81 + 0.04 + 0.64) / 4
-    assert agent._value_loss(values, old, returns).item() == pytest.approx(expected, rel=1e-6)
-    # per cost (B, K): the mean over the batch only
+    assert agent._value_loss(values, old, returns, True).item() == pytest.approx(expected, rel=1e-6)
+    # per column (B, K): the mean over the batch only
     two = agent._value_loss(torch.stack([values, values], 1), torch.stack([old, old], 1),
-                            torch.stack([returns, torch.zeros(4)], 1))
+                            torch.stack([returns, torch.zeros(4)], 1), True)
     # second column: unclipped 1, 0.01, 0.25, 0.25; clipped 0.04, 0.01, 0.04, 0.64
     assert two.tolist() == pytest.approx([expected, (1.0 + 0.01 + 0.25 + 0.64) / 4], rel=1e-6)
-    plain = make_agent(clip_param=0.2, use_clipped_value_loss=False)
-    assert plain._value_loss(values, old, returns).item() == pytest.approx((0 + 0.81 + 0.04 + 0.25) / 4, rel=1e-6)
+    assert agent._value_loss(values, old, returns, False).item() == pytest.approx((0 + 0.81 + 0.04 + 0.25) / 4, rel=1e-6)
 
 
 def test_gradients_are_clipped_per_network_to_max_grad_norm():

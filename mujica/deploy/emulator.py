@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import collections
 import copy
+import dataclasses
 from typing import Callable
 
 import mujoco
@@ -86,7 +87,9 @@ class Emulator:
     def __init__(self, model: mujoco.MjModel | None = None, base_height: float = 0.42, lying: bool = False,
                  seed: int = 0, motor: MotorConfig | None = None):
         self.model = build_model(None) if model is None else model
-        self.cfg = motor or MotorConfig()  # the policy's own (its file's spec) in sim-to-sim
+        # the policy's own (its file's spec) in sim-to-sim, with the envelope on whatever the policy trained
+        # with: these are the robot's motors (a no-dc-constraint policy meets them as the real robot would)
+        self.cfg = dataclasses.replace(motor or MotorConfig(), envelope=True)
         configure_actuators(self.model, self.cfg)
         self.data = mujoco.MjData(self.model)
         self.dt = float(self.model.opt.timestep)

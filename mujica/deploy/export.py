@@ -1,11 +1,13 @@
 """Export a trained policy (a policy file or a P3O / PPO checkpoint) to one ONNX file for the robot.
 
 The graph maps an observation window (B, H, 58), newest frame last, to the mean actions (B, 16) and
-the estimator's raw output (B, E): exactly what `mujica.learn.policy.Policy` computes, with the
-estimator (MLP + GRU), the actor's observation normalizer and the actor MLP inside it. A
-carried-memory estimator also takes the GRU state h_{t-1} (B, G) as the input "hidden" and returns
-h_t as the output "next_hidden" (the metadata's inputs then name "hidden" and its width). The window
-and h are kept by the caller (`mujica.deploy.onnx_policy.OnnxPolicy`), so the file holds no state.
+the estimator's raw output (B, E, its parts named in the metadata): exactly what
+`mujica.learn.policy.Policy` computes, with the estimator (MLP + GRU), the actor's observation
+normalizer and the actor MLP inside it; a policy trained without the skill indicator zeroes it in the
+graph. A carried-memory estimator also takes the GRU state h_{t-1} (B, G) as the input "hidden" and
+returns h_t as the output "next_hidden" (the metadata's inputs then name "hidden" and its width). The
+window and h are kept by the caller (`mujica.deploy.onnx_policy.OnnxPolicy`), so the file holds no
+state.
 The policy's spec and budget travel in the model's metadata, under the key "mujica".
 
     python -m mujica.deploy.export --policy runs/.../policy.pt --out go2w.onnx
@@ -31,7 +33,6 @@ ONNX_FORMAT = "mujica-onnx"
 ONNX_SCHEMA = 2  # 2: the carried memory's hidden input and output (a schema-1 reader would not feed them)
 # opset 17: the newest that onnxruntime builds for ARM (Jetson Orin, JetPack 5/6) all run
 DEFAULT_OPSET = 17
-ESTIMATE_PARTS = ("velocity", "collision_logits", "wheel_distance", "latent")
 PARITY_ATOL = 1e-5  # the export's own check, as the tests'
 PARITY_STEPS = 8  # consecutive steps: a carried state's error would grow over them
 
@@ -41,12 +42,22 @@ class _ExportedPolicy(nn.Module):
     what `Policy.__call__` does for the mean; the hidden state only when the estimator carries one."""
 
     def __init__(self, policy):
+        from mujica.env.observations import INDICATOR_INDEX
+        from mujica.learn.policy import observes_indicator
+
         super().__init__()
         self.actor, self.normalizer, self.estimator = policy.actor, policy.normalizer, policy.estimator
         carried = policy.estimator is not None and policy.estimator.cfg.memory == "carried"
         self.hidden_size = policy.estimator.cfg.gru_hidden if carried else None
+        # trained with zeta held at 0: the graph zeroes it, so no deploy loop can feed it one
+        self.mask = None
+        if not observes_indicator(policy.spec):
+            self.mask = torch.ones(policy.num_obs)
+            self.mask[INDICATOR_INDEX] = 0.0
 
     def forward(self, window: torch.Tensor, hidden: torch.Tensor | None = None) -> tuple[torch.Tensor, ...]:
+        if self.mask is not None:
+            window = window * self.mask
         newest = window[:, -1]
         if self.estimator is None:
             # ONNX has no use for an empty output: PPO gets a (B, 1) zero placeholder
@@ -70,9 +81,8 @@ def _version() -> str:
 def _metadata(policy, history: int, num_estimate: int, hidden_size: int | None) -> dict[str, str]:
     """The "mujica" JSON document and the plain keys a deploy loop reads most."""
     spec, est = policy.spec, policy.estimator
-    if est is not None:
-        sizes = (3, est.num_segments, est.num_wheels, est.cfg.latent_dim)
-        estimate = {"size": num_estimate, "parts": [[n, s] for n, s in zip(ESTIMATE_PARTS, sizes)]}
+    if est is not None:  # only the parts the estimator has (an ablated head is not there)
+        estimate = {"size": num_estimate, "parts": [[n, s] for n, s in est.parts]}
     else:
         estimate = {"size": 1, "parts": None, "note": "no estimator: a zero placeholder (ONNX avoids empty outputs)"}
     doc = {

@@ -41,6 +41,9 @@ class ObsConfig(Config):
     command_scale: tuple[float, float, float] = param((2.0, 2.0, 0.25))
     height_scale: float = param(5.0, gt=0)
     wheel_distance_scale: float = param(5.0, gt=0, doc="wheel-ground distances are ~0-0.2 m")
+    skill_indicator: bool = param(True, doc="False: zeta is observed as 0 by every robot, in o_t and so in the "
+                                  "critic's copy of it (Eq. 3): the paper's 'w/o indicator' policies, with the "
+                                  "observation's layout (58 values) and the deploy loop unchanged")
     noise: bool = param(True)
     ang_vel_noise: float = param(0.2, ge=0, doc="rad/s")
     gravity_noise: float = param(0.05, ge=0)
@@ -50,9 +53,32 @@ class ObsConfig(Config):
 
 
 @dataclasses.dataclass
-class MoveRewards(Config):
-    """Skill (i), omnidirectional moving. Weights of the named terms in mujica/env/rewards.py, multiplied
-    by the policy dt (legged_gym), so they read as per-second rates. 0 switches a term off."""
+class SkillRewards(Config):
+    """One skill's reward: a weight for every named term in mujica/env/rewards.py, multiplied by the
+    policy dt (legged_gym), so they read as per-second rates. 0 switches a term off, and every term is
+    off here: each skill's class below sets its own. Every skill can weight every term, so one reward
+    for all skills (the no-indicator-shared preset) is a config. The order is the sum's (each skill's
+    terms keep the order they have always been added in)."""
+
+    track_lin_vel: float = param(0.0, ge=0)
+    track_ang_vel: float = param(0.0, ge=0)
+    lin_vel_z: float = param(0.0, le=0)
+    ang_vel_xy: float = param(0.0, le=0)
+    flat_orientation: float = param(0.0, le=0)
+    upright: float = param(0.0, ge=0)
+    stand_pose: float = param(0.0, ge=0)
+    joint_torques: float = param(0.0, le=0)
+    joint_acc: float = param(0.0, le=0)
+    action_rate: float = param(0.0, le=0)
+    leg_pose: float = param(0.0, le=0)
+    wheel_air_time: float = param(0.0, ge=0)
+    termination: float = param(0.0, le=0)
+    base_lin_vel_xy: float = param(0.0, le=0)
+
+
+@dataclasses.dataclass
+class MoveRewards(SkillRewards):
+    """Skill (i), omnidirectional moving."""
 
     track_lin_vel: float = param(1.5, ge=0, doc="paper R_cmd_v; legged_gym 1.0, raised to lead the sum")
     track_ang_vel: float = param(0.75, ge=0, doc="paper R_cmd_w; half the linear term as in legged_gym")
@@ -69,7 +95,7 @@ class MoveRewards(Config):
 
 
 @dataclasses.dataclass
-class ClimbRewards(Config):
+class ClimbRewards(SkillRewards):
     """Skill (ii), high-platform climbing: track the linear command towards the wall, nothing on the
     base's attitude or vertical motion (climbing needs both), the same smoothness terms as moving."""
 
@@ -82,7 +108,7 @@ class ClimbRewards(Config):
 
 
 @dataclasses.dataclass
-class RecoverRewards(Config):
+class RecoverRewards(SkillRewards):
     """Skill (iii), fall recovery: turn upright, then take the standing pose. Counted only after the
     free fall (the policy has no say before)."""
 
@@ -96,7 +122,8 @@ class RecoverRewards(Config):
 
 @dataclasses.dataclass
 class RewardConfig(Config):
-    """Per-skill reward weights: a skill's terms never reach another skill's robots."""
+    """Per-skill reward weights: a skill's terms never reach another skill's robots (`shared` gives
+    every skill the same ones)."""
 
     tracking_sigma: float = param(0.5, gt=0, doc="sigma of the tracking kernels, m/s (legged_gym sigma^2 0.25)")
     air_time_target: float = param(0.5, gt=0, doc="s; steps longer than this are rewarded (legged_gym)")
@@ -108,6 +135,18 @@ class RewardConfig(Config):
     move: MoveRewards = nested(MoveRewards)
     climb: ClimbRewards = nested(ClimbRewards)
     recover: RecoverRewards = nested(RecoverRewards)
+
+    def shared(self) -> "RewardConfig":
+        """One reward for every skill: the union of the skills' terms, each at the weight the skills that
+        use it give it (they agree on every shared term; refused if not)."""
+        union = {}
+        for skill in (self.move, self.climb, self.recover):
+            for f in dataclasses.fields(SkillRewards):
+                weight = getattr(skill, f.name)
+                if weight != 0.0 and union.setdefault(f.name, weight) != weight:
+                    raise ConfigError(f"reward term '{f.name}' has different weights in different skills: no union")
+        return dataclasses.replace(self, **{name: cls(**union) for name, cls in (
+            ("move", MoveRewards), ("climb", ClimbRewards), ("recover", RecoverRewards))})
 
 
 @dataclasses.dataclass

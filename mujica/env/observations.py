@@ -57,8 +57,11 @@ def policy_observation(cfg: ObsConfig, *, ang_vel: torch.Tensor, gravity: torch.
                        joint_pos: torch.Tensor, joint_vel: torch.Tensor, actions: torch.Tensor,
                        skill_indicator: torch.Tensor, clip: bool = True) -> torch.Tensor:
     """Eq. 2, (N, 58): scaled base angular velocity, projected gravity, commands (vx, vy, wz),
-    relative joint positions, joint velocities, the last actions and the skill indicator (N, 1)."""
+    relative joint positions, joint velocities, the last actions and the skill indicator (N, 1),
+    held at 0 when the config does not observe it (`ObsConfig.skill_indicator`)."""
     scale = torch.tensor(cfg.command_scale, device=commands.device)
+    if not cfg.skill_indicator:
+        skill_indicator = torch.zeros_like(skill_indicator)
     obs = torch.cat([
         ang_vel * cfg.ang_vel_scale, gravity, commands * scale, joint_pos * cfg.joint_pos_scale,
         joint_vel * cfg.joint_vel_scale, actions, skill_indicator,

@@ -82,17 +82,24 @@ def episode_steps(spec: dict, cfg: EvalConfig, task) -> int:
 
 
 class _Estimates:
-    """Running sums of the estimator's errors on the robots' first episodes, per robot."""
+    """Running sums of the estimator's errors on the robots' first episodes, per robot; a head the
+    policy does not have (the estimator ablations) stays NaN."""
+
+    PARTS = ("velocity", "collision_logits", "wheel_distance")
 
     def __init__(self, n: int):
-        self.velocity, self.correct, self.wheel, self.count = (torch.zeros(n) for _ in range(4))
+        self.velocity, self.correct, self.wheel = (torch.full((n,), torch.nan) for _ in range(3))
+        self.count = torch.zeros(n)
 
     def add(self, estimate: dict, env, mask: torch.Tensor) -> None:
         m = mask.float()
-        self.velocity += (estimate["velocity"].cpu() - env.base_lin_vel_b.cpu()).norm(dim=1) * m
-        hits = ((estimate["collision_logits"].cpu() > 0) == env.contact.cpu()).float().mean(1)
-        self.correct += hits * m
-        self.wheel += (estimate["wheel_distance"].cpu() - env.wheel_ground_distance.cpu()).abs().mean(1) * m
+        errors = {"velocity": lambda e: (e - env.base_lin_vel_b.cpu()).norm(dim=1),
+                  "correct": lambda e: ((e > 0) == env.contact.cpu()).float().mean(1),
+                  "wheel": lambda e: (e - env.wheel_ground_distance.cpu()).abs().mean(1)}
+        for (name, error), part in zip(errors.items(), self.PARTS):
+            if part in estimate:
+                total = getattr(self, name)
+                setattr(self, name, total.nan_to_num(0.0) + error(estimate[part].cpu()) * m)
         self.count += m
 
 
@@ -191,9 +198,9 @@ def summarize_cells(task: str, levels: list[int], runs: list[dict]) -> list[dict
             "violation_rate": round(float(pooled["violation_rate"].mean()), 7),
             "tracking_error": _mean(pooled["tracking_error"]) if moving else None,
             "estimator": None if est["count"] == 0 else {
-                "velocity_error": round(est["velocity"] / est["count"], 6),
-                "collision_accuracy": round(est["correct"] / est["count"], 6),
-                "wheel_distance_error": round(est["wheel"] / est["count"], 6)},
+                key: None if math.isnan(est[name]) else round(est[name] / est["count"], 6)
+                for key, name in (("velocity_error", "velocity"), ("collision_accuracy", "correct"),
+                                  ("wheel_distance_error", "wheel"))},
             "episodes": int(len(pooled["success"])),
             "diverged": int(pooled["diverged"].sum()),
         })

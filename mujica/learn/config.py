@@ -9,6 +9,7 @@ import torch
 
 from mujica.config import Config, ConfigError, check_device_name, nested, param
 from mujica.env.config import EnvConfig
+from mujica.env.rewards import COSTS
 from mujica.learn.estimator import EstimatorConfig
 from mujica.learn.p3o import P3OConfig, PPOConfig
 
@@ -17,6 +18,11 @@ class TrainConfig(Config):
     env: EnvConfig = nested(EnvConfig)
     algo: str = param("p3o", choices=("p3o", "ppo"), doc="p3o: ours (paper); ppo: rsl_rl's, the baseline")
     p3o: P3OConfig = nested(P3OConfig)
+    constraints: tuple[str, ...] = param(tuple(COSTS), nonempty=True,
+                                         doc="the environment's costs P3O constrains, p3o.cost_limits holding one "
+                                             "limit each in this order (P3O checks, so --set can change one, then "
+                                             "the other); the env computes and logs every cost whatever this says "
+                                             "(no-dc-constraint leaves dc_motor out)")
     estimator: EstimatorConfig = nested(EstimatorConfig)
     ppo: PPOConfig = nested(PPOConfig)
     iterations: int = param(1500, ge=1)
@@ -39,6 +45,9 @@ class TrainConfig(Config):
             raise ConfigError("config field 'TrainConfig.log_root' must name a folder")
         if "/" in self.run_name or self.run_name in (".", ".."):
             raise ConfigError(f"config field 'TrainConfig.run_name' = {self.run_name!r}: a name, not a path")
+        if any(c not in COSTS for c in self.constraints) or len(set(self.constraints)) != len(self.constraints):
+            raise ConfigError(f"config field 'TrainConfig.constraints' = {self.constraints}: each of "
+                              f"{', '.join(COSTS)} at most once")
 
     def rsl_rl_dict(self) -> dict:
         """The train_cfg of rsl_rl's OnPolicyRunner for the PPO baseline."""

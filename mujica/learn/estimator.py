@@ -5,7 +5,9 @@ f_t = [v_hat (3), c_hat (num_segments), u_hat (num_wheels), e_hat (L)]: base lin
 body frame, one collision probability per robot segment, the wheel-ground distances and a latent.
 A reference encoder maps the successor observation o_{t+1} to a latent e_t; a SwAV loss (Caron et
 al. 2020) ties e_hat to e_t, so e_hat learns what the next observation will reveal. The explicit
-parts are regressed (MSE) or classified (BCE).
+parts are regressed (MSE) or classified (BCE). `EstimatorConfig.heads` names the explicit parts that
+exist: one left out (the paper's w/o Velocity, w/o Wheel Height, w/o Collision) is neither predicted
+nor trained nor given to the actor, and f_t is that much shorter.
 
 Its memory (`EstimatorConfig.memory`):
 - "carried", Eq. 5: f_t = GRU(NN(o_{t-H:t}), f_{t-1}). A fully connected NN reads the flattened
@@ -26,7 +28,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from mujica.config import Config, param
+from mujica.config import Config, ConfigError, param
+
+# The explicit estimates (paper Eq. 6), each a head the paper ablates (Sec. V-B "w/o Velocity", "w/o
+# Wheel Height", "w/o Collision"): head name -> the part of f_t it writes. The latent always stays.
+HEADS = {"velocity": "velocity", "collision": "collision_logits", "wheel_distance": "wheel_distance"}
 
 
 @dataclasses.dataclass
@@ -35,6 +41,9 @@ class EstimatorConfig(Config):
     to keep the update cheap on 2 CPU cores."""
 
     history: int = param(6, ge=1, doc="paper: H = 6 past observations")
+    heads: tuple[str, ...] = param(tuple(HEADS), doc="the explicit estimates predicted, trained and given to the "
+                                   "actor (velocity, collision, wheel_distance); leaving one out is the paper's "
+                                   "w/o ablation of it (the latent and the other heads stay)")
     memory: str = param("carried", choices=("carried", "window"),
                         doc="carried: the GRU state goes from step to step, as Eq. 5 carries f_{t-1}; window: "
                             "the earlier stateless variant, the GRU re-run over the window from zero")
@@ -65,6 +74,12 @@ class EstimatorConfig(Config):
         if isinstance(data, dict) and "memory" not in data:
             data = {**data, "memory": "window"}
         return super().from_dict(data, prefix)
+
+    def validate(self) -> None:
+        unknown = [h for h in self.heads if h not in HEADS]
+        if unknown or len(set(self.heads)) != len(self.heads):
+            raise ConfigError(f"config field 'EstimatorConfig.heads' = {self.heads}: each of "
+                              f"{', '.join(HEADS)} at most once")
 
 
 def _mlp(dims: list[int]) -> nn.Sequential:
@@ -119,8 +134,15 @@ class StateEstimator(nn.Module):
         self.prototypes = nn.Parameter(torch.randn(cfg.num_prototypes, cfg.latent_dim))
 
     @property
+    def parts(self) -> tuple[tuple[str, int], ...]:
+        """(name, size) of each part of the output, in order: the configured heads, then the latent."""
+        sizes = {"velocity": 3, "collision_logits": self.num_segments, "wheel_distance": self.num_wheels}
+        heads = tuple((part, sizes[part]) for head, part in HEADS.items() if head in self.cfg.heads)
+        return heads + (("latent", self.cfg.latent_dim),)
+
+    @property
     def num_features(self) -> int:
-        return 3 + self.num_segments + self.num_wheels + self.cfg.latent_dim
+        return sum(size for _, size in self.parts)
 
     def forward(self, history: torch.Tensor, hidden: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, H, num_obs), newest frame last, and h_{t-1} (B, gru_hidden) (None: zeros, an episode's
@@ -147,16 +169,17 @@ class StateEstimator(nn.Module):
         return torch.stack(outs)
 
     def split(self, out: torch.Tensor) -> dict[str, torch.Tensor]:
-        sizes = (3, self.num_segments, self.num_wheels, self.cfg.latent_dim)
-        names = ("velocity", "collision_logits", "wheel_distance", "latent")
+        """The output's parts by name (only the configured heads', and the latent)."""
+        names, sizes = zip(*self.parts)
         return dict(zip(names, out.split(sizes, dim=-1)))
 
     def to_features(self, out: torch.Tensor) -> torch.Tensor:
         """What the actor consumes, from an output of `forward`: [v_hat, collision probabilities, u_hat,
-        unit latent]. Not detached: the caller decides whether the policy loss may reach the estimator."""
-        parts = self.split(out)
-        return torch.cat([parts["velocity"], torch.sigmoid(parts["collision_logits"]),
-                          parts["wheel_distance"], F.normalize(parts["latent"], dim=-1)], dim=-1)
+        unit latent], each head only if configured. Not detached: the caller decides whether the policy
+        loss may reach the estimator."""
+        as_feature = {"velocity": lambda x: x, "collision_logits": torch.sigmoid, "wheel_distance": lambda x: x,
+                      "latent": lambda x: F.normalize(x, dim=-1)}
+        return torch.cat([as_feature[name](part) for name, part in self.split(out).items()], dim=-1)
 
 
 class EstimatorLearner:
@@ -185,10 +208,11 @@ class EstimatorLearner:
         history, hidden, starts, valid = (t.to(self.device) for t in (history, hidden[0], starts, valid))
         targets = [t.to(self.device) for t in (next_obs, velocity, collision.float(), wheel_distance)]
         n = int(valid.sum())
-        keys = ("velocity_loss", "collision_loss", "wheel_distance_loss", "swav_loss", "total_loss",
-                "velocity_error", "collision_accuracy")
+        keys = self.stat_keys
+        references = [k for head, k in (("velocity", "zero_velocity_error"), ("collision", "collision_base_rate"))
+                      if head in cfg.heads]
         if n == 0:
-            return {k: float("nan") for k in (*keys, "zero_velocity_error", "collision_base_rate")}
+            return {k: float("nan") for k in (*keys, *references)}
         sums = dict.fromkeys(keys, 0.0)
         for _ in range(cfg.num_epochs):
             perm = torch.randperm(valid.shape[1], generator=self.generator).to(self.device)
@@ -202,34 +226,54 @@ class EstimatorLearner:
                 for k in keys:
                     sums[k] += stats[k] * count  # weighted: minibatches hold different numbers of valid samples
         out = {k: v / (n * cfg.num_epochs) for k, v in sums.items()}
-        # references that need no model: how good doing nothing would be
-        out["zero_velocity_error"] = targets[1][valid].norm(dim=-1).mean().item()
-        rate = targets[2][valid].mean(0)
-        out["collision_base_rate"] = torch.maximum(rate, 1 - rate).mean().item()
+        # references that need no model: how good doing nothing would be (for the heads there are)
+        if "zero_velocity_error" in references:
+            out["zero_velocity_error"] = targets[1][valid].norm(dim=-1).mean().item()
+        if "collision_base_rate" in references:
+            rate = targets[2][valid].mean(0)
+            out["collision_base_rate"] = torch.maximum(rate, 1 - rate).mean().item()
         return out
+
+    @property
+    def stat_keys(self) -> tuple[str, ...]:
+        """What `update` returns besides the references: each configured head's loss (and error), the
+        SwAV loss, the total."""
+        heads = self.cfg.heads
+        return tuple(k for k, head in (
+            ("velocity_loss", "velocity"), ("collision_loss", "collision"), ("wheel_distance_loss", "wheel_distance"),
+            ("swav_loss", None), ("total_loss", None), ("velocity_error", "velocity"),
+            ("collision_accuracy", "collision")) if head is None or head in heads)
 
     def _step(self, out, next_obs, velocity, collision, wheel_distance) -> dict[str, float]:
         cfg, est = self.cfg, self.estimator
         pred = est.split(out)
-        losses = {
-            "velocity_loss": F.mse_loss(pred["velocity"], velocity),
-            "collision_loss": F.binary_cross_entropy_with_logits(pred["collision_logits"], collision),
-            "wheel_distance_loss": F.mse_loss(pred["wheel_distance"], wheel_distance),
-            "swav_loss": swav_loss(pred["latent"], est.reference(next_obs), est.prototypes,
-                                   cfg.temperature, cfg.sinkhorn_epsilon, cfg.sinkhorn_iterations),
-        }
-        total = (cfg.velocity_weight * losses["velocity_loss"] + cfg.collision_weight * losses["collision_loss"]
-                 + cfg.wheel_distance_weight * losses["wheel_distance_loss"] + cfg.swav_weight * losses["swav_loss"])
+        heads = cfg.heads
+        weighted = {}  # name: (loss, weight), in the order they are summed; absent heads have none
+        if "velocity" in heads:
+            weighted["velocity_loss"] = (F.mse_loss(pred["velocity"], velocity), cfg.velocity_weight)
+        if "collision" in heads:
+            weighted["collision_loss"] = (F.binary_cross_entropy_with_logits(pred["collision_logits"], collision),
+                                          cfg.collision_weight)
+        if "wheel_distance" in heads:
+            weighted["wheel_distance_loss"] = (F.mse_loss(pred["wheel_distance"], wheel_distance),
+                                               cfg.wheel_distance_weight)
+        weighted["swav_loss"] = (swav_loss(pred["latent"], est.reference(next_obs), est.prototypes, cfg.temperature,
+                                           cfg.sinkhorn_epsilon, cfg.sinkhorn_iterations), cfg.swav_weight)
+        total = None
+        for loss, weight in weighted.values():
+            total = weight * loss if total is None else total + weight * loss
         self.optimizer.zero_grad()
         total.backward()
         nn.utils.clip_grad_norm_(est.parameters(), cfg.max_grad_norm)
         self.optimizer.step()
         with torch.no_grad():
-            stats = {k: v.item() for k, v in losses.items()}
+            stats = {k: loss.item() for k, (loss, _) in weighted.items()}
             stats["total_loss"] = total.item()
-            stats["velocity_error"] = (pred["velocity"] - velocity).norm(dim=-1).mean().item()
-            # logit > 0 is probability > 0.5
-            stats["collision_accuracy"] = ((pred["collision_logits"] > 0).float() == collision).float().mean().item()
+            if "velocity" in heads:
+                stats["velocity_error"] = (pred["velocity"] - velocity).norm(dim=-1).mean().item()
+            if "collision" in heads:  # logit > 0 is probability > 0.5
+                hits = (pred["collision_logits"] > 0).float() == collision
+                stats["collision_accuracy"] = hits.float().mean().item()
         return stats
 
     def state_dict(self) -> dict:

@@ -91,12 +91,16 @@ class Policy:
     @torch.no_grad()
     def __call__(self, obs, skill_indicator: torch.Tensor | float | None = None) -> torch.Tensor:
         """`obs`: the policy observation (N, 58), or a mapping holding it under "policy";
-        `skill_indicator`: overrides zeta (the observation's last value), per robot or for all."""
+        `skill_indicator`: overrides zeta (the observation's last value), per robot or for all; a policy
+        trained without the indicator (`observes_indicator`) reads 0 there instead."""
         policy_obs = obs["policy"] if not isinstance(obs, torch.Tensor) else obs
         policy_obs = policy_obs.to(self.device)
         if policy_obs.shape[1:] != (self.num_obs,) or len(policy_obs) != self.num_envs:
             raise ValueError(f"observations must be ({self.num_envs}, {self.num_obs}), got {tuple(policy_obs.shape)}")
-        if skill_indicator is not None:
+        if not observes_indicator(self.spec):  # trained with zeta held at 0: whatever a caller gives, it reads 0
+            policy_obs = policy_obs.clone()
+            policy_obs[:, observations.INDICATOR_INDEX] = 0.0
+        elif skill_indicator is not None:
             policy_obs = policy_obs.clone()
             policy_obs[:, observations.INDICATOR_INDEX] = torch.as_tensor(skill_indicator, device=self.device).flatten()
         actor_obs = policy_obs if self.estimator is None else torch.cat([self.features(policy_obs), policy_obs], 1)
@@ -107,6 +111,11 @@ class Policy:
 
 
 # --- the specification a policy file carries ------------------------------------------------------
+def observes_indicator(spec: dict) -> bool:
+    """Whether the policy reads zeta (ObsConfig.skill_indicator); files from before the flag all do."""
+    return spec.get("observation", {}).get("scales", {}).get("skill_indicator", True)
+
+
 def policy_spec(env: EnvConfig, *, algo: str, actor_hidden_dims, estimator: EstimatorConfig | None) -> dict:
     """Everything a deploy loop needs to feed the policy and use its actions, from the run's config."""
     m, s = env.motor, env.skills

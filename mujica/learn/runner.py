@@ -45,7 +45,9 @@ class P3ORunner:
         n, steps = env.num_envs, cfg.num_steps_per_env
         obs = env.get_observations()
         num_obs, num_critic_obs = obs["policy"].shape[1], obs["critic"].shape[1]
-        self.num_costs = len(env.cost_names)
+        # P3O sees the configured constraints only, as columns of the env's costs (which it logs in full)
+        self.constraint_ids = [env.cost_names.index(c) for c in cfg.constraints]
+        self.num_costs = len(self.constraint_ids)
         # one generator per consumer, seeded from the run's seed: streams that do not disturb each other
         seed = cfg.env.seed
         self.estimator = EstimatorLearner(num_obs, cfg.estimator, num_segments=len(robot.SEGMENTS), num_wheels=4,
@@ -97,8 +99,9 @@ class P3ORunner:
             all_failed |= extras["diverged"].all()  # read once after the rollout: no sync per step
             obs = obs.to(self.device)
             ids, terminal = extras["terminal_ids"], extras["terminal_obs"]
-            alg.process_env_step(rewards, extras["costs"], dones, extras["time_outs"], terminal["critic"], ids,
-                                 extras["cost_applies"])
+            keep = self.constraint_ids
+            alg.process_env_step(rewards, extras["costs"][:, keep], dones, extras["time_outs"], terminal["critic"],
+                                 ids, extras["cost_applies"][:, keep])
             # o_{t+1} of an ending episode is its own last observation, not the next episode's first
             next_obs = obs["policy"].clone()
             next_obs[ids] = terminal["policy"].to(self.device)
@@ -154,7 +157,7 @@ class P3ORunner:
                 self._log(logs, est, ppo, collected - start, learned - collected)
                 bar.set_postfix(reward=f"{self._mean(self.episode_returns):.2f}",
                                 dc=f"{logs['/violation/dc_motor']:.4f}", coll=f"{logs['/violation/collision']:.3f}",
-                                v_err=f"{est['velocity_error']:.3f}", refresh=False)
+                                v_err=f"{est.get('velocity_error', math.nan):.3f}", refresh=False)
                 bar.update(1)
                 self.iteration += 1
                 stopped = should_stop is not None and should_stop()
