@@ -89,7 +89,10 @@ def test_p3o_logs_costs_estimator_and_kappa(tmp_path):
                 "/estimator/velocity_error", "/estimator/collision_accuracy", "/estimator/swav_loss",
                 "/perf/env_steps_per_s", "/train/mean_episode_return"):
         assert key in log, key
-    assert 0.0 <= log["/violation/dc_motor"] <= 1.0 and log["/p3o/kappa"] == runner.cfg.p3o.kappa
+    assert 0.0 <= log["/violation/dc_motor"] <= 1.0
+    p3o = runner.cfg.p3o  # the kappa of the last update, on its ramp
+    ramped = p3o.kappa_start + (p3o.kappa - p3o.kappa_start) * (runner.iteration - 1) / p3o.kappa_ramp_iterations
+    assert log["/p3o/kappa"] == pytest.approx(ramped)
 
 
 def test_ppo_baseline_writes_whole_checkpoints_and_resumes_from_them(tmp_path):
