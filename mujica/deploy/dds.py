@@ -541,11 +541,12 @@ def main(argv: list[str] | None = None) -> None:
     except KeyboardInterrupt:
         pass
     finally:
-        server.stop()
+        # the summary first: stopping the DDS thread can stall for seconds on a cold start
         print(f"published {server.published} states, applied {server.commands} commands, "
               f"{server.crc_errors} CRC errors, {server.slips} slips, base at {server.emulator.base_height:.3f} m, "
               f"x {server.emulator.data.qpos[0]:.3f} m",
               flush=True)
+        server.stop()
 
 
 if __name__ == "__main__":
