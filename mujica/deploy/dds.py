@@ -26,6 +26,7 @@ import argparse
 import dataclasses
 import math
 import os
+import signal
 import struct
 import sys
 import threading
@@ -530,6 +531,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--standing", action="store_true", help="start standing (default: lying, motors off)")
     p.add_argument("--seconds", type=float, default=None)
     a = p.parse_args(argv)
+    # Ctrl-C or a kill ends the loop and prints the summary, even where the parent left SIGINT ignored
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     server = DdsEmulatorServer(Emulator(lying=not a.standing), a.domain, a.interface).start()
     print(f"emulated Go2-W on DDS domain {a.domain}, interface {a.interface}", flush=True)
     try:
