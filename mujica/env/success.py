@@ -52,22 +52,18 @@ def is_on_platform(ground_under_base: torch.Tensor, rim_height: torch.Tensor, pr
     return (ground_under_base >= rim_height) & (tilt(projected_gravity) < upright_angle) & ~trunk_contact
 
 
-def standing(env: "MujicaEnv") -> torch.Tensor:
+def standing(env: "MujicaEnv", steady: bool = True) -> torch.Tensor:
+    """Recovery's goal; `steady=False` leaves out the |w| test: the recovery curriculum's "within a
+    certain range of the standard standing posture" (paper Sec. V-A), fair to training's sampled actions."""
     rec = env.cfg.skills.recover
     legs = robot.NUM_LEG_JOINTS
     return is_standing(env.projected_gravity, env.joint_pos[:, :legs] - env.default_joint_pos[:legs],
                        env.base_ang_vel_b, upright_angle=env.cfg.rewards.upright_angle,
-                       pose_tolerance=rec.pose_tolerance, max_ang_vel=rec.max_ang_vel)
+                       pose_tolerance=rec.pose_tolerance, max_ang_vel=rec.max_ang_vel if steady else torch.inf)
 
 
 def in_standing_pose(env: "MujicaEnv") -> torch.Tensor:
-    """`standing` without the steadiness test: the recovery curriculum's "within a certain range of
-    the standard standing posture" (paper Sec. V-A), fair to training's sampled actions."""
-    rec = env.cfg.skills.recover
-    legs = robot.NUM_LEG_JOINTS
-    return is_standing(env.projected_gravity, env.joint_pos[:, :legs] - env.default_joint_pos[:legs],
-                       env.base_ang_vel_b, upright_angle=env.cfg.rewards.upright_angle,
-                       pose_tolerance=rec.pose_tolerance, max_ang_vel=torch.inf)
+    return standing(env, steady=False)
 
 
 def on_platform(env: "MujicaEnv") -> torch.Tensor:
