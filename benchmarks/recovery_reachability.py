@@ -20,7 +20,6 @@ for std in (0.0, 0.3, 1.0):
     from mujica.env.rewards import tilt
     print(f"std {std}: episodes {len(succ)} success {sum(succ)/max(1,len(succ)):.3f}  dc/step {sum(dc)/len(dc):.3f}")
 
-from mujica.rotations import yaw
 torch.manual_seed(0)
 for std in (0.0, 0.5, 0.85):
     env = MujicaEnv(EnvConfig(num_envs=128, ground="flat", num_threads=1).override("commands.lin_vel_x=(0.0,0.0)").override("commands.lin_vel_y=(0.0,0.0)").override("commands.ang_vel_z=(0.0,0.0)"))
