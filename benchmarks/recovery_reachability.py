@@ -2,7 +2,7 @@
 drops them, on the default-pose targets plus Gaussian action noise of std 0, 0.3, 1.0 (training starts at 1.0);
 then the leg-pose error and base rate of a robot standing on the default targets, with and without noise.
 Run: python benchmarks/recovery_reachability.py (2-3 min on one core). Numbers: docs/decisions.md."""
-import torch, sys
+import torch
 from mujica.env.config import EnvConfig
 from mujica.env.env import MujicaEnv
 torch.manual_seed(0)
@@ -17,10 +17,8 @@ for std in (0.0, 0.3, 1.0):
         dc.append(float(ex["costs"][:,0].mean()))
         e = ex["episodes"]
         if len(e["env_ids"]): succ += e["success"].tolist()
-    from mujica.env.rewards import tilt
     print(f"std {std}: episodes {len(succ)} success {sum(succ)/max(1,len(succ)):.3f}  dc/step {sum(dc)/len(dc):.3f}")
 
-torch.manual_seed(0)
 for std in (0.0, 0.5, 0.85):
     env = MujicaEnv(EnvConfig(num_envs=128, ground="flat", num_threads=1).override("commands.lin_vel_x=(0.0,0.0)").override("commands.lin_vel_y=(0.0,0.0)").override("commands.ang_vel_z=(0.0,0.0)"))
     env.restart()
