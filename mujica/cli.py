@@ -1,4 +1,4 @@
-"""The `mujica` command: train | presets | eval | report | play | export | sim2sim | deploy | bench | curves | terrain. Thin: parse, check, build from
+"""The `mujica` command: train | train-selector | presets | eval | report | play | export | sim2sim | deploy | bench | curves | terrain. Thin: parse, check, build from
 presets, run."""
 
 from __future__ import annotations
@@ -26,20 +26,21 @@ def _positive(kind):
 
 # flags of `mujica train` that a resume may not change: the run's own configuration is used
 _FIXED_ON_RESUME = {"preset": "--preset", "config": "--config", "num_envs": "--num-envs", "backend": "--backend",
-                    "set": "--set"}
+                    "set": "--set", "policy": "--policy"}
 
 
 def _train(args) -> None:
     from mujica.train import summary, train
 
     if args.resume is not None:
-        given = [flag for attr, flag in _FIXED_ON_RESUME.items() if getattr(args, attr)]
+        given = [flag for attr, flag in _FIXED_ON_RESUME.items() if getattr(args, attr, None)]
         if given:
             raise ConfigError(f"{given[0]} cannot be used with --resume: a resume continues the run with its own "
                               f"configuration (only --iterations and --minutes may be given)")
         runner = train(resume=args.resume, iterations=args.iterations, minutes=args.minutes, command=_command_line())
     else:
-        runner = train(_train_config(args), iterations=args.iterations, minutes=args.minutes, command=_command_line())
+        cfg = _selector_config(args) if args.command == "train-selector" else _train_config(args)
+        runner = train(cfg, iterations=args.iterations, minutes=args.minutes, command=_command_line())
     for line in summary(runner):
         print(line)
     print(json.dumps({"run_dir": runner.log_dir, "iteration": runner.iteration, "checkpoint": runner.last_checkpoint}))
@@ -68,6 +69,21 @@ def _train_config(args):
     return cfg
 
 
+def _selector_config(args):
+    from mujica.learn.selector import SelectorConfig
+    from mujica.presets import selector_preset
+
+    if not args.policy:
+        raise ConfigError("mujica train-selector needs --policy: the stage-1 policy the selector drives")
+    cfg = SelectorConfig.from_dict(_read_json(args.config)) if args.config else selector_preset(args.preset or "selector-cpu")
+    overrides = [f"policy={args.policy!r}", *args.set]
+    if args.num_envs is not None:
+        overrides.append(f"env.num_envs={args.num_envs}")
+    for item in overrides:
+        cfg = cfg.override(item)
+    return cfg
+
+
 def _read_json(path: str) -> dict:
     try:
         with open(path) as f:
@@ -82,10 +98,10 @@ def _read_json(path: str) -> dict:
 
 
 def _presets(args) -> None:
-    from mujica.presets import PRESETS
+    from mujica.presets import PRESETS, SELECTOR_PRESETS
 
-    width = max(len(name) for name in PRESETS)
-    for name, p in PRESETS.items():
+    width = max(len(name) for name in (*PRESETS, *SELECTOR_PRESETS))
+    for name, p in {**PRESETS, **SELECTOR_PRESETS}.items():
         print(f"{name:<{width}}  {p.summary}")
         if p.paper:  # one of the paper's methods: in its own words
             print(f"{'':<{width}}  paper: \"{p.paper}\"")
@@ -287,6 +303,17 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--resume", help="a run folder (its newest checkpoint) or a checkpoint file to continue")
     p.add_argument("--backend", choices=("cpu", "warp"), help="physics (default: warp when CUDA is available, else cpu)")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="e.g. env.rewards.move.action_rate=-0.02")
+    p.set_defaults(func=_train)
+
+    p = sub.add_parser("train-selector", help="train the stage-2 skill selector over a frozen stage-1 policy")
+    p.add_argument("--policy", help="the stage-1 policy: a policy file, a checkpoint or a shipped name")
+    p.add_argument("--preset", help="selector-cpu (default) or selector-paper (mujica presets)")
+    p.add_argument("--config", help="a JSON SelectorConfig (as written to a run's config.json)")
+    p.add_argument("--num-envs", type=positive_int)
+    p.add_argument("--iterations", type=positive_int, help="total iterations (a resume may raise it)")
+    p.add_argument("--minutes", type=positive_float, help="wall-time budget; the last iteration is checkpointed")
+    p.add_argument("--resume", help="a stage-2 run folder (its newest checkpoint) or a checkpoint file to continue")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="e.g. ppo.entropy_coef=0.005")
     p.set_defaults(func=_train)
 
     p = sub.add_parser("presets", help="list the named training configurations")

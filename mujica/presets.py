@@ -16,6 +16,7 @@ from mujica.config import ConfigError
 from mujica.env.config import EnvConfig
 from mujica.learn.config import TrainConfig
 from mujica.learn.estimator import EstimatorConfig
+from mujica.learn.selector import SelectorConfig, stage2_env
 
 # no-dc-constraint's torque limit, N*m: above Fig. 5's +-100 axis (the paper's unconstrained thighs
 # pass it), while our PD's worst requests (~400) stay capped; see docs/decisions.md, Methods
@@ -26,7 +27,7 @@ UNCONSTRAINED_TORQUE_CAP = 200.0
 class Preset:
     name: str
     summary: str
-    build: Callable[[], TrainConfig]
+    build: Callable[[], TrainConfig | SelectorConfig]
     paper: str = ""  # a method of the paper: its name and description there (Sec. V-B, V-C)
 
 
@@ -135,3 +136,26 @@ def preset(name: str) -> TrainConfig:
     if name not in PRESETS:
         raise ConfigError(f"unknown preset '{name}' (available: {', '.join(PRESETS)})")
     return PRESETS[name].build()
+
+
+# --- stage 2 (`mujica train-selector --policy P --preset NAME`): the selector over a frozen policy ---------
+def _selector_cpu() -> SelectorConfig:
+    return SelectorConfig(iterations=1000)  # 2 cores run ~40 iterations an hour at 1,024 robots: --minutes ends it
+
+
+def _selector_paper() -> SelectorConfig:
+    return SelectorConfig(env=stage2_env(EnvConfig(num_envs=4096, ground="grid")), iterations=10000)
+
+
+SELECTOR_PRESETS = {p.name: p for p in (
+    Preset("selector-cpu", "stage 2 on the cpu preset's grid (1,024 robots): every row, every robot commanded, "
+                           "velocity tracking as the only reward, falls not ending episodes", _selector_cpu),
+    Preset("selector-paper", "the paper's stage 2 (Sec. V-A): 4,096 robots x 10,000 iterations; for a GPU",
+           _selector_paper),
+)}
+
+
+def selector_preset(name: str) -> SelectorConfig:
+    if name not in SELECTOR_PRESETS:
+        raise ConfigError(f"unknown stage-2 preset '{name}' (available: {', '.join(SELECTOR_PRESETS)})")
+    return SELECTOR_PRESETS[name].build()

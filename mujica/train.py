@@ -1,4 +1,5 @@
-"""Stage-1 training runs: start, resume, branch, stop on time or on a signal, never lose data.
+"""Training runs of both stages (stage 1's policy, stage 2's selector): start, resume, branch, stop
+on time or on a signal, never lose data.
 
 - A fresh run is checked whole (config, devices, backend, output folder) before any work, and its
   folder is made only once the environment and learner exist: a failed start leaves nothing.
@@ -7,7 +8,8 @@
   checkpoint older than the run's newest continues in a new folder that records where it branched.
 - Ctrl-C (SIGINT) or SIGTERM finishes the current iteration, saves it and says how to resume; a
   second one stops at once (the last periodic checkpoint remains).
-- Every run ends with its policy file (`policy.pt`, what `load_policy` reads) beside its checkpoints.
+- Every run ends with its policy file (`policy.pt`, what `load_policy` reads; a stage-2 run's
+  `selector.pt`, what `load_selector` reads) beside its checkpoints.
 """
 
 from __future__ import annotations
@@ -24,11 +26,19 @@ import torch
 from mujica.config import ConfigError, check_output_dir
 from mujica.learn import checkpoint
 from mujica.learn.config import TrainConfig, learner_device
-from mujica.learn.policy import load_policy, save_policy
+from mujica.learn.policy import load_policy, resolve_policy, save_policy
+from mujica.learn.selector import SELECTOR_ALGO, SelectorConfig, load_selector, save_selector
 
 
-def check_runnable(cfg: TrainConfig) -> None:
-    """What a config cannot tell by itself: this machine's devices and installed extras."""
+def check_runnable(cfg: TrainConfig | SelectorConfig) -> None:
+    """What a config cannot tell by itself: this machine's devices and installed extras, and a
+    stage-2 run's stage-1 policy file."""
+    if isinstance(cfg, SelectorConfig):
+        if not cfg.policy:
+            raise ConfigError("config field 'SelectorConfig.policy' must name the stage-1 policy (--policy)")
+        path = resolve_policy(cfg.policy)
+        if not os.path.isfile(path):
+            raise checkpoint.CheckpointError(f"--policy '{cfg.policy}': no policy file or checkpoint there")
     for field, name in (("device", cfg.device), ("env.sim_device", cfg.env.sim_device)):
         if name.startswith("cuda") and not torch.cuda.is_available():
             raise ConfigError(f"{field}={name!r}: this machine has no CUDA device")
@@ -53,10 +63,18 @@ def _write_json(path: str, data: dict) -> None:
     os.replace(tmp, path)
 
 
-def _make_runner(cfg: TrainConfig, log_dir: str):
+def _config_class(header: dict) -> type:
+    return SelectorConfig if header["algo"] == SELECTOR_ALGO else TrainConfig
+
+
+def _make_runner(cfg: TrainConfig | SelectorConfig, log_dir: str):
     from mujica.env import MujicaEnv
 
     torch.manual_seed(cfg.env.seed)
+    if isinstance(cfg, SelectorConfig):
+        from mujica.learn.selector import SelectorRunner
+
+        return SelectorRunner(cfg, log_dir=log_dir, device=learner_device(cfg))
     env = MujicaEnv(cfg.env)
     if cfg.algo == "p3o":
         from mujica.learn.runner import P3ORunner
@@ -77,9 +95,10 @@ def _resolve_resume(resume: str) -> tuple[str, dict, dict]:
 
 
 COMMANDS_FILE = "commands.txt"
+POLICY_FILE, SELECTOR_FILE = "policy.pt", "selector.pt"
 
 
-def prepare(cfg: TrainConfig | None = None, resume: str | None = None, iterations: int | None = None):
+def prepare(cfg: TrainConfig | SelectorConfig | None = None, resume: str | None = None, iterations: int | None = None):
     """Build a run without training: (runner, log_dir, branched_from). Everything is checked before
     anything is written; a resumed run's configuration comes from its checkpoint."""
     branched_from = None
@@ -96,9 +115,14 @@ def prepare(cfg: TrainConfig | None = None, resume: str | None = None, iteration
         return runner, log_dir, None
 
     path, _, header = _resolve_resume(resume)
-    saved = TrainConfig.from_dict(header["config"])
+    config_class = _config_class(header)
+    if cfg is not None and not isinstance(cfg, config_class):
+        raise checkpoint.CheckpointError(f"'{path}' is a {'stage-2' if config_class is SelectorConfig else 'stage-1'} "
+                                         f"checkpoint: resume it with "
+                                         f"{'mujica train-selector' if config_class is SelectorConfig else 'mujica train'}")
+    saved = config_class.from_dict(header["config"])
     if cfg is not None:
-        checkpoint.check_compatible(header["config"], cfg.to_dict(), path)
+        checkpoint.check_compatible(header["config"], cfg.to_dict(), path, config_class=config_class)
     if iterations is not None:
         saved = saved.override(f"iterations={iterations}")
     check_runnable(saved)
@@ -144,9 +168,9 @@ def _stop_on_signals():
             signal.signal(sig, old)
 
 
-def train(cfg: TrainConfig | None = None, resume: str | None = None, iterations: int | None = None,
+def train(cfg: TrainConfig | SelectorConfig | None = None, resume: str | None = None, iterations: int | None = None,
           minutes: float | None = None, command: str | None = None):
-    """Train stage 1 until cfg.iterations are done in total, or for `minutes` of wall time, or until
+    """Train (stage 1, or stage 2 for a SelectorConfig) until cfg.iterations are done in total, or for `minutes` of wall time, or until
     a signal; checkpoint the last iteration and write the policy file. `resume` is a run folder or
     checkpoint to continue (its own configuration is used; `iterations` may raise the total).
     `command`: the command line, appended to the run's commands.txt with the time and iteration.
@@ -169,9 +193,11 @@ def train(cfg: TrainConfig | None = None, resume: str | None = None, iterations:
         stopped = runner.learn_until(total, should_stop)
         runner.stopped, runner.signalled = stopped, signalled()
     runner.log_dir = log_dir
-    if runner.last_checkpoint is not None:
+    if runner.last_checkpoint is not None and isinstance(runner.train_cfg, SelectorConfig):
+        save_selector(os.path.join(log_dir, SELECTOR_FILE), load_selector(runner.last_checkpoint))
+    elif runner.last_checkpoint is not None:
         policy = load_policy(runner.last_checkpoint)
-        save_policy(os.path.join(log_dir, "policy.pt"), policy, policy.budget)
+        save_policy(os.path.join(log_dir, POLICY_FILE), policy, policy.budget)
     return runner
 
 
@@ -181,8 +207,10 @@ def summary(runner) -> list[str]:
     lines = []
     if runner.signalled:
         lines.append(f"stopped by a signal after iteration {runner.iteration}")
+    stage2 = isinstance(runner.train_cfg, SelectorConfig)
     lines += [f"run folder:  {log_dir}", f"checkpoint:  {runner.last_checkpoint}",
-              f"policy:      {os.path.join(log_dir, 'policy.pt')}",
+              f"{'selector:' if stage2 else 'policy:':<13}{os.path.join(log_dir, SELECTOR_FILE if stage2 else POLICY_FILE)}",
               f"look at it:  tensorboard --logdir {log_dir}",
-              f"continue:    mujica train --resume {log_dir} --iterations N   (or --minutes M)"]
+              f"continue:    mujica {'train-selector' if stage2 else 'train'} --resume {log_dir} --iterations N   "
+              f"(or --minutes M)"]
     return lines

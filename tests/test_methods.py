@@ -19,7 +19,7 @@ from mujica.env.observations import INDICATOR_INDEX, NUM_CRITIC_OBS, NUM_POLICY_
 from mujica.learn.config import TrainConfig
 from mujica.learn.estimator import EstimatorConfig, EstimatorLearner
 from mujica.learn.policy import load_policy
-from mujica.presets import METHODS, PRESETS, UNCONSTRAINED_TORQUE_CAP, preset
+from mujica.presets import METHODS, PRESETS, SELECTOR_PRESETS, UNCONSTRAINED_TORQUE_CAP, preset
 
 FULL_FEATURES = 3 + 18 + 4 + 16  # velocity, collision, wheel distance, latent
 DROPPED = {"no-velocity": ("velocity", "velocity", 3), "no-wheel-height": ("wheel_distance", "wheel_distance", 4),
@@ -56,7 +56,8 @@ def test_the_methods_are_listed_with_the_papers_words(capsys):
     cli.main(["presets"])
     out = capsys.readouterr().out
     listed = [line.split()[0] for line in out.splitlines() if not line.startswith(" ")]
-    assert set(METHODS) <= set(listed) and len(listed) == len(set(listed)) == len(PRESETS)
+    assert set(METHODS) <= set(listed) and len(listed) == len(set(listed)) == len(PRESETS) + len(SELECTOR_PRESETS)
+    assert {"selector-cpu", "selector-paper"} <= set(listed)
     for name in METHODS:
         assert f'paper: "{PRESETS[name].paper}"' in out
     assert "w/o Wheel Height: Training without wheel-ground distance estimation" in out

@@ -195,6 +195,8 @@ class RecoverSkill(Config):
                                   "(median; 0.79 p90), so 0.5 failed robots standing still (docs/decisions.md)")
     max_ang_vel: float = param(0.5, gt=0, doc="rad/s: 'stable', the base no longer turning (success only: the "
                                "curriculum judges training's sampled actions, whose noise alone rocks the base at ~2)")
+    commanded: bool = param(False, doc="True: recovery robots get moving's velocity commands (stage 2, paper "
+                            "Sec. V-A: every environment treated equally); stage 1's recovery has none")
 
     def validate(self) -> None:
         if self.free_fall_s >= self.episode_length_s:

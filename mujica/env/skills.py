@@ -75,7 +75,11 @@ def wall_distance(env: "MujicaEnv", env_ids: torch.Tensor, direction: torch.Tens
     return torch.where(above.any(1) & (env.pit_depth[env_ids] > 0), reach[first], torch.nan)
 
 
-def no_commands(env: "MujicaEnv", env_ids: torch.Tensor, mine: torch.Tensor) -> torch.Tensor:
+def recover_commands(env: "MujicaEnv", env_ids: torch.Tensor, mine: torch.Tensor) -> torch.Tensor:
+    """None (stage 1: stand up and stay), or moving's (`RecoverSkill.commanded`, stage 2: a fallen
+    robot is commanded too, and getting up is how it earns its tracking reward)."""
+    if env.cfg.skills.recover.commanded:
+        return move_commands(env, env_ids, mine)
     return torch.zeros(len(env_ids), 3)
 
 
@@ -135,7 +139,7 @@ REGISTRY = (
           commands=climb_commands, goal=on_platform, curriculum="distance", follow_commands=follow_climb_commands,
           on_reset=climb_reset, resamples_commands=False),  # a new direction could send it back over the pit
     Skill("recover", start="drop", terminates_on_trunk_contact=False, costs=("dc_motor",),
-          commands=no_commands, goal=standing, curriculum="goal", curriculum_goal=in_standing_pose),
+          commands=recover_commands, goal=standing, curriculum="goal", curriculum_goal=in_standing_pose),
 )
 SKILLS = tuple(s.name for s in REGISTRY)
 BY_NAME = {s.name: s for s in REGISTRY}

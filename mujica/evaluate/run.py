@@ -26,14 +26,12 @@ from tqdm import tqdm
 
 from mujica import robot
 from mujica.config import Config, check_output_dir, nested, param
-from mujica.env.config import EnvConfig, ObsConfig, RandomizationConfig
+from mujica.env.config import EnvConfig
 from mujica.evaluate.tasks import EVAL_LEVELS, TASK, TASKS, TaskConfig, check_tasks, command_script, place_robots, task_layout
-from mujica.learn.policy import Policy, load_policy
-from mujica.motor import MotorConfig
+from mujica.learn.policy import SIM_DT, Policy, load_policy, policy_env_config
 
 RESULTS_FORMAT, RESULTS_SCHEMA = "mujica-eval", 1
 EVAL_SEED_BASE = 1000  # evaluation seed s runs environment seed 1000 + s: apart from training's seeds
-SIM_DT = 0.005  # s, the MJCF's timestep
 QUICK = {"seeds": 1, "levels": (1, 5, 10), "robots": 32}
 
 
@@ -63,14 +61,8 @@ def quick(cfg: EvalConfig) -> EvalConfig:
 
 def env_config(spec: dict, cfg: EvalConfig, task, num_envs: int, seed: int) -> EnvConfig:
     """The environment a policy was trained for, from its specification; training's randomization."""
-    motor_fields = {f.name for f in dataclasses.fields(MotorConfig)}
-    env = EnvConfig(num_envs=num_envs, seed=EVAL_SEED_BASE + seed, backend=cfg.backend, num_threads=cfg.num_threads,
-                    decimation=round(spec["control_dt"] / SIM_DT), clip_actions=spec["action"]["clip"],
-                    obs=ObsConfig.from_dict(spec["observation"]["scales"]),
-                    motor=MotorConfig.from_dict({k: v for k, v in spec["motor"].items() if k in motor_fields}),
-                    randomization=RandomizationConfig.from_dict(spec.get("randomization", {})))
-    for skill, value in spec["skill_indicators"].items():
-        env = env.override(f"skills.{skill}.indicator={value}")
+    env = policy_env_config(spec, EnvConfig(num_envs=num_envs, seed=EVAL_SEED_BASE + seed, backend=cfg.backend,
+                                            num_threads=cfg.num_threads))
     if task.skill == "climb":
         env = env.override(f"skills.climb.episode_length_s={cfg.task.climb_episode_s}")
     return env

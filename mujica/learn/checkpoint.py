@@ -146,11 +146,12 @@ def config_differences(saved: dict, current: dict, prefix: str = "") -> list[str
     return out
 
 
-def check_compatible(saved: dict, current: dict, path: str, may_change: tuple[str, ...] = ("iterations",)) -> None:
+def check_compatible(saved: dict, current: dict, path: str, may_change: tuple[str, ...] = ("iterations",),
+                     config_class: type = TrainConfig) -> None:
     """A resume continues the run as it was configured: refuse a config that changes anything
     else, naming the fields. `saved` is compared as read, so a field an older file lacks counts with
     the value it meant then (estimator.memory: "window")."""
-    saved = TrainConfig.from_dict(saved).to_dict()
+    saved = config_class.from_dict(saved).to_dict()
     changed = [f for f in config_differences(saved, current) if f not in may_change]
     if changed:
         shown = ", ".join(f"{f}={_get(saved, f)!r} -> {_get(current, f)!r}" for f in changed[:3])

@@ -9,6 +9,8 @@ a training checkpoint of either algorithm, building no environment, runner or si
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import os
 
 import torch
@@ -17,9 +19,10 @@ from rsl_rl.modules import MLP, EmpiricalNormalization
 from mujica import robot
 from mujica.config import ConfigError
 from mujica.env import observations
-from mujica.env.config import EnvConfig
+from mujica.env.config import EnvConfig, ObsConfig, RandomizationConfig
 from mujica.learn.checkpoint import CheckpointError, atomic_save, load_checkpoint
 from mujica.learn.estimator import EstimatorConfig, ObservationHistory, StateEstimator
+from mujica.motor import MotorConfig
 
 POLICY_FORMAT = "mujica-policy"
 POLICY_SCHEMA = 2
@@ -28,6 +31,7 @@ POLICY_CHANGES: dict[int, str] = {
     2: "the estimator's memory (spec estimator.memory): a schema-1 reader would run a carried-memory "
        "estimator as a window one",
 }
+SIM_DT = 0.005  # s, the MJCF's timestep
 READS_SCHEMAS = (1, 2)  # schema 1 has no memory field: its estimators are window ones (EstimatorConfig.from_dict)
 
 
@@ -135,6 +139,32 @@ def policy_spec(env: EnvConfig, *, algo: str, actor_hidden_dims, estimator: Esti
         "actor_hidden_dims": list(actor_hidden_dims),
         "estimator": estimator.to_dict() if estimator else None,
     }
+
+
+def policy_env_config(spec: dict, env: EnvConfig) -> EnvConfig:
+    """`env` with what the policy was trained for, from its specification: its observation scales,
+    motors, action clip, control period, domain randomization and skill indicators."""
+    motor_fields = {f.name for f in dataclasses.fields(MotorConfig)}
+    env = dataclasses.replace(
+        env, decimation=round(spec["control_dt"] / SIM_DT), clip_actions=spec["action"]["clip"],
+        obs=ObsConfig.from_dict(spec["observation"]["scales"]),
+        motor=MotorConfig.from_dict({k: v for k, v in spec["motor"].items() if k in motor_fields}),
+        randomization=RandomizationConfig.from_dict(spec.get("randomization", {})))
+    for skill, value in spec["skill_indicators"].items():
+        env = env.override(f"skills.{skill}.indicator={value}")
+    return env
+
+
+def policy_fingerprint(policy: Policy) -> str:
+    """sha256 of the policy's networks (actor, normalizer, estimator): the same for a checkpoint and
+    the policy file made from it; what a stage-2 selector records of the policy it drives."""
+    digest = hashlib.sha256()
+    modules = (policy.actor, policy.normalizer, *([policy.estimator] if policy.estimator is not None else []))
+    for module in modules:
+        for name, tensor in module.state_dict().items():
+            digest.update(name.encode())
+            digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    return digest.hexdigest()
 
 
 def save_policy(path: str, policy: Policy, budget: dict) -> None:

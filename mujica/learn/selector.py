@@ -1,0 +1,538 @@
+"""Stage 2 (paper Sec. IV-D, V-A): the skill selector over the frozen stage-1 policy.
+
+The selector reads the last H = 6 policy observations without zeta and outputs a categorical
+distribution over the skills (skills.REGISTRY order); the chosen skill's indicator is the zeta the
+frozen stage-1 policy observes that step. Asymmetric actor-critic: the critic reads the privileged
+observation (Eq. 3). Trained with rsl_rl's PPO, its MLPModel and rollout storage, the selector's
+output distribution being `SkillDistribution`; `SelectorEnv` wraps `MujicaEnv` and the frozen
+policy as the environment PPO sees, `SelectorRunner` is the loop, with stage 1's run folders,
+checkpoints, exact resume, TensorBoard and progress bar (mujica/train.py runs both stages).
+
+Stage 2's environment (`stage2_env`): the stage-1 terrain grid, every row as in stage 1 (robots start
+fallen, in pits, on stairs, on slopes), every robot commanded (a fallen one too) and rewarded by
+velocity tracking alone (the paper's unified reward), and a fall ends no episode: getting up is how
+a fallen robot earns its reward again.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import math
+import os
+import time
+from collections.abc import Callable
+
+import torch
+from rsl_rl.models import MLPModel
+from rsl_rl.modules import MLP, EmpiricalNormalization
+from rsl_rl.modules.distribution import Distribution
+from rsl_rl.storage import RolloutStorage
+from tensordict import TensorDict
+from torch.utils.tensorboard import SummaryWriter
+from tqdm import tqdm
+
+from mujica.config import Config, ConfigError, check_device_name, nested, param
+from mujica.env import observations
+from mujica.env.config import ClimbRewards, EnvConfig, MoveRewards, RecoverRewards, RewardConfig, SkillRewards
+from mujica.env.rewards import tilt
+from mujica.env.skills import SKILLS
+from mujica.learn import checkpoint
+from mujica.learn.checkpoint import CheckpointError, atomic_save
+from mujica.learn.p3o import PPOConfig
+from mujica.learn.policy import Policy, load_policy, policy_env_config, policy_fingerprint, resolve_policy
+
+SELECTOR_FORMAT, SELECTOR_SCHEMA = "mujica-selector", 1
+SELECTOR_ALGO = "selector"  # the checkpoint header's algo
+NUM_SKILLS = len(SKILLS)
+SELECTOR_OBS = observations.INDICATOR_INDEX  # o_t without zeta (its last value): 57
+FALLEN_TILT = 1.0  # rad: a base tilted more than this, or on the ground, has fallen (the issue's test)
+
+
+def selector_input(policy_obs: torch.Tensor) -> torch.Tensor:
+    """o_t (N, 58) -> what the selector reads of it (N, 57): everything but zeta."""
+    return policy_obs[..., :SELECTOR_OBS]
+
+
+def fallen(env) -> torch.Tensor:
+    """(N,) robots that have fallen: base tilted more than FALLEN_TILT or the trunk on the ground."""
+    return (tilt(env.projected_gravity) > FALLEN_TILT) | env.trunk_contact
+
+
+def stage2_env(env: EnvConfig | None = None) -> EnvConfig:
+    """Stage 2's environment from a stage-1 one: every skill rewarded by moving's velocity tracking
+    terms alone, recovery robots commanded and given moving's 20 s, no episode ended by a fall."""
+    env = env or EnvConfig(ground="grid")
+    move = env.rewards.move
+    tracking = {f.name: 0.0 for f in dataclasses.fields(SkillRewards)}
+    tracking.update(track_lin_vel=move.track_lin_vel, track_ang_vel=move.track_ang_vel)
+    rewards = dataclasses.replace(env.rewards, move=MoveRewards(**tracking), climb=ClimbRewards(**tracking),
+                                  recover=RecoverRewards(**tracking))
+    env = dataclasses.replace(env, rewards=rewards, terminate_on_contact=())
+    env = env.override("skills.recover.commanded=True")
+    return env.override(f"skills.recover.episode_length_s={env.skills.move.episode_length_s}")
+
+
+@dataclasses.dataclass
+class SelectorConfig(Config):
+    """A stage-2 training run: the frozen stage-1 policy, stage 2's environment, the selector's
+    networks and PPO."""
+
+    policy: str = param("", doc="the frozen stage-1 policy: a policy file, checkpoint or shipped name")
+    env: EnvConfig = dataclasses.field(default_factory=stage2_env)
+    history: int = param(6, ge=1, doc="paper Sec. IV-D: the last H observations, H = 6 as the estimator's window")
+    actor_hidden_dims: tuple[int, ...] = param((128, 64), ge=1, nonempty=True,
+                                               doc="a 3-way choice from 342 inputs: smaller than the skills' actor")
+    critic_hidden_dims: tuple[int, ...] = param((128, 128, 128), ge=1, nonempty=True, doc="as stage 1's critic")
+    ppo: PPOConfig = nested(PPOConfig)
+    iterations: int = param(10000, ge=1, doc="paper Sec. V-A: 10,000 iterations of stage 2")
+    num_steps_per_env: int = param(24, ge=1, doc="as stage 1")
+    save_interval: int = param(50, ge=1, doc="a killed run loses at most this many iterations")
+    log_root: str = param("runs", doc="run folders are made under it")
+    run_name: str = param("", doc="appended to the run folder's time stamp")
+    device: str = param("auto", doc="learner device: auto = cuda when available")
+
+    def validate(self) -> None:
+        check_device_name(self.device, "SelectorConfig.device")
+        if not self.log_root:
+            raise ConfigError("config field 'SelectorConfig.log_root' must name a folder")
+        if "/" in self.run_name or self.run_name in (".", ".."):
+            raise ConfigError(f"config field 'SelectorConfig.run_name' = {self.run_name!r}: a name, not a path")
+
+
+class SkillDistribution(Distribution):
+    """rsl_rl's distribution interface for a choice among `num_skills`: the MLP's outputs are logits,
+    an output is the chosen skill's index as a float (N, 1), the deterministic output the likeliest."""
+
+    def __init__(self, output_dim: int, num_skills: int = NUM_SKILLS) -> None:
+        if output_dim != 1:
+            raise ValueError(f"a skill choice is one output, not {output_dim}")
+        super().__init__(output_dim)
+        self.num_skills = num_skills
+        self._dist: torch.distributions.Categorical | None = None
+
+    def update(self, mlp_output: torch.Tensor) -> None:
+        self._dist = torch.distributions.Categorical(logits=mlp_output)
+
+    def sample(self) -> torch.Tensor:
+        return self._dist.sample()[:, None].float()
+
+    def deterministic_output(self, mlp_output: torch.Tensor) -> torch.Tensor:
+        return mlp_output.argmax(-1, keepdim=True).float()
+
+    def as_deterministic_output_module(self) -> torch.nn.Module:
+        return _ArgMax()
+
+    @property
+    def input_dim(self) -> int:
+        return self.num_skills
+
+    @property
+    def mean(self) -> torch.Tensor:
+        return self._dist.probs
+
+    @property
+    def std(self) -> torch.Tensor:
+        p = self._dist.probs
+        return (p * (1.0 - p)).sqrt()  # each skill's one-hot indicator's spread
+
+    @property
+    def entropy(self) -> torch.Tensor:
+        return self._dist.entropy()
+
+    @property
+    def params(self) -> tuple[torch.Tensor, ...]:
+        return (self._dist.logits,)
+
+    def log_prob(self, outputs: torch.Tensor) -> torch.Tensor:
+        return self._dist.log_prob(outputs[:, 0].long())
+
+    def kl_divergence(self, old_params: tuple[torch.Tensor, ...], new_params: tuple[torch.Tensor, ...]) -> torch.Tensor:
+        old, new = old_params[0].log_softmax(-1), new_params[0].log_softmax(-1)
+        return (old.exp() * (old - new)).sum(-1)
+
+
+class _ArgMax(torch.nn.Module):
+    def forward(self, mlp_output: torch.Tensor) -> torch.Tensor:
+        return mlp_output.argmax(-1, keepdim=True).float()
+
+
+class SkillObservations:
+    """The selector's input: each robot's last H observations without zeta, flattened (N, H * 57),
+    newest last. `push(o_t)` after `reset(ids)` of the robots whose episode o_t starts: their
+    window fills with it (as the estimator's)."""
+
+    def __init__(self, num_envs: int, history: int, device: str | torch.device = "cpu"):
+        self.window = torch.zeros(num_envs, history, SELECTOR_OBS, device=device)
+        self.fresh = torch.ones(num_envs, dtype=torch.bool, device=device)
+
+    def reset(self, env_ids: torch.Tensor | None = None) -> None:
+        if env_ids is None:
+            self.fresh[:] = True
+        else:
+            self.fresh[env_ids.to(self.fresh.device)] = True
+
+    def push(self, policy_obs: torch.Tensor) -> torch.Tensor:
+        frame = selector_input(policy_obs).to(self.window)
+        self.window = torch.cat([self.window[:, 1:], frame[:, None]], 1)
+        self.window[self.fresh] = frame[self.fresh, None]
+        self.fresh[:] = False
+        return self.window.flatten(1)
+
+    def state_dict(self) -> dict:
+        return {"window": self.window.clone(), "fresh": self.fresh.clone()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.window, self.fresh = state["window"].clone(), state["fresh"].clone()
+
+
+class Selector:
+    """The trained selector on its own: policy observations (N, 58) -> the chosen skill (N,) as an
+    index into skills.SKILLS (the likeliest, or `sampled` from its distribution). `indicator(skill)`
+    gives the zeta the stage-1 policy is to observe; `last_probs` (N, 3) the distribution of the
+    last call. `reset(ids)`: robots whose next observation starts a new episode."""
+
+    def __init__(self, mlp: torch.nn.Module, normalizer: torch.nn.Module, spec: dict, num_envs: int = 1,
+                 device: str | torch.device = "cpu", sampled: bool = False, seed: int = 0):
+        self.mlp, self.normalizer, self.spec = mlp, normalizer, spec
+        self.device = torch.device(device)
+        self.inputs = SkillObservations(num_envs, spec["history"], self.device)
+        self.zetas = torch.tensor([spec["skill_indicators"][s] for s in SKILLS], device=self.device)
+        self.generator = torch.Generator(device=self.device).manual_seed(seed) if sampled else None
+        self.budget: dict = {}
+        self.last_probs: torch.Tensor | None = None
+
+    def reset(self, env_ids: torch.Tensor | None = None) -> None:
+        self.inputs.reset(env_ids)
+
+    @torch.no_grad()
+    def __call__(self, obs) -> torch.Tensor:
+        policy_obs = obs["policy"] if not isinstance(obs, torch.Tensor) else obs
+        policy_obs = policy_obs.to(self.device)
+        n = len(self.inputs.fresh)
+        if policy_obs.shape != (n, observations.NUM_POLICY_OBS):
+            raise ValueError(f"observations must be ({n}, {observations.NUM_POLICY_OBS}), got {tuple(policy_obs.shape)}")
+        logits = self.mlp(self.normalizer(self.inputs.push(policy_obs)))
+        self.last_probs = logits.softmax(-1)
+        if self.generator is None:
+            return logits.argmax(-1)
+        return torch.multinomial(self.last_probs, 1, generator=self.generator)[:, 0]
+
+    def indicator(self, skill: torch.Tensor) -> torch.Tensor:
+        return self.zetas[skill.to(self.device)]
+
+
+class SelectorEnv:
+    """What PPO steps in stage 2 (rsl_rl's VecEnv interface): an action is a skill per robot (N, 1);
+    the frozen stage-1 policy acts with that skill's indicator, `MujicaEnv` steps. Observations:
+    "selector" (the last H observations without zeta) and "critic" (the privileged one).
+
+    Counts for the logs since `pop_stats()`: the chosen skill per robot-step by the robot's row task,
+    by terrain and by situation (fallen or not), and skill switches per ended episode."""
+
+    def __init__(self, env, policy: Policy, history: int):
+        self.env, self.policy = env, policy
+        self.num_envs, self.num_actions, self.device, self.cfg = env.num_envs, 1, env.device, env.cfg
+        self.zetas = torch.tensor([policy.spec["skill_indicators"][s] for s in SKILLS], device=env.device)
+        self.inputs = SkillObservations(env.num_envs, history, env.device)
+        self.choice = torch.zeros(env.num_envs, dtype=torch.long)  # the skill chosen last step
+        self.switches = torch.zeros(env.num_envs)  # this episode's changes of skill
+        curriculum = env.curriculum
+        kinds = sorted({kind for _, kind in env.terrain.rows}) if curriculum is not None else ["flat"]
+        self.kinds = kinds
+        self._row_kind = (torch.tensor([kinds.index(k) for _, k in env.terrain.rows]) if curriculum is not None
+                          else torch.zeros(1, dtype=torch.long))
+        self._clear_stats()
+        self._env_obs = env.get_observations()
+        self._obs = self._observations(self._env_obs)
+
+    @property
+    def max_episode_length(self) -> int:
+        return self.env.max_episode_length
+
+    @property
+    def episode_length_buf(self) -> torch.Tensor:
+        return self.env.episode_length_buf
+
+    def _terrain_kind(self) -> torch.Tensor:
+        rows = self.env.curriculum.rows if self.env.curriculum is not None else torch.zeros(self.num_envs, dtype=torch.long)
+        return self._row_kind[rows]
+
+    def _clear_stats(self) -> None:
+        self.stats = {"task": torch.zeros(NUM_SKILLS, NUM_SKILLS), "terrain": torch.zeros(len(self.kinds), NUM_SKILLS),
+                      "situation": torch.zeros(2, NUM_SKILLS), "switches": [], "steps": 0}
+
+    def pop_stats(self) -> dict:
+        stats = self.stats
+        self._clear_stats()
+        return stats
+
+    def _observations(self, env_obs: TensorDict) -> TensorDict:
+        return TensorDict({"selector": self.inputs.push(env_obs["policy"]), "critic": env_obs["critic"]},
+                          batch_size=[self.num_envs], device=self.device)
+
+    def get_observations(self) -> TensorDict:
+        return self._obs
+
+    def step(self, actions: torch.Tensor):
+        env = self.env
+        skill = actions.reshape(-1).round().long().clamp(0, NUM_SKILLS - 1).to(env.device)
+        zeta = self.zetas[skill]
+        env.set_skill_indicator(torch.arange(self.num_envs, device=env.device), zeta)  # the critic's copy of o_t
+        self._count(skill)
+        env_obs, rewards, dones, extras = env.step(self.policy(self._env_obs, skill_indicator=zeta))
+        ended = extras["terminal_ids"]
+        self.policy.reset(ended)
+        self.inputs.reset(ended)
+        self.stats["switches"].extend(self.switches[ended.cpu()].tolist())
+        self.switches[ended.cpu()] = 0.0
+        self.choice[ended.cpu()] = -1  # a new episode's first choice is no switch
+        self._env_obs = env_obs
+        self._obs = self._observations(env_obs)
+        return self._obs, rewards, dones, extras
+
+    def _count(self, skill: torch.Tensor) -> None:
+        skill = skill.cpu()
+        one_hot = torch.nn.functional.one_hot(skill, NUM_SKILLS).float()
+        self.switches += ((self.choice >= 0) & (skill != self.choice)).float()
+        self.choice = skill
+        moving = ~self.env.passive.cpu()  # a robot in its passive fall has no say: its choice is not counted
+        self.stats["task"].index_add_(0, self.env.skill.cpu()[moving], one_hot[moving])
+        self.stats["terrain"].index_add_(0, self._terrain_kind().cpu()[moving], one_hot[moving])
+        self.stats["situation"].index_add_(0, fallen(self.env).cpu().long()[moving], one_hot[moving])
+        self.stats["steps"] += 1
+
+    def state_dict(self) -> dict:
+        return {"env": self.env.state_dict(), "inputs": self.inputs.state_dict(), "choice": self.choice.clone(),
+                "switches": self.switches.clone(), "env_obs": self._env_obs.clone(),
+                "policy": {"history": self.policy.history.data, "fresh": self.policy._fresh.clone(),
+                           "hidden": self.policy.hidden.clone()}}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.env.load_state_dict(state["env"])
+        self.inputs.load_state_dict(state["inputs"])
+        self.choice, self.switches = state["choice"].clone(), state["switches"].clone()
+        self._env_obs = state["env_obs"].clone()
+        p = state["policy"]
+        self.policy.history._buf, self.policy._fresh, self.policy.hidden = (
+            p["history"].clone(), p["fresh"].clone(), p["hidden"].clone())
+        self._obs = TensorDict({"selector": self.inputs.window.flatten(1), "critic": self._env_obs["critic"]},
+                               batch_size=[self.num_envs], device=self.device)
+
+
+def selector_spec(cfg: SelectorConfig, policy_path: str, policy: Policy) -> dict:
+    """What a selector file carries: its input and output, and the stage-1 policy it drives."""
+    return {"skills": list(SKILLS), "skill_indicators": dict(policy.spec["skill_indicators"]),
+            "history": cfg.history, "input": f"the last {cfg.history} policy observations without zeta "
+                                             f"({SELECTOR_OBS} values each), newest last, flattened",
+            "actor_hidden_dims": list(cfg.actor_hidden_dims),
+            "policy": {"path": policy_path, "fingerprint": policy_fingerprint(policy), "budget": policy.budget}}
+
+
+class SelectorRunner:
+    """PPO (rsl_rl's) on `SelectorEnv`; the interface of mujica/train.py's runners."""
+
+    def __init__(self, cfg: SelectorConfig, log_dir: str | None, device: str = "cpu"):
+        from mujica.env import MujicaEnv
+
+        self.cfg, self.log_dir = cfg, log_dir
+        self.device = torch.device(device)
+        self.policy_path = resolve_policy(cfg.policy)
+        spec = load_policy(self.policy_path).spec
+        env = MujicaEnv(policy_env_config(spec, cfg.env))
+        policy = load_policy(self.policy_path, num_envs=env.num_envs, device=str(env.device))
+        self.env = SelectorEnv(env, policy, cfg.history)
+        self.spec = selector_spec(cfg, self.policy_path, policy)
+        obs = self.env.get_observations()
+        groups = {"actor": ["selector"], "critic": ["critic"]}
+        actor = MLPModel(obs, groups, "actor", 1, hidden_dims=list(cfg.actor_hidden_dims), activation="elu",
+                         obs_normalization=True, distribution_cfg={"class_name": SkillDistribution})
+        critic = MLPModel(obs, groups, "critic", 1, hidden_dims=list(cfg.critic_hidden_dims), activation="elu",
+                          obs_normalization=True)
+        storage = RolloutStorage("rl", env.num_envs, cfg.num_steps_per_env, obs, [1], str(self.device))
+        from rsl_rl.algorithms import PPO
+
+        self.alg = PPO(actor, critic, storage, device=str(self.device), **dataclasses.asdict(cfg.ppo))
+        self.iteration = 0
+        self.episode_returns = collections.deque(maxlen=200)
+        self._return = torch.zeros(env.num_envs)
+        self.writer: SummaryWriter | None = None
+        self.wall_s = 0.0
+        self.last_checkpoint: str | None = None
+        env.spread_episode_starts()
+
+    @property
+    def train_cfg(self) -> SelectorConfig:
+        return self.cfg
+
+    @torch.no_grad()
+    def _collect(self) -> dict[str, float]:
+        env, alg = self.env, self.alg
+        obs = env.get_observations().to(self.device)
+        rewards_sum = 0.0
+        logs: dict[str, list[float]] = collections.defaultdict(list)
+        for _ in range(self.cfg.num_steps_per_env):
+            actions = alg.act(obs)
+            obs, rewards, dones, extras = env.step(actions)
+            obs = obs.to(self.device)
+            alg.process_env_step(obs, rewards.to(self.device), dones.to(self.device), extras)
+            self._return += rewards.cpu()
+            ended = dones.cpu().bool()
+            self.episode_returns.extend(self._return[ended].tolist())
+            self._return[ended] = 0.0
+            rewards_sum += float(rewards.mean())
+            for key, value in extras["log"].items():
+                logs[key].append(float(value))
+            if bool(extras["diverged"].all()):
+                raise RuntimeError(f"stage 2 stopped in iteration {self.iteration + 1}: every robot's simulation "
+                                   f"failed; the last good checkpoint is {self.last_checkpoint or 'none yet'}")
+        alg.compute_returns(obs)
+        out = {key: sum(v) / len(v) for key, v in logs.items()}
+        out["/selector/reward_per_step"] = rewards_sum / self.cfg.num_steps_per_env
+        out.update(self._choice_logs(env.pop_stats()))
+        return out
+
+    def _choice_logs(self, stats: dict) -> dict[str, float]:
+        """Fractions of robot-steps choosing each skill: by row task, by terrain, by situation."""
+        out = {}
+        for table, names in (("task", SKILLS), ("terrain", self.env.kinds), ("situation", ("upright", "fallen"))):
+            counts = stats[table]
+            for i, name in enumerate(names):
+                total = counts[i].sum()
+                if total > 0:
+                    for k, skill in enumerate(SKILLS):
+                        out[f"/selector/choice_by_{table}/{name}/{skill}"] = float(counts[i, k] / total)
+        if stats["switches"]:
+            out["/selector/switches_per_episode"] = sum(stats["switches"]) / len(stats["switches"])
+        return out
+
+    def learn_until(self, num_iterations: int, should_stop: Callable[[], bool] | None = None) -> bool:
+        """Run until `num_iterations` in total or `should_stop()` (asked after each iteration); the
+        last iteration is checkpointed. True when stopped early."""
+        if self.log_dir and self.writer is None:
+            self.writer = SummaryWriter(self.log_dir, flush_secs=10)
+        bar = tqdm(total=num_iterations, initial=self.iteration, desc="stage 2 (selector)", unit="it", mininterval=2.0)
+        stopped = False
+        try:
+            while self.iteration < num_iterations:
+                start = time.perf_counter()
+                logs = self._collect()
+                collected = time.perf_counter()
+                losses = self.alg.update()
+                learned = time.perf_counter()
+                bad = [k for k, v in losses.items() if not math.isfinite(v)]
+                if bad:
+                    raise RuntimeError(f"stage 2 stopped in iteration {self.iteration + 1}: non-finite {bad[0]}; the "
+                                       f"last good checkpoint is {self.last_checkpoint or 'none yet'}")
+                self.wall_s += learned - start
+                self._log(logs, losses, collected - start, learned - collected)
+                mean_return = sum(self.episode_returns) / max(len(self.episode_returns), 1)
+                bar.set_postfix(reward=f"{mean_return:.2f}",
+                                fallen_recover=f"{logs.get('/selector/choice_by_situation/fallen/recover', math.nan):.2f}",
+                                switches=f"{logs.get('/selector/switches_per_episode', math.nan):.1f}", refresh=False)
+                bar.update(1)
+                self.iteration += 1
+                stopped = should_stop is not None and should_stop()
+                if self.log_dir and (self.iteration % self.cfg.save_interval == 0 or self.iteration == num_iterations
+                                     or stopped):
+                    self.save(os.path.join(self.log_dir, f"model_{self.iteration}.pt"))
+                if stopped:
+                    break
+        finally:
+            bar.close()
+            if self.writer is not None:
+                self.writer.flush()
+        return stopped
+
+    def _log(self, logs: dict, losses: dict, collect_s: float, learn_s: float) -> None:
+        steps = self.cfg.num_steps_per_env * self.env.num_envs
+        self.last_log = {**logs, **{f"/selector/loss/{k}": v for k, v in losses.items()},
+                         "/train/mean_episode_return": sum(self.episode_returns) / max(len(self.episode_returns), 1),
+                         "/selector/learning_rate": self.alg.learning_rate,
+                         "/perf/env_steps_per_s": steps / (collect_s + learn_s),
+                         "/perf/collection_s": collect_s, "/perf/learning_s": learn_s}
+        if self.writer is not None:
+            for key, value in self.last_log.items():
+                self.writer.add_scalar(key.lstrip("/"), value, self.iteration)
+
+    # --- checkpoints ------------------------------------------------------------------------------
+    def budget(self) -> dict:
+        return checkpoint.budget(self.iteration, self.iteration * self.cfg.num_steps_per_env * self.env.num_envs,
+                                 self.wall_s)
+
+    def save(self, path: str) -> None:
+        state = {"iteration": self.iteration, "ppo": self.alg.save(), "env": self.env.state_dict(),
+                 "spec": self.spec, "episodes": (list(self.episode_returns), self._return.clone()),
+                 "torch_rng": torch.get_rng_state(), "wall_s": self.wall_s}
+        checkpoint.save_checkpoint(path, state, algo=SELECTOR_ALGO, config=self.cfg.to_dict(), iteration=self.iteration,
+                                   budget=self.budget())
+        self.last_checkpoint = path
+
+    def load(self, path: str) -> None:
+        state, header = checkpoint.load_checkpoint(path, map_location=self.device)
+        if header["algo"] != SELECTOR_ALGO:
+            raise CheckpointError(f"checkpoint '{path}' is a stage-1 ({header['algo']}) checkpoint, not a selector's")
+        checkpoint.check_compatible(header["config"], self.cfg.to_dict(), path, config_class=SelectorConfig)
+        if state["spec"]["policy"]["fingerprint"] != self.spec["policy"]["fingerprint"]:
+            raise CheckpointError(f"checkpoint '{path}' was trained over another stage-1 policy than "
+                                  f"'{self.policy_path}' (its networks changed): resume needs the same one")
+        self.iteration = state["iteration"]
+        self.alg.load(state["ppo"], None, strict=True)
+        self.env.load_state_dict(state["env"])
+        returns, self._return = state["episodes"]
+        self.episode_returns.clear(), self.episode_returns.extend(returns)
+        torch.set_rng_state(state["torch_rng"])
+        self.wall_s = state["wall_s"]
+        self.last_checkpoint = path
+
+
+# --- the selector file ------------------------------------------------------------------------------
+def save_selector(path: str, selector: Selector) -> None:
+    """The selector on its own: its network, normalizer, specification and budget."""
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise ConfigError(f"cannot write the selector '{path}': no folder '{folder}'")
+    atomic_save({"format": SELECTOR_FORMAT, "schema": SELECTOR_SCHEMA, "spec": selector.spec,
+                 "budget": selector.budget, "mlp": selector.mlp.state_dict(),
+                 "normalizer": selector.normalizer.state_dict()}, path)
+
+
+def load_selector(path: str, num_envs: int = 1, device: str = "cpu", sampled: bool = False, seed: int = 0) -> Selector:
+    """A `Selector` for `num_envs` robots from a selector file or a stage-2 training checkpoint."""
+    if not os.path.isfile(path):
+        raise CheckpointError(f"no selector file '{path}'")
+    try:
+        state = torch.load(path, weights_only=False, map_location=device)  # our own files only
+    except Exception as err:
+        raise CheckpointError(f"'{path}' cannot be read ({type(err).__name__}: {err})") from err
+    if isinstance(state, dict) and state.get("format") == SELECTOR_FORMAT:
+        if state["schema"] != SELECTOR_SCHEMA:
+            raise CheckpointError(f"selector '{path}' is of schema {state['schema']}, this mujica reads "
+                                  f"{SELECTOR_SCHEMA}: written by a newer mujica")
+        spec, mlp_state, norm_state, budget = state["spec"], state["mlp"], state["normalizer"], state["budget"]
+    else:
+        state, header = checkpoint.load_checkpoint(path, map_location=device)
+        if header["algo"] != SELECTOR_ALGO:
+            raise CheckpointError(f"'{path}' is a stage-1 ({header['algo']}) checkpoint, not a selector's")
+        spec, budget = state["spec"], header["budget"]
+        actor = state["ppo"]["actor_state_dict"]
+        mlp_state = {k.removeprefix("mlp."): v for k, v in actor.items() if k.startswith("mlp.")}
+        norm_state = {k.removeprefix("obs_normalizer."): v for k, v in actor.items() if k.startswith("obs_normalizer.")}
+    num_in = spec["history"] * SELECTOR_OBS
+    mlp = MLP(num_in, NUM_SKILLS, tuple(spec["actor_hidden_dims"]), "elu")
+    mlp.load_state_dict(mlp_state)
+    normalizer = EmpiricalNormalization(num_in)
+    normalizer.load_state_dict(norm_state)
+    mlp.to(device).eval(), normalizer.to(device).eval()
+    selector = Selector(mlp, normalizer, spec, num_envs, device, sampled=sampled, seed=seed)
+    selector.budget = budget
+    return selector
+
+
+def check_pairing(selector: Selector, policy: Policy, policy_path: str) -> None:
+    """Refuse a stage-1 policy other than the one the selector was trained over (by its networks:
+    the policy file, the checkpoint it came from and its ONNX export all pass)."""
+    trained = selector.spec["policy"]
+    if policy_fingerprint(policy) != trained["fingerprint"]:
+        raise ConfigError(f"the selector was trained over the stage-1 policy '{trained['path']}' "
+                          f"(fingerprint {trained['fingerprint'][:12]}), not '{policy_path}'")

@@ -1,0 +1,165 @@
+"""Stage 2: the skill selector over the frozen stage-1 policy (mujica/learn/selector.py)."""
+
+import os
+
+import pytest
+import torch
+
+from conftest import TINY_RUN
+from mujica.cli import main
+from mujica.config import ConfigError
+from mujica.env import observations
+from mujica.env.skills import SKILLS
+from mujica.learn.checkpoint import CheckpointError
+from mujica.learn.policy import load_policy
+from mujica.learn.selector import (SELECTOR_OBS, SelectorConfig, SelectorEnv, SkillDistribution, check_pairing,
+                                   load_selector, stage2_env)
+from mujica.train import train
+
+
+def tiny_selector_cfg(policy: str, log_root, **extra) -> SelectorConfig:
+    cfg = SelectorConfig(policy=policy)
+    for item in (*TINY_RUN, f"log_root={str(log_root)!r}", *(f"{k}={v!r}" for k, v in extra.items())):
+        cfg = cfg.override(item)
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def stage1(tiny_runs):
+    return os.path.join(tiny_runs["p3o"].log_dir, "policy.pt")
+
+
+def test_skill_distribution_is_a_categorical_over_the_skills():
+    dist = SkillDistribution(1)
+    logits = torch.randn(64, len(SKILLS))
+    dist.update(logits)
+    reference = torch.distributions.Categorical(logits=logits)
+    choice = dist.sample()
+    assert choice.shape == (64, 1) and set(choice.flatten().long().tolist()) <= {0, 1, 2}
+    assert torch.allclose(dist.log_prob(choice), reference.log_prob(choice[:, 0].long()))
+    assert torch.allclose(dist.entropy, reference.entropy())
+    assert torch.equal(dist.deterministic_output(logits)[:, 0].long(), logits.argmax(1))
+    other = torch.randn(64, len(SKILLS))
+    expected = torch.distributions.kl_divergence(reference, torch.distributions.Categorical(logits=other))
+    assert torch.allclose(dist.kl_divergence((logits,), (other,)), expected, atol=1e-6)
+
+
+def test_stage2_environment_rewards_tracking_only_commands_every_robot_and_ends_no_episode_on_a_fall():
+    env = stage2_env()
+    for skill in SKILLS:
+        weights = {k: v for k, v in getattr(env.rewards, skill).to_dict().items() if v != 0.0}
+        assert weights == {"track_lin_vel": env.rewards.move.track_lin_vel,
+                           "track_ang_vel": env.rewards.move.track_ang_vel}, skill
+    assert env.terminate_on_contact == ()
+    assert env.skills.recover.commanded and env.skills.recover.episode_length_s == env.skills.move.episode_length_s
+
+
+def test_commanded_recovery_robots_get_moving_commands(small_cfg):
+    from mujica.env import MujicaEnv
+
+    stage1_env = MujicaEnv(small_cfg.override("flat_skill='recover'"))
+    assert torch.count_nonzero(stage1_env.commands) == 0
+    env = MujicaEnv(small_cfg.override("flat_skill='recover'").override("skills.recover.commanded=True"))
+    assert torch.count_nonzero(env.commands[:, :2].norm(dim=1)) >= 4  # 8 robots, a few below zero_below
+
+
+def _selector_env(stage1, small_cfg, n=8):
+    from mujica.env import MujicaEnv
+    from mujica.learn.policy import policy_env_config
+
+    spec = load_policy(stage1).spec
+    env = MujicaEnv(policy_env_config(spec, stage2_env(small_cfg.override(f"num_envs={n}"))))
+    return SelectorEnv(env, load_policy(stage1, num_envs=n), history=6)
+
+
+def test_the_frozen_policy_acts_with_the_chosen_skills_indicator(stage1, small_cfg):
+    senv = _selector_env(stage1, small_cfg)
+    zetas = [senv.policy.spec["skill_indicators"][s] for s in SKILLS]
+    choice = torch.tensor([0, 1, 2, 0, 1, 2, 2, 1]).float()[:, None]
+    obs, _, _, _ = senv.step(choice)
+    seen = senv.policy.history.data[:, -1, observations.INDICATOR_INDEX]  # what the policy read this step
+    expected = torch.tensor([zetas[int(k)] for k in choice])
+    assert torch.allclose(seen, expected)
+    assert torch.allclose(senv.env.zeta[:, 0], expected)  # and the critic's copy
+    assert obs["selector"].shape == (8, 6 * SELECTOR_OBS) and obs["critic"].shape[1] == observations.NUM_CRITIC_OBS
+
+
+def test_switches_and_choices_are_counted(stage1, small_cfg):
+    senv = _selector_env(stage1, small_cfg)
+    senv.env.passive[:] = False
+    for k in (0, 1, 1, 2):
+        senv.env.passive[:] = False
+        senv._count(torch.full((8,), k))
+    assert torch.equal(senv.switches, torch.full((8,), 2.0))  # 0 -> 1 and 1 -> 2
+    stats = senv.pop_stats()
+    assert stats["task"].sum() == 32 and stats["steps"] == 4
+    assert torch.equal(stats["task"][0], torch.tensor([8.0, 16.0, 8.0]))  # flat ground: every robot's task is moving
+
+
+def test_the_selector_never_reads_zeta(stage1, tmp_path):
+    runner = train(tiny_selector_cfg(stage1, tmp_path))
+    selector = load_selector(os.path.join(runner.log_dir, "selector.pt"), num_envs=4)
+    torch.nn.init.normal_(selector.mlp[0].weight)  # a network that reads every input it is given
+    obs = torch.randn(4, observations.NUM_POLICY_OBS)
+    selector(obs)
+    probs = selector.last_probs.clone()
+    changed = obs.clone()
+    changed[:, observations.INDICATOR_INDEX] += 5.0
+    selector.reset()
+    selector(changed)
+    assert torch.equal(selector.last_probs, probs)
+    changed[:, 0] += 5.0
+    selector.reset()
+    selector(changed)
+    assert not torch.equal(selector.last_probs, probs)
+
+
+def test_train_selector_writes_a_selector_that_loads_from_file_and_checkpoint(stage1, tmp_path):
+    runner = train(tiny_selector_cfg(stage1, tmp_path))
+    assert runner.iteration == 2
+    from_file = load_selector(os.path.join(runner.log_dir, "selector.pt"), num_envs=3)
+    from_ckpt = load_selector(runner.last_checkpoint, num_envs=3)
+    obs = torch.randn(3, observations.NUM_POLICY_OBS)
+    assert torch.equal(from_file(obs), from_ckpt(obs))
+    assert from_file.spec["skills"] == list(SKILLS) and from_file.budget["iterations"] == 2
+    assert from_file.last_probs.shape == (3, 3)
+    logs = runner.last_log
+    assert "/selector/choice_by_task/move/move" in logs and "/selector/loss/surrogate" in logs
+
+
+def test_resume_continues_the_selector_run_exactly(stage1, tmp_path):
+    straight = train(tiny_selector_cfg(stage1, tmp_path / "a", iterations=4, save_interval=2))
+    first = train(tiny_selector_cfg(stage1, tmp_path / "b", iterations=2, save_interval=2))
+    resumed = train(resume=first.log_dir, iterations=4)
+    assert resumed.log_dir == first.log_dir and resumed.iteration == 4
+    for a, b in zip(straight.alg.actor.state_dict().values(), resumed.alg.actor.state_dict().values()):
+        assert torch.equal(a, b)
+    for a, b in zip(straight.alg.critic.state_dict().values(), resumed.alg.critic.state_dict().values()):
+        assert torch.equal(a, b)
+
+
+def test_the_selector_is_paired_with_its_own_stage1_policy(stage1, tiny_runs, tmp_path):
+    runner = train(tiny_selector_cfg(stage1, tmp_path))
+    selector = load_selector(os.path.join(runner.log_dir, "selector.pt"))
+    checkpoint = tiny_runs["p3o"].last_checkpoint  # the policy file was made from it: the same networks
+    check_pairing(selector, load_policy(checkpoint), checkpoint)
+    other = tiny_runs["ppo"].last_checkpoint
+    with pytest.raises(ConfigError, match="trained over the stage-1 policy"):
+        check_pairing(selector, load_policy(other), other)
+
+
+def test_cli_refuses_bad_stage2_input_in_one_line(stage1, tmp_path, capsys):
+    with pytest.raises(SystemExit, match="needs --policy"):
+        main(["train-selector", "--iterations", "1"])
+    with pytest.raises(SystemExit, match="no policy file"):
+        main(["train-selector", "--policy", str(tmp_path / "missing.pt"), "--iterations", "1"])
+    with pytest.raises(SystemExit, match="unknown stage-2 preset"):
+        main(["train-selector", "--policy", stage1, "--preset", "cpu"])
+    runner = train(tiny_selector_cfg(stage1, tmp_path))
+    with pytest.raises(SystemExit, match="--policy cannot be used with --resume"):
+        main(["train-selector", "--resume", runner.log_dir, "--policy", stage1])
+
+
+def test_a_stage1_checkpoint_is_no_selector(tiny_runs):
+    with pytest.raises(CheckpointError, match="not a selector"):
+        load_selector(tiny_runs["p3o"].last_checkpoint)
