@@ -32,6 +32,7 @@ from tensordict import TensorDict
 from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
+from mujica import robot
 from mujica.config import Config, ConfigError, check_device_name, nested, param
 from mujica.env import observations
 from mujica.env.config import ClimbRewards, EnvConfig, MoveRewards, RecoverRewards, RewardConfig, SkillRewards
@@ -54,9 +55,13 @@ def selector_input(policy_obs: torch.Tensor) -> torch.Tensor:
     return policy_obs[..., :SELECTOR_OBS]
 
 
+_BASE = robot.SEGMENTS.index("base")
+
+
 def fallen(env) -> torch.Tensor:
-    """(N,) robots that have fallen: base tilted more than FALLEN_TILT or the trunk on the ground."""
-    return (tilt(env.projected_gravity) > FALLEN_TILT) | env.trunk_contact
+    """(N,) robots that have fallen: base tilted more than FALLEN_TILT or the base touching anything
+    (read from the contacts, whatever segments end an episode: stage 2's end none)."""
+    return (tilt(env.projected_gravity) > FALLEN_TILT) | env.contact[:, _BASE]
 
 
 def stage2_env(env: EnvConfig | None = None) -> EnvConfig:
