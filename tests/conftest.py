@@ -38,6 +38,22 @@ def tiny_runs(tmp_path_factory):
     return out
 
 
+@pytest.fixture(scope="session")
+def tiny_selector(tiny_runs, tmp_path_factory):
+    """(selector.pt, the stage-1 policy.pt it drives) of a two-iteration stage-2 run over tiny_runs' P3O run."""
+    import os
+
+    from mujica.learn.selector import SelectorConfig
+    from mujica.train import train
+
+    policy = os.path.join(tiny_runs["p3o"].log_dir, "policy.pt")
+    cfg = SelectorConfig(policy=policy)
+    for item in (*TINY_RUN, f"log_root={str(tmp_path_factory.mktemp('selector'))!r}"):
+        cfg = cfg.override(item)
+    runner = train(cfg)
+    return os.path.join(runner.log_dir, "selector.pt"), policy
+
+
 class EmulatorProcess:
     """`python -m mujica.deploy.dds` (the emulated robot on DDS) in its own process, as the robot is; a
     context manager: on exit it is interrupted and `output` holds its summary line(s)."""
