@@ -7,6 +7,11 @@ episode; its record (mujica/env/success.py: success, fall, tracking error, DC-mo
 the evaluation's data. Cells are (task, level): success is averaged over the robots of each seed,
 then mean and standard deviation over the seeds; the other numbers pool the seeds' episodes.
 
+The indicator zeta the policy observes is each task's skill's (oracle), 0 (none), or the stage-2
+selector's choice every step (selector, mujica/learn/selector.py): then results.json also says which
+selector and, per task, how it chose (mujica/evaluate/switching.py: the share of each skill, its
+switches, how fast it answers a fall with recovery and a wall with climbing).
+
 Writes `results.json`, `results.csv` and `torque_speed.npz` (thigh joints' angle, speed, applied and
 desired torque, subsampled) into the output folder.
 """
@@ -25,10 +30,12 @@ import torch
 from tqdm import tqdm
 
 from mujica import robot
-from mujica.config import Config, check_output_dir, nested, param
+from mujica.config import Config, ConfigError, check_output_dir, nested, param
 from mujica.env.config import EnvConfig
 from mujica.evaluate.tasks import EVAL_LEVELS, TASK, TASKS, TaskConfig, check_tasks, command_script, place_robots, task_layout
+from mujica.evaluate.switching import ChoiceLog
 from mujica.learn.policy import SIM_DT, Policy, load_policy, policy_env_config
+from mujica.learn.selector import Selector, check_pairing, fallen, load_selector
 
 RESULTS_FORMAT, RESULTS_SCHEMA = "mujica-eval", 1
 EVAL_SEED_BASE = 1000  # evaluation seed s runs environment seed 1000 + s: apart from training's seeds
@@ -43,8 +50,10 @@ class EvalConfig(Config):
     robots: int = param(64, ge=1, doc="robots (episodes) per task, level and seed")
     backend: str = param("cpu", choices=("cpu", "warp"))
     num_threads: int = param(0, ge=0, doc="physics threads; 0: one per core")
-    indicator: str = param("oracle", choices=("oracle", "none"), doc="oracle: each task's skill indicator; none: "
-                           "zeta = 0 for every robot (policies trained without one)")
+    indicator: str = param("oracle", choices=("oracle", "none", "selector"),
+                           doc="oracle: each task's skill indicator; none: zeta = 0 for every robot (policies trained "
+                           "without one); selector: the stage-2 selector's choice, every step")
+    selector: str = param("", doc="indicator selector: the selector file (selector.pt or a stage-2 checkpoint)")
     sampled: bool = param(False, doc="actions sampled with the trained noise (default: the mean, as deployed)")
     torque_stride: int = param(5, ge=1, doc="policy steps between torque-speed samples of a robot (0.1 s)")
     torque_samples: int = param(100_000, ge=0, doc="torque-speed samples kept per task (a random subset)")
@@ -52,6 +61,11 @@ class EvalConfig(Config):
 
     def validate(self) -> None:
         check_tasks(self.tasks, self.levels)
+        if self.indicator == "selector" and not self.selector:
+            raise ConfigError("the indicator 'selector' needs a selector file (EvalConfig.selector, --selector)")
+        if self.selector and self.indicator != "selector":
+            raise ConfigError(f"a selector file chooses the indicator: it cannot be used with the indicator "
+                              f"{self.indicator!r}")
 
 
 def quick(cfg: EvalConfig) -> EvalConfig:
@@ -114,23 +128,33 @@ def make_task_env(spec: dict, task, cfg: EvalConfig, seed: int):
 
 
 def run_task(policy_path: str, spec: dict, task, cfg: EvalConfig, seed: int, progress=None) -> dict:
-    """One task at every level of cfg for one seed: per-robot records, estimator sums, torque samples."""
+    """One task at every level of cfg for one seed: per-robot records, estimator sums, torque samples,
+    and with the selector choosing zeta, its choices' `Switching` (robots' first episodes, motors on)."""
     env, lane, obs = make_task_env(spec, task, cfg, seed)
     n = env.num_envs
     policy = load_policy(policy_path, num_envs=n, device=str(env.device), sampled=cfg.sampled, seed=seed)
     zeta = 0.0 if cfg.indicator == "none" else None
+    selector = load_selector(cfg.selector, num_envs=n, device=str(env.device)) if cfg.indicator == "selector" else None
+    choices = ChoiceLog()
     recorded = torch.zeros(n, dtype=torch.bool)
     records: dict[str, torch.Tensor] = {}
     estimates = _Estimates(n) if policy.estimator is not None else None
     samples = {k: [] for k in ("q", "qd", "tau", "desired")}
     thighs = list(robot.THIGH_IDS)
     for t in range(env.max_episode_length):
-        actions = policy(obs, skill_indicator=zeta)
         first = (~recorded).to(env.device)
-        if estimates is not None:  # the state these observations came from, motors on
-            estimates.add(policy.last_estimate, env, (first & (env.episode_length_buf >= env.passive_steps)).cpu())
+        motors_on = first & (env.episode_length_buf >= env.passive_steps)  # this step's, for the state obs came from
+        if selector is not None:
+            skill = selector(obs)
+            zeta = selector.indicator(skill)
+            choices.add(skill, motors_on, fallen(env), motors_on if task.skill == "climb" else None)
+        actions = policy(obs, skill_indicator=zeta)
+        if estimates is not None:
+            estimates.add(policy.last_estimate, env, motors_on.cpu())
         obs, _, _, extras = env.step(actions)
         policy.reset(extras["terminal_ids"])
+        if selector is not None:
+            selector.reset(extras["terminal_ids"])
         if t % cfg.torque_stride == 0:
             keep = first & ~env.passive
             keep[extras["terminal_ids"]] = False  # respawned: their state is the next episode's
@@ -154,7 +178,8 @@ def run_task(policy_path: str, spec: dict, task, cfg: EvalConfig, seed: int, pro
         raise RuntimeError(f"{task.name}: {int((~recorded).sum())} robots did not end their episode")
     return {"records": records, "lane": lane, "estimates": estimates,
             "samples": {k: torch.cat(v).numpy() if v else np.zeros((0, 4), np.float32) for k, v in samples.items()},
-            "diverged_total": env.sim.diverged_total}
+            "diverged_total": env.sim.diverged_total,
+            "switching": choices.measure(env.dt) if selector is not None else None}
 
 
 def _mean(values: torch.Tensor) -> float | None:
@@ -199,11 +224,26 @@ def summarize_cells(task: str, levels: list[int], runs: list[dict]) -> list[dict
     return cells
 
 
-def check_inputs(policy_path: str, out_dir: str, cfg: EvalConfig) -> Policy:
-    """Everything that can be wrong, before any work: the policy file, the tasks, the folder."""
+def check_inputs(policy_path: str, out_dir: str, cfg: EvalConfig) -> tuple[Policy, Selector | None]:
+    """Everything that can be wrong, before any work: the policy file, the tasks, the folder, and the
+    selector's file and its pairing with the policy."""
     check_tasks(cfg.tasks, cfg.levels)
     check_output_dir(out_dir, "--out")
-    return load_policy(policy_path)
+    policy = load_policy(policy_path)
+    return policy, check_selector(cfg.selector, policy, policy_path) if cfg.selector else None
+
+
+def check_selector(selector_path: str, policy: Policy, policy_path: str) -> Selector:
+    """The selector file, read, and refused when trained over another stage-1 policy than this one."""
+    selector = load_selector(selector_path)
+    check_pairing(selector, policy, policy_path)
+    return selector
+
+
+def selector_record(path: str, selector: Selector) -> dict:
+    """What an evaluation file says of its selector: path, training budget, the stage-1 policy it was trained over."""
+    return {"path": os.path.abspath(path), "budget": selector.budget, "history": selector.spec["history"],
+            "trained_over": selector.spec["policy"]["path"]}
 
 
 def write_atomic(path: str, text: str) -> None:
@@ -219,7 +259,7 @@ def evaluate_policy(policy_path: str, out_dir: str, cfg: EvalConfig | None = Non
     from mujica.evaluate.torque_speed import summarize
 
     cfg = cfg or EvalConfig()
-    policy = check_inputs(policy_path, out_dir, cfg)
+    policy, selector = check_inputs(policy_path, out_dir, cfg)
     spec = policy.spec
     os.makedirs(out_dir, exist_ok=True)
     tasks = [TASK[name] for name in cfg.tasks]
@@ -228,6 +268,7 @@ def evaluate_policy(policy_path: str, out_dir: str, cfg: EvalConfig | None = Non
     cells, arrays = [], {}
     rng = np.random.default_rng(0)
     diverged = 0
+    switching = {}
     with tqdm(total=total, desc="eval", unit="step", disable=quiet, dynamic_ncols=True) as progress:
         for task in tasks:
             runs = []
@@ -236,6 +277,8 @@ def evaluate_policy(policy_path: str, out_dir: str, cfg: EvalConfig | None = Non
                 runs.append(run_task(policy_path, spec, task, cfg, seed, progress))
                 diverged += runs[-1]["diverged_total"]
             cells += summarize_cells(task.name, list(cfg.levels), runs)
+            if selector is not None:  # pooled over seeds and levels
+                switching[task.name] = sum((r["switching"] for r in runs[1:]), runs[0]["switching"]).summary()
             pooled = {k: np.concatenate([r["samples"][k] for r in runs]) for k in ("q", "qd", "tau", "desired")}
             count = len(pooled["q"])
             keep = np.sort(rng.choice(count, size=min(count, cfg.torque_samples), replace=False))
@@ -255,6 +298,7 @@ def evaluate_policy(policy_path: str, out_dir: str, cfg: EvalConfig | None = Non
         "diverged": diverged,
         "cells": cells,
         "torque_speed": {"file": "torque_speed.npz", "share_outside": summarize(npz)},
+        "selector": None if selector is None else {**selector_record(cfg.selector, selector), "tasks": switching},
     }
     write_atomic(os.path.join(out_dir, "results.json"), json.dumps(results, indent=1))
     _write_csv(os.path.join(out_dir, "results.csv"), cells)

@@ -1,0 +1,120 @@
+"""The skill selector where the indicator went: `mujica eval --selector` (the protocol and the
+sequential test), its switching measures (mujica/evaluate/switching.py) on hand-made sequences, the
+report's Table III rows and switching table, and `mujica play --selector`."""
+
+import json
+import math
+
+import pytest
+import torch
+
+from mujica.env.skills import SKILLS
+from mujica.evaluate.run import EvalConfig, evaluate_policy
+from mujica.evaluate.switching import measure, response_delays
+from mujica.learn.policy import Policy
+from mujica.learn.selector import load_selector, save_selector
+
+TINY = dict(levels=(1,), seeds=1, robots=2, num_threads=1)
+
+
+def fixed_selector(path: str, out, skill: str) -> str:
+    """A copy of the selector at `path` that always picks `skill`: its last layer's weights zeroed,
+    its bias favouring `skill`."""
+    selector = load_selector(path)
+    last = [m for m in selector.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.copy_(torch.nn.functional.one_hot(torch.tensor(SKILLS.index(skill)), len(SKILLS)) * 5.0)
+    target = str(out / f"always_{skill}.pt")
+    save_selector(target, selector)
+    return target
+
+
+@pytest.fixture
+def given_zetas(monkeypatch):
+    """Every skill_indicator the stage-1 policy is called with, as a flat list."""
+    seen: list[float] = []
+    call = Policy.__call__
+
+    def spy(self, obs, skill_indicator=None):
+        seen.extend(torch.as_tensor(skill_indicator).flatten().tolist())
+        return call(self, obs, skill_indicator)
+
+    monkeypatch.setattr(Policy, "__call__", spy)
+    return seen
+
+
+# --- switching on hand-made sequences -----------------------------------------------------------------
+M, C, R = (SKILLS.index(s) for s in ("move", "climb", "recover"))
+
+
+def test_fall_response_times_each_fall_until_the_first_recover_choice():
+    # robot 0 falls at step 2, chooses recover at 4; up at 5, falls again at 7 and is never answered.
+    # robot 1 is down from the start (a dropped robot's passive fall ended) and answers at once
+    choice = torch.tensor([[M, R], [M, R], [M, R], [M, R], [R, M], [M, M], [M, M], [M, M], [R, M]])
+    fallen = torch.tensor([[0, 1], [0, 1], [1, 0], [1, 0], [1, 0], [0, 0], [0, 0], [1, 0], [1, 0]]).bool()
+    assert response_delays(choice, fallen, R).tolist() == [0.0, 2.0, 1.0]  # onset order: step, then robot
+    fallen[7:, 0] = False
+    fallen[7, 0] = True  # a fall of one step, never answered within it
+    assert response_delays(choice, fallen, R).tolist() == [0.0, 2.0, math.inf]
+    s = measure(choice, torch.ones(9, 2, dtype=torch.bool), fallen, dt=0.25).summary()
+    fall = s["fall_response"]
+    assert fall["events"] == 3 and fall["share_within"] == pytest.approx(2 / 3, abs=1e-3)  # 0 s and 0.5 s, not inf
+    assert fall["median_delay_s"] == 0.5 and fall["share_never"] == pytest.approx(1 / 3, abs=1e-3)
+    assert s["switches_per_episode"] == 2.0  # robot 0: M->R->M ... M->R, robot 1: R->M
+    assert s["switches_per_s"] == pytest.approx(4 / (18 * 0.25), abs=1e-3)
+    assert s["choice"] == {"move": pytest.approx(12 / 18, abs=1e-3), "climb": 0.0,
+                           "recover": pytest.approx(6 / 18, abs=1e-3)}
+    assert s["climb_response"] is None
+
+
+def test_only_counted_steps_are_measured_and_a_median_over_mostly_never_is_none():
+    choice = torch.tensor([[R, C], [M, C], [M, M], [M, C]])
+    counted = torch.tensor([[0, 1], [1, 1], [1, 1], [1, 0]]).bool()  # robot 0's passive fall, robot 1's end
+    fallen = torch.tensor([[1, 0], [1, 1], [1, 1], [1, 1]]).bool()
+    s = measure(choice, counted, fallen, dt=0.5, climbing=counted).summary()
+    # robot 0's fall counts from its first motors-on step (1) and is never answered (the R came before);
+    # robot 1's from step 1, never answered either
+    assert s["fall_response"]["events"] == 2 and s["fall_response"]["median_delay_s"] is None
+    assert s["fall_response"]["share_never"] == 1.0
+    # climbing from each robot's first counted step: robot 1 at once, robot 0 never
+    assert s["climb_response"]["events"] == 2 and s["climb_response"]["share_within"] == 0.5
+    assert s["switches_per_episode"] == 0.5 and s["robot_steps"] == 6 and s["episodes"] == 2
+
+
+def test_pooled_measures_add_up():
+    choice = torch.tensor([[M], [R]])
+    one = measure(choice, torch.ones(2, 1, dtype=torch.bool), torch.ones(2, 1, dtype=torch.bool), dt=0.1)
+    both = (one + one).summary()
+    assert both["episodes"] == 2 and both["fall_response"]["events"] == 2 and both["switches_per_episode"] == 1.0
+    assert both["fall_response"]["median_delay_s"] == 0.1
+
+
+# --- mujica eval --selector -----------------------------------------------------------------------------
+def test_eval_with_the_selector_records_its_choices(tiny_selector, tmp_path):
+    selector, policy = tiny_selector
+    cfg = EvalConfig(tasks=("platform_climbing", "stairs_recovery"), indicator="selector", selector=selector, **TINY)
+    result = evaluate_policy(policy, str(tmp_path), cfg, quiet=True)
+    saved = json.loads((tmp_path / "results.json").read_text())
+    assert saved["protocol"]["indicator"] == "selector" and saved["selector"]["path"].endswith("selector.pt")
+    assert saved["selector"]["budget"]["env_steps"] > 0
+    for task in cfg.tasks:
+        s = saved["selector"]["tasks"][task]
+        assert sum(s["choice"].values()) == pytest.approx(1.0, abs=1e-3) and s["episodes"] == 2
+        assert s["switches_per_episode"] >= 0 and s["switches_per_s"] >= 0
+    assert saved["selector"]["tasks"]["platform_climbing"]["climb_response"]["events"] == 2  # one per robot
+    assert saved["selector"]["tasks"]["stairs_recovery"]["climb_response"] is None
+    assert result["cells"] == saved["cells"] and len(saved["cells"]) == 2
+
+
+def test_a_selector_that_always_climbs_gives_the_policy_climbing_s_zeta(tiny_selector, tmp_path, given_zetas):
+    selector, policy = tiny_selector
+    always = fixed_selector(selector, tmp_path, "climb")
+    cfg = EvalConfig(tasks=("stairs_recovery",), indicator="selector", selector=always, **TINY)
+    result = evaluate_policy(policy, str(tmp_path / "eval"), cfg, quiet=True)
+    climb_zeta = load_selector(always).zetas[C].item()
+    assert given_zetas and set(given_zetas) == {climb_zeta}
+    s = result["selector"]["tasks"]["stairs_recovery"]
+    assert s["choice"] == {"move": 0.0, "climb": 1.0, "recover": 0.0} and s["switches_per_episode"] == 0.0
+    fall = s["fall_response"]
+    assert fall["events"] >= 1 and fall["share_never"] == 1.0 and fall["median_delay_s"] is None
