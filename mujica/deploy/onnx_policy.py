@@ -36,6 +36,34 @@ def _indicator_index(spec: dict) -> int:
     raise OnnxPolicyError("the policy's observation has no skill_indicator term")
 
 
+def open_export(path: str, what: str, fmt: str, schemas: tuple[int, ...], error: type[ConfigError],
+                threads: int = 1) -> tuple[ort.InferenceSession, dict]:
+    """An onnxruntime session of a mujica export of `what` ("policy", "selector") and its "mujica"
+    metadata; `error` with one line for a missing file, a file that is no ONNX model, no mujica export
+    of format `fmt`, or of a schema not in `schemas`."""
+    if not os.path.isfile(path):
+        raise error(f"no ONNX {what} file '{path}'")
+    options = ort.SessionOptions()
+    options.intra_op_num_threads, options.inter_op_num_threads = threads, 1
+    try:
+        session = ort.InferenceSession(path, options, providers=["CPUExecutionProvider"])
+    except Exception as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise error(f"'{path}' is not an ONNX model ({first})") from None
+    props = session.get_modelmeta().custom_metadata_map
+    try:
+        meta = json.loads(props["mujica"])
+        ours = meta.get("format") == fmt
+    except (KeyError, ValueError, AttributeError):
+        ours = False
+    if not ours:
+        raise error(f"'{path}' is not a mujica {what} export (no 'mujica' metadata of format '{fmt}')")
+    if meta.get("schema") not in schemas:
+        raise error(f"'{path}' is a mujica {what} export of schema {meta.get('schema')}, this mujica reads "
+                    f"{', '.join(map(str, schemas))}: export the {what} again with this version")
+    return session, meta
+
+
 class OnnxPolicy:
     """One robot's policy: observation (58,) -> mean actions (16,), with its observation window and,
     where the export has a "hidden" input, the estimator's GRU state `hidden` (1, G).
@@ -44,30 +72,13 @@ class OnnxPolicy:
     after each call, or None for a policy without an estimator (PPO)."""
 
     def __init__(self, path: str, threads: int = 1):
-        if not os.path.isfile(path):
-            raise OnnxPolicyError(f"no ONNX policy file '{path}'")
-        options = ort.SessionOptions()
-        options.intra_op_num_threads, options.inter_op_num_threads = threads, 1
-        try:
-            self.session = ort.InferenceSession(path, options, providers=["CPUExecutionProvider"])
-        except Exception as err:
-            first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-            raise OnnxPolicyError(f"'{path}' is not an ONNX model ({first})") from None
-        props = self.session.get_modelmeta().custom_metadata_map
-        try:
-            meta = json.loads(props["mujica"])
-            ours = meta.get("format") == ONNX_FORMAT
-        except (KeyError, ValueError, AttributeError):
-            ours = False
-        if not ours:
-            raise OnnxPolicyError(f"'{path}' is not a mujica policy export (no 'mujica' metadata of format "
-                                  f"'{ONNX_FORMAT}')")
-        if meta.get("schema") not in READS_SCHEMAS:
-            raise OnnxPolicyError(f"'{path}' is a mujica export of schema {meta.get('schema')}, this mujica reads "
-                                  f"{', '.join(map(str, READS_SCHEMAS))}: export the policy again with this version")
+        self.path = path
+        self.session, meta = open_export(path, "policy", ONNX_FORMAT, READS_SCHEMAS, OnnxPolicyError, threads)
         self.metadata = meta
         self.spec: dict = meta["spec"]
         self.budget: dict = meta["budget"]
+        # sha256 of the networks, what a selector export names its policy by; None: exported before it was recorded
+        self.fingerprint: str | None = meta.get("fingerprint")
         self.history, self.num_obs = meta["inputs"]["window"]
         self.num_actions = meta["outputs"]["actions"][0]
         parts = meta["outputs"]["estimate"]["parts"]
