@@ -211,16 +211,20 @@ def _play(args) -> None:
 
 
 def _export(args) -> None:
-    from mujica.deploy.export import export_onnx
+    from mujica.deploy.export import export_onnx, export_selector_onnx
 
-    print(json.dumps(export_onnx(args.policy, args.out)))
+    if args.selector:  # a file of its own beside the policy's (export_selector_onnx says why)
+        print(json.dumps(export_selector_onnx(args.selector, args.out)))
+    else:
+        print(json.dumps(export_onnx(args.policy, args.out)))
 
 
 def _sim2sim(args) -> None:
     from mujica.deploy.sim2sim import sim2sim
 
     print(json.dumps(sim2sim(args.onnx, script=args.script, seconds=args.seconds, task=args.terrain, level=args.level,
-                             lying=not args.standing, out=args.out, viewer=args.viewer, realtime=args.realtime)))
+                             lying=not args.standing, out=args.out, viewer=args.viewer, realtime=args.realtime,
+                             selector_onnx=args.selector_onnx)))
 
 
 def _deploy(args) -> None:
@@ -230,9 +234,13 @@ def _deploy(args) -> None:
 
     from mujica.deploy.loop import DeployLoop, Gamepad, Keyboard, Script
     from mujica.deploy.onnx_policy import OnnxPolicy
+    from mujica.deploy.onnx_selector import OnnxSelector
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     policy = OnnxPolicy(args.onnx)  # every check before the link opens
+    selector = OnnxSelector(args.selector_onnx) if args.selector_onnx else None
+    if selector is not None:
+        selector.check_pairing(policy)
     script = Script.parse(args.script)
     from mujica.deploy.dds import DdsLink
 
@@ -243,7 +251,7 @@ def _deploy(args) -> None:
         signal.signal(sig, interrupt)
     signal.signal(signal.SIGTSTP, signal.SIG_IGN)  # Ctrl-Z would freeze the robot on its last command
     link = DdsLink(domain_id=args.domain, interface=args.interface)
-    loop = DeployLoop(policy, link, script, stand_s=args.stand_s)
+    loop = DeployLoop(policy, link, script, stand_s=args.stand_s, selector=selector)
     keyboard = None
     if args.keyboard:
         loop.script = keyboard = Keyboard(loop)
@@ -265,7 +273,8 @@ def _deploy(args) -> None:
         if keyboard is not None:
             keyboard.close()
     print(json.dumps({"timing": timing, "transitions": [f"t={t:.2f} {a.name} -> {b.name}: {why}"
-                                                         for t, a, b, why in loop.safety.transitions]}))
+                                                         for t, a, b, why in loop.safety.transitions],
+                      **loop.skill_summary()}))
 
 
 def _terrain(args) -> None:
@@ -356,14 +365,21 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=_play)
 
-    p = sub.add_parser("export", help="the policy as one ONNX file (estimator, normalizer, actor; spec in its metadata)")
-    p.add_argument("--policy", required=True, help="a policy file or a training checkpoint")
+    p = sub.add_parser("export", help="the policy as one ONNX file (estimator, normalizer, actor; spec in its metadata), "
+                                      "or the stage-2 selector as another")
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--policy", help="a policy file or a training checkpoint")
+    what.add_argument("--selector", help="a stage-2 selector (selector.pt) or stage-2 checkpoint: its own ONNX file, "
+                                         "run beside its policy's (sim2sim / deploy --selector-onnx)")
     p.add_argument("--out", required=True, help="the .onnx file to write")
     p.set_defaults(func=_export)
 
     script_help = "commands after the stand-up, 'T:vx,vy,wz[:skill];...' (e.g. '0:0.5,0,0;5:0,0,0.5')"
+    selector_help = ("the exported stage-2 selector (mujica export --selector) paired with --onnx: it chooses the "
+                     "skill where the script (or a key) names none")
     p = sub.add_parser("sim2sim", help="the deploy loop against MuJoCo's emulator of the robot (stand-up, then the policy)")
     p.add_argument("--onnx", required=True)
+    p.add_argument("--selector-onnx", help=selector_help)
     p.add_argument("--script", default="0:0.5,0,0", help=script_help)
     p.add_argument("--seconds", type=positive_float, default=10.0, help="stand-up (2 s) included")
     p.add_argument("--terrain", help="an evaluation task's terrain, e.g. stairs_moving (default flat)")
@@ -376,6 +392,7 @@ def main(argv: list[str] | None = None) -> None:
 
     p = sub.add_parser("deploy", help="the deploy loop on a robot over Unitree SDK2 DDS (or `python -m mujica.deploy.dds`)")
     p.add_argument("--onnx", required=True)
+    p.add_argument("--selector-onnx", help=selector_help)
     p.add_argument("--interface", default="lo", help="the network interface the robot is on (e.g. eth0); lo: the emulator")
     p.add_argument("--domain", type=int, default=0, help="DDS domain id")
     p.add_argument("--script", default="0:0,0,0", help=script_help)

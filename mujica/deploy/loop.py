@@ -6,13 +6,17 @@ The same loop drives the MuJoCo emulator (sim-to-sim, `mujica sim2sim`) and the 
 DDS): only the `RobotInterface` differs. Every number it uses comes from the ONNX file's metadata
 (joint order, default pose, PD gains, action and observation scales, control period), never retyped.
 
-Commands and the skill indicator come from a `Script` (time-stamped segments) until the stage-2
-selector exists; `mujica deploy` also reads single keys from the terminal.
+Commands come from a `Script` (time-stamped segments), or in `mujica deploy` from single keys or a
+gamepad. The skill indicator zeta comes from the stage-2 selector (`OnnxSelector`) when one is given,
+every policy step; an explicit skill from the operator (a script segment's, a key's, a button's)
+wins over it; with neither, the skill is move.
 """
 
 from __future__ import annotations
 
+import collections
 import dataclasses
+import logging
 import time
 
 import numpy as np
@@ -42,7 +46,7 @@ def check_layout(spec: dict) -> None:
 class Segment:
     start_s: float  # from the moment the policy is engaged
     command: tuple[float, float, float]  # vx, vy (m/s), wz (rad/s), body frame
-    skill: str = "move"
+    skill: str | None = None  # the operator's explicit skill; None: the selector's choice (move without one)
 
 
 class Script:
@@ -51,14 +55,15 @@ class Script:
     def __init__(self, segments: list[Segment]):
         if not segments:
             raise ConfigError("a command script needs at least one segment")
-        unknown = [s.skill for s in segments if s.skill not in SKILL_NAMES]
+        unknown = [s.skill for s in segments if s.skill is not None and s.skill not in SKILL_NAMES]
         if unknown:
             raise ConfigError(f"unknown skill '{unknown[0]}' in the command script (skills: {', '.join(SKILL_NAMES)})")
         self.segments = sorted(segments, key=lambda s: s.start_s)
 
     @classmethod
     def parse(cls, text: str) -> "Script":
-        """'T:vx,vy,wz[:skill];...', e.g. '0:0,0,0;1:0.5,0,0;6:0.5,0,0.5' (skill default move)."""
+        """'T:vx,vy,wz[:skill];...', e.g. '0:0,0,0;1:0.5,0,0;6:0.5,0,0.5:climb' (a segment without a
+        skill leaves it to the selector, or to move without one)."""
         segments = []
         for part in filter(None, (p.strip() for p in text.split(";"))):
             fields = part.split(":")
@@ -66,7 +71,7 @@ class Script:
                 command = tuple(float(v) for v in fields[1].split(","))
                 if len(fields) not in (2, 3) or len(command) != 3:
                     raise ValueError
-                segments.append(Segment(float(fields[0]), command, fields[2] if len(fields) == 3 else "move"))
+                segments.append(Segment(float(fields[0]), command, fields[2] if len(fields) == 3 else None))
             except (ValueError, IndexError):
                 raise ConfigError(f"command script segment '{part}': expected 'T:vx,vy,wz[:skill]'") from None
         return cls(segments)
@@ -80,13 +85,22 @@ class Script:
 
 
 class DeployLoop:
-    """One control step per `step(now)`; `run` paces the steps in real time or as fast as the link allows."""
+    """One control step per `step(now)`; `run` paces the steps in real time or as fast as the link allows.
+
+    `selector` (an `OnnxSelector` paired with `policy`, checked here): every policy step it reads the
+    observation and chooses the skill whose zeta the policy observes. The rule: an explicit skill from
+    the operator (the script segment's, the key's or button's) wins; else the selector's choice; else
+    move. The selector reads every step even while overridden, so its window is current when the
+    operator hands the choice back. Each step's skill counts in `skill_steps`; a change of skill is
+    logged as one line "t=... skill FROM -> TO (by whom)" and kept in `skill_switches`."""
 
     def __init__(self, policy, link: RobotInterface, script: Script, safety: SafetyLayer | None = None,
-                 stand_s: float = 2.0):
+                 stand_s: float = 2.0, selector=None):
         spec = policy.spec
         check_layout(spec)
-        self.policy, self.link, self.script, self.spec = policy, link, script, spec
+        if selector is not None:
+            selector.check_pairing(policy)
+        self.policy, self.link, self.script, self.spec, self.selector = policy, link, script, spec, selector
         self.safety = safety or SafetyLayer(spec, stand_s=stand_s)
         self.dt = float(spec["control_dt"])
         self.obs_cfg = ObsConfig.from_dict(spec["observation"]["scales"])
@@ -103,6 +117,10 @@ class DeployLoop:
         self.steps = 0
         self.overruns = 0  # control steps that started more than a period late (the schedule then restarts)
         self.periods: list[float] = []
+        self.skill: str | None = None  # the last policy step's; None before an engagement's first
+        self.skill_steps: collections.Counter[str] = collections.Counter()
+        self.skill_switches: list[tuple[float, str, str, str]] = []  # (t, from, to, by whom)
+        self._log = logging.getLogger("mujica.deploy.loop").info
 
     # --- the pieces, each a pure function of its inputs ------------------------------------------------
     def observation(self, state: LowState, command: tuple[float, float, float], zeta: float) -> np.ndarray:
@@ -120,18 +138,48 @@ class DeployLoop:
         """Leg position targets (rad) and wheel velocity targets (rad/s) from an action, as training's."""
         return np.where(self.is_leg, self.default + self.scale * action, self.scale * action)
 
+    def choose_skill(self, now: float, segment: Segment, obs: np.ndarray) -> str:
+        """This step's skill by the class's rule, counted and its changes logged."""
+        chosen = self.selector(obs) if self.selector is not None else None
+        if segment.skill is not None:
+            skill, by = segment.skill, "operator"
+        elif chosen is not None:
+            skill, by = self.selector.skills[chosen], "selector"
+        else:
+            skill, by = "move", "default"
+        if self.skill is None:
+            self._log(f"t={now:.2f} skill {skill} ({by})")
+        elif skill != self.skill:
+            self.skill_switches.append((now, self.skill, skill, by))
+            self._log(f"t={now:.2f} skill {self.skill} -> {skill} ({by})")
+        self.skill = skill
+        self.skill_steps[skill] += 1
+        return skill
+
+    def skill_summary(self) -> dict:
+        """The fraction of policy steps run with each skill and the switches between them."""
+        total = sum(self.skill_steps.values())
+        return {"skills": {s: round(self.skill_steps[s] / total, 4) for s in SKILL_NAMES if self.skill_steps[s]},
+                "skill_switches": [f"t={t:.2f} {a} -> {b} ({by})" for t, a, b, by in self.skill_switches]}
+
     # --- the loop --------------------------------------------------------------------------------------
     def step(self, now: float) -> LowCmd:
         state = self.link.read()
         targets = None
         if self.safety.mode is Mode.POLICY and state is not None:
-            if self.policy_since is None:  # the policy's first step: a fresh window, no last action
+            if self.policy_since is None:  # the policy's first step: fresh windows, no last action
                 self.policy_since = now
                 self.policy.reset()
+                if self.selector is not None:
+                    self.selector.reset()
                 self.last_action[:] = 0.0
+                self.skill = None
             segment = self.script.at(now - self.policy_since)
-            obs = self.observation(state, segment.command, self.indicators[segment.skill])
+            obs = self.observation(state, segment.command, 0.0)  # zeta follows the skill, chosen from the rest
             if np.isfinite(obs).all():
+                skill = self.choose_skill(now, segment, obs)
+                if self.obs_cfg.skill_indicator:  # as policy_observation: a policy trained without zeta reads 0
+                    obs[observations.INDICATOR_INDEX] = self.indicators[skill]
                 action = np.clip(np.asarray(self.policy(obs), dtype=np.float64), -self.clip, self.clip)
                 self.last_action = action
                 targets = self.targets(action)
@@ -204,9 +252,10 @@ class DeployLoop:
 class Keyboard:
     """Single keys from the terminal, read in a thread, turned into a live script segment and safety
     calls: w/s vx +-0.1 m/s, a/d vy +-0.1, q/e wz +-0.2 rad/s, 0 all commands to zero, 1/2/3 skill move /
-    climb / recover, space stop (damping), x emergency stop, Ctrl-C quits (damping first)."""
+    climb / recover (the operator's, over the selector's), 4 the skill back to the selector (move without
+    one), space stop (damping), x emergency stop, Ctrl-C quits (damping first)."""
 
-    KEYS = "w/s vx, a/d vy, q/e wz, 0 zero, 1/2/3 move/climb/recover, space damping, x e-stop"
+    KEYS = "w/s vx, a/d vy, q/e wz, 0 zero, 1/2/3 move/climb/recover, 4 selector's skill, space damping, x e-stop"
     LIMITS = (1.0, 1.0, 1.0)  # m/s, m/s, rad/s: training's command ranges
 
     def __init__(self, loop: DeployLoop):
@@ -215,7 +264,7 @@ class Keyboard:
 
         import termios
 
-        self.loop, self.command, self.skill = loop, [0.0, 0.0, 0.0], "move"
+        self.loop, self.command, self.skill = loop, [0.0, 0.0, 0.0], None
         if not sys.stdin.isatty():
             raise ConfigError("--keyboard needs a terminal (stdin is not one); use --script instead")
         self._fd = sys.stdin.fileno()
@@ -248,6 +297,8 @@ class Keyboard:
                     self.command = [0.0, 0.0, 0.0]
                 elif key in "123":
                     self.skill = SKILL_NAMES["123".index(key)]
+                elif key == "4":
+                    self.skill = None
                 elif key == " ":
                     self.loop.safety.stop(now)
                 elif key == "x":
@@ -265,9 +316,10 @@ class Keyboard:
 class Gamepad:
     """A gamepad through Linux's joystick device (/dev/input/js*: 8-byte events, time u32 ms, value
     s16, type u8 (1 button, 2 axis, 0x80 initial state), number u8), read in a thread: left stick
-    vx (up +) and vy (left +), right stick wz (left +), buttons 0 / 1 / 2 pick move / climb / recover,
-    button 3 stops (damping); `max_speed` m/s and `max_yaw` rad/s at full deflection. Axis and button
-    numbers are those of common XInput pads (Logitech F710, Xbox); change AXES / BUTTONS for others."""
+    vx (up +) and vy (left +), right stick wz (left +), buttons 0 / 1 / 2 pick move / climb / recover
+    (the operator's skill, over the selector's), button 3 stops (damping); `max_speed` m/s and
+    `max_yaw` rad/s at full deflection. Axis and button numbers are those of common XInput pads
+    (Logitech F710, Xbox); change AXES / BUTTONS for others."""
 
     AXES = {1: (0, -1.0), 0: (1, -1.0), 3: (2, -1.0)}  # axis number -> (command index, sign)
     BUTTONS = {0: "move", 1: "climb", 2: "recover"}
@@ -282,7 +334,7 @@ class Gamepad:
             raise ConfigError(f"no gamepad at '{device}' (Linux joystick device); use --keyboard or --script")
         self.loop, self.device = loop, device
         self.limits = (max_speed, max_speed, max_yaw)
-        self.command, self.skill = [0.0, 0.0, 0.0], "move"
+        self.command, self.skill = [0.0, 0.0, 0.0], None  # None: no button yet, the selector's skill
         self._file = open(device, "rb")
         self._thread = threading.Thread(target=self._read, daemon=True)
         self._thread.start()

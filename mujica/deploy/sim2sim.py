@@ -1,7 +1,7 @@
 """`mujica sim2sim`: the deploy loop, unchanged, against the MuJoCo emulator of the MJCF (one plain
 MjData, not the batched training environment): stand-up through the safety layer, then the exported
-ONNX policy on a command script, on flat ground or an evaluation task's terrain; a headless video,
-MuJoCo's viewer, or just the numbers.
+ONNX policy on a command script, its skill chosen by the exported stage-2 selector when one is given,
+on flat ground or an evaluation task's terrain; a headless video, MuJoCo's viewer, or just the numbers.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from mujica.config import ConfigError, check_output_file
 from mujica.deploy.emulator import Emulator, LocalLink
 from mujica.deploy.loop import DeployLoop, Script
 from mujica.deploy.onnx_policy import OnnxPolicy
+from mujica.deploy.onnx_selector import OnnxSelector
 from mujica.deploy.safety import Mode
 from mujica.motor import MotorConfig
 
@@ -31,15 +32,20 @@ def _body_velocity(data: mujoco.MjData) -> np.ndarray:
 
 def sim2sim(onnx: str, script: str = "0:0.5,0,0", seconds: float = 10.0, task: str | None = None, level: int = 1,
             lying: bool = True, stand_s: float = 2.0, out: str | None = None, viewer: bool = False, fps: int = 25,
-            realtime: bool = False, seed: int = 0) -> dict:
+            realtime: bool = False, seed: int = 0, selector_onnx: str | None = None) -> dict:
     """Run `seconds` of the deploy loop (stand-up included) and score the policy's tracking of the
-    script's commands: the mean planar speed error after each change's first second."""
+    script's commands: the mean planar speed error after each change's first second. With
+    `selector_onnx` the selector chooses the skill where the script names none; the summary gives the
+    fraction of policy steps run with each skill and the switches either way."""
     from mujica.sim.scene import build_model
 
     plan = Script.parse(script)
     if out is not None:
         check_output_file(out, "--out", (".mp4",))
     policy = OnnxPolicy(onnx)
+    selector = OnnxSelector(selector_onnx) if selector_onnx is not None else None
+    if selector is not None:
+        selector.check_pairing(policy)  # before the scene is built
     start_xy = np.zeros(2)
     if task is None:
         model = build_model(None)
@@ -57,7 +63,7 @@ def sim2sim(onnx: str, script: str = "0:0.5,0,0", seconds: float = 10.0, task: s
     mujoco.mj_forward(emulator.model, emulator.data)
     link = LocalLink(emulator, clock=time.monotonic if realtime or viewer else None)
     clock = time.monotonic if realtime or viewer else link.now  # the loop's clock: the one states are stamped with
-    loop = DeployLoop(policy, link, plan, stand_s=stand_s)
+    loop = DeployLoop(policy, link, plan, stand_s=stand_s, selector=selector)
     errors, speeds = [], []
     recorder = handle = None
     if out is not None:
@@ -84,7 +90,7 @@ def sim2sim(onnx: str, script: str = "0:0.5,0,0", seconds: float = 10.0, task: s
         if recorder is not None and lp.steps % every == 0:
             seg = plan.at(t) if t is not None else None
             lines = [f"sim2sim  {task or 'flat'}" + (f" level {level}" if task else ""),
-                     f"mode: {lp.safety.mode.name}" + (f"  skill: {seg.skill}" if seg else ""),
+                     f"mode: {lp.safety.mode.name}" + (f"  skill: {lp.skill}" if lp.skill else ""),
                      f"command: vx {seg.command[0]:+.2f} vy {seg.command[1]:+.2f} wz {seg.command[2]:+.2f}" if seg else "command: -",
                      f"v: {v[0]:+.2f} {v[1]:+.2f} m/s   t = {emulator.time:5.2f} s"]
             recorder.capture(emulator.data.qpos.copy(), lines)
@@ -104,10 +110,11 @@ def sim2sim(onnx: str, script: str = "0:0.5,0,0", seconds: float = 10.0, task: s
             handle.close()
     mean_v = np.mean(speeds, axis=0) if speeds else np.full(2, np.nan)
     return {
-        "onnx": onnx, "task": task, "level": level if task else None, "seconds": seconds,
+        "onnx": onnx, "selector_onnx": selector_onnx, "task": task, "level": level if task else None,
+        "seconds": seconds,
         "tracking_error": round(float(np.mean(errors)), 4) if errors else None,
         "mean_velocity": [round(float(x), 4) for x in mean_v],
         "final_mode": loop.safety.mode.name, "base_height": round(float(emulator.base_height), 4),
         "transitions": [f"t={t:.2f} {a.name} -> {b.name}: {why}" for t, a, b, why in loop.safety.transitions],
-        "limited_joint_steps": loop.safety.limited_total, "timing": timing, "out": out,
+        "limited_joint_steps": loop.safety.limited_total, **loop.skill_summary(), "timing": timing, "out": out,
     }
