@@ -170,7 +170,8 @@ def _eval_config(args):
         cfg = quick(cfg)
     fields = {"tasks": tuple(args.tasks) if args.tasks else None, "levels": tuple(args.levels) if args.levels else None,
               "seeds": args.seeds, "robots": args.robots, "backend": args.backend, "num_threads": args.num_threads,
-              "indicator": None if args.sequential else args.indicator, "sampled": args.sampled or None}
+              "indicator": None if args.sequential else "selector" if args.selector else args.indicator,
+              "selector": None if args.sequential else args.selector, "sampled": args.sampled or None}
     data = cfg.to_dict()
     data.update({k: v for k, v in fields.items() if v is not None})
     for item in args.set:
@@ -183,17 +184,27 @@ def _eval(args) -> None:
     from mujica.evaluate.run import evaluate_policy
     from mujica.evaluate.sequential import run_sequential
 
+    from mujica.evaluate.switching import describe
+
+    if args.selector and args.indicator not in (None, "selector"):
+        raise ConfigError(f"--selector chooses the indicator every step: it cannot be used with --indicator "
+                          f"{args.indicator}")
     cfg = _eval_config(args)
     out = args.out or "eval"
     if args.sequential:
-        result = run_sequential(args.policy, out, episodes=args.episodes, indicator=args.indicator or "oracle",
-                                cfg=cfg, label=args.label)
+        result = run_sequential(args.policy, out, episodes=args.episodes, cfg=cfg, label=args.label,
+                                indicator="selector" if args.selector else args.indicator or "oracle",
+                                selector=args.selector)
+        if result["selector"]:
+            print(f"{'sequential':<18} {describe(result['selector'])}")
         print(json.dumps({k: result[k] for k in ("stages", "stage_success", "failures", "time_s")}))
         return
     result = evaluate_policy(args.policy, out, cfg, label=args.label)
     for cell in result["cells"]:
         print(f"{cell['task']:<18} level {cell['level']:>2}  success {cell['success']:.2f} +- {cell['success_std']:.2f}  "
               f"falls {cell['fall_rate']:.2f}  violations {cell['violation_rate']:.4f}")
+    for task, summary in (result["selector"] or {}).get("tasks", {}).items():
+        print(f"{task:<18} {describe(summary)}")
     print(json.dumps({"out": os.path.abspath(out), "time_s": result["time_s"], "cells": len(result["cells"])}))
 
 
@@ -207,7 +218,7 @@ def _play(args) -> None:
     from mujica.evaluate.play import play
 
     print(json.dumps(play(args.policy, args.task, args.level, out=args.out, viewer=args.viewer, seed=args.seed,
-                          fps=args.fps, seconds=args.seconds)))
+                          fps=args.fps, seconds=args.seconds, selector=args.selector)))
 
 
 def _export(args) -> None:
@@ -289,11 +300,13 @@ def _terrain(args) -> None:
 
 
 def _resolve_names(args) -> None:
-    """--policy / --onnx may name a shipped policy (policies/NAME.pt, policies/NAME.onnx)."""
+    """--policy / --selector / --onnx may name a shipped file (policies/NAME.pt, policies/NAME.onnx)."""
     from mujica.learn.policy import resolve_policy
 
     if getattr(args, "policy", None):
         args.policy = resolve_policy(args.policy)
+    if getattr(args, "selector", None):
+        args.selector = resolve_policy(args.selector)
     if getattr(args, "onnx", None):
         args.onnx = resolve_policy(args.onnx, ".onnx")
 
@@ -340,6 +353,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--sequential", action="store_true", help="the sequential test (Table III) instead")
     p.add_argument("--episodes", type=positive_int, default=100, help="sequential: episodes (default 100)")
     p.add_argument("--indicator", help="oracle (default) | none; sequential also: move, climb, recover (fixed)")
+    p.add_argument("--selector", help="the stage-2 selector (selector.pt, a stage-2 checkpoint or a shipped name) "
+                   "chooses the indicator every step, over the --policy it was trained with")
     p.add_argument("--sampled", action="store_true", help="sample actions with the trained noise (default: the mean)")
     p.add_argument("--backend", choices=("cpu", "warp"))
     p.add_argument("--num-threads", type=int, help="physics threads (default: one per core)")
@@ -363,6 +378,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--seconds", type=positive_float, help="default: the task's episode")
     p.add_argument("--fps", type=int, default=25, help="video frame rate: 50, 25 or 10 (default 25)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--selector", help="the stage-2 selector chooses the skill every step (written on the frames)")
     p.set_defaults(func=_play)
 
     p = sub.add_parser("export", help="the policy as one ONNX file (estimator, normalizer, actor; spec in its metadata), "

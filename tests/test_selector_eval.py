@@ -8,8 +8,10 @@ import math
 import pytest
 import torch
 
+from mujica import cli
 from mujica.env.skills import SKILLS
 from mujica.evaluate.run import EvalConfig, evaluate_policy
+from mujica.evaluate.sequential import run_sequential
 from mujica.evaluate.switching import measure, response_delays
 from mujica.learn.policy import Policy
 from mujica.learn.selector import load_selector, save_selector
@@ -118,3 +120,78 @@ def test_a_selector_that_always_climbs_gives_the_policy_climbing_s_zeta(tiny_sel
     assert s["choice"] == {"move": 0.0, "climb": 1.0, "recover": 0.0} and s["switches_per_episode"] == 0.0
     fall = s["fall_response"]
     assert fall["events"] >= 1 and fall["share_never"] == 1.0 and fall["median_delay_s"] is None
+
+
+# --- the sequential test ----------------------------------------------------------------------------------
+def test_sequential_with_the_selector_records_each_stage_s_choices(tiny_selector, tmp_path):
+    selector, policy = tiny_selector
+    result = run_sequential(policy, str(tmp_path), episodes=2, indicator="selector", selector=selector,
+                            cfg=EvalConfig(num_threads=1), quiet=True)
+    saved = json.loads((tmp_path / "sequential.json").read_text())
+    assert saved["indicator"] == "selector" and saved["selector"]["path"].endswith("selector.pt")
+    s = saved["selector"]
+    assert s["episodes"] == 2 and s["switches_per_episode"] >= 0 and s["fall_response"]["events"] >= 0
+    assert set(s["stage_choice"]) == set(saved["stages"])
+    first = s["stage_choice"]["stair_recovery"]  # every robot starts there, once its passive fall ends
+    assert first is not None and sum(first.values()) == pytest.approx(1.0, abs=1e-3)
+    assert s["climb_response"]["events"] <= round(2 * result["stage_success"][1])  # one per robot at the wall
+
+
+# --- mujica play --selector -------------------------------------------------------------------------------
+def test_play_with_the_selector_writes_its_choice_on_the_frames(tiny_selector, tmp_path, monkeypatch):
+    import imageio.v2 as imageio
+
+    from mujica.evaluate.play import play
+    from mujica.evaluate.video import VideoRecorder
+
+    selector, policy = tiny_selector
+    always = fixed_selector(selector, tmp_path, "recover")
+    captions = []
+    capture = VideoRecorder.capture
+    monkeypatch.setattr(VideoRecorder, "capture", lambda self, qpos, lines=(): (captions.append(lines),
+                                                                               capture(self, qpos, lines)))
+    video = tmp_path / "climb.mp4"
+    result = play(policy, "platform_climbing", 1, out=str(video), seconds=0.2, fps=25, width=320, height=240,
+                  selector=always)
+    assert len(imageio.mimread(str(video))) == 5
+    assert all("skill: recover (zeta -1), the selector's choice" in lines for lines in captions)
+    assert all(any(line.startswith("selector: move 0.") for line in lines) for lines in captions)
+    s = result["selector"]
+    assert s["choice"]["recover"] == 1.0 and s["switches_per_episode"] == 0.0
+    assert s["climb_response"]["events"] == 1 and s["climb_response"]["share_never"] == 1.0  # the wall: never climb
+
+
+# --- the command line -------------------------------------------------------------------------------------
+@pytest.mark.parametrize("args, message", [
+    (["--indicator", "none"], "--selector chooses the indicator every step: it cannot be used with --indicator none"),
+    (["--indicator", "oracle", "--sequential"], "cannot be used with --indicator oracle"),
+    (["--policy", "ppo"], "the selector was trained over the stage-1 policy"),
+])
+def test_eval_refuses_a_selector_beside_another_indicator_or_policy_in_one_line(tiny_selector, tiny_runs, tmp_path,
+                                                                                  args, message):
+    selector, policy = tiny_selector
+    if args[0] == "--policy":  # another stage-1 policy than the selector's
+        policy, args = tiny_runs["ppo"].last_checkpoint, []
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(["eval", "--policy", policy, "--selector", selector, "--out", str(tmp_path / "e"), *args])
+    assert message in str(exit_.value) and "\n" not in str(exit_.value)
+    assert not (tmp_path / "e").exists()
+
+
+def test_eval_refuses_the_selector_indicator_without_a_selector(tiny_selector, tmp_path):
+    with pytest.raises(SystemExit, match="the indicator 'selector' needs a selector file"):
+        cli.main(["eval", "--policy", tiny_selector[1], "--indicator", "selector", "--out", str(tmp_path / "e")])
+    with pytest.raises(SystemExit, match="needs a selector file"):
+        cli.main(["eval", "--sequential", "--policy", tiny_selector[1], "--indicator", "selector",
+                  "--out", str(tmp_path / "e")])
+    assert not (tmp_path / "e").exists()
+
+
+def test_eval_cli_with_the_selector_prints_its_choices(tiny_selector, tmp_path, capsys):
+    selector, policy = tiny_selector
+    cli.main(["eval", "--policy", policy, "--selector", selector, "--tasks", "slope_recovery", "--levels", "1",
+              "--seeds", "1", "--robots", "1", "--num-threads", "1", "--out", str(tmp_path / "e")])
+    printed = capsys.readouterr().out
+    assert "slope_recovery     selector chose move" in printed and "falls -> recover:" in printed
+    saved = json.loads((tmp_path / "e" / "results.json").read_text())
+    assert saved["protocol"]["config"]["selector"] == selector and saved["protocol"]["indicator"] == "selector"

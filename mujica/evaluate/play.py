@@ -2,7 +2,9 @@
 
 The robot runs the evaluation's own environment (mujica/evaluate/run.py `make_task_env`: the task's
 layout, start, commands and randomization) for one episode; the video shows the task, the level, the
-command, the active skill and the time, and at the end the episode's result.
+command, the active skill and the time, and at the end the episode's result. With a stage-2 selector
+the skill is the selector's choice every step (its probabilities on the frame too), and the result
+says how it chose (mujica/evaluate/switching.py).
 """
 
 from __future__ import annotations
@@ -12,15 +14,18 @@ import time
 
 from mujica.config import ConfigError, check_output_file
 from mujica.env.skills import SKILLS
-from mujica.evaluate.run import EvalConfig, make_task_env
+from mujica.evaluate.run import EvalConfig, check_selector, make_task_env
+from mujica.evaluate.switching import ChoiceLog
 from mujica.evaluate.tasks import TASK, check_tasks, training_level
 from mujica.learn.policy import load_policy
+from mujica.learn.selector import fallen, load_selector
 
 
 def play(policy_path: str, task: str, level: int, out: str | None = None, viewer: bool = False, seed: int = 0,
          fps: int = 25, seconds: float | None = None, width: int = 640, height: int = 480,
-         cfg: EvalConfig | None = None) -> dict:
-    """One episode of `task` at evaluation `level`; returns its record (success, fall, ...)."""
+         cfg: EvalConfig | None = None, selector: str | None = None) -> dict:
+    """One episode of `task` at evaluation `level`; returns its record (success, fall, ...). `selector`:
+    a selector file that chooses the skill indicator (default: the task's skill)."""
     from mujica.evaluate.video import VideoRecorder, frame_every, open_viewer
 
     check_tasks([task], [level])
@@ -28,10 +33,14 @@ def play(policy_path: str, task: str, level: int, out: str | None = None, viewer
         raise ConfigError("play needs --out FILE.mp4 or --viewer")
     if out is not None:
         check_output_file(out, "--out", (".mp4",))
-    spec = load_policy(policy_path).spec
+    stage1 = load_policy(policy_path)
+    if selector:
+        check_selector(selector, stage1, policy_path)
     cfg = dataclasses.replace(cfg or EvalConfig(), levels=(level,), robots=1, num_threads=1)
-    env, _, obs = make_task_env(spec, TASK[task], cfg, seed)
+    env, _, obs = make_task_env(stage1.spec, TASK[task], cfg, seed)
     policy = load_policy(policy_path, num_envs=1, device=str(env.device), sampled=cfg.sampled, seed=seed)
+    chooser = load_selector(selector, num_envs=1, device=str(env.device)) if selector else None
+    choices = ChoiceLog()
     every = frame_every(env.dt, fps)
     steps = env.max_episode_length if seconds is None else round(seconds / env.dt)
     skill_of = {round(getattr(env.cfg.skills, s).indicator, 6): s for s in SKILLS}
@@ -47,12 +56,23 @@ def play(policy_path: str, task: str, level: int, out: str | None = None, viewer
     result: dict = {}
     try:
         for step in range(steps):
-            zeta = float(env.zeta[0, 0])
+            chosen = None  # the task's skill's indicator, in the observation already
+            if chooser is not None:
+                skill = chooser(obs)
+                chosen = chooser.indicator(skill)
+                if not result:  # the episode the result is of, motors on
+                    on = env.episode_length_buf >= env.passive_steps
+                    choices.add(skill, on, fallen(env), on if TASK[task].skill == "climb" else None)
+            zeta = float(env.zeta[0, 0] if chosen is None else chosen[0])
             c = env.commands[0].tolist()
             lines = [f"{task}  level {level} (training {training_level(level)})",
-                     f"skill: {skill_of.get(round(zeta, 6), '?')} (zeta {zeta:+.0f})",
+                     f"skill: {skill_of.get(round(zeta, 6), '?')} (zeta {zeta:+.0f})"
+                     + (", the selector's choice" if chooser is not None else ""),
                      f"command: vx {c[0]:+.2f} vy {c[1]:+.2f} m/s  wz {c[2]:+.2f} rad/s",
                      f"t = {step * env.dt:5.2f} s" + ("  motors off" if bool(env.passive[0]) else "")]
+            if chooser is not None:
+                probs = chooser.last_probs[0].tolist()
+                lines.insert(2, "selector: " + "  ".join(f"{s} {p:.2f}" for s, p in zip(SKILLS, probs)))
             if result:
                 lines.append("result: " + ("success" if result["success"] else "fall" if result["fall"] else "failed"))
             if recorder is not None and step % every == 0:
@@ -64,8 +84,10 @@ def play(policy_path: str, task: str, level: int, out: str | None = None, viewer
                 mujoco.mj_kinematics(env.sim.model, data)
                 handle.sync()
                 time.sleep(env.dt)
-            obs, _, _, extras = env.step(policy(obs))
+            obs, _, _, extras = env.step(policy(obs, skill_indicator=chosen))
             policy.reset(extras["terminal_ids"])
+            if chooser is not None:
+                chooser.reset(extras["terminal_ids"])
             episodes = extras["episodes"]
             if len(episodes["env_ids"]) and not result:
                 result = {k: float(v[0]) for k, v in episodes.items() if k not in ("env_ids", "skill")}
@@ -74,4 +96,7 @@ def play(policy_path: str, task: str, level: int, out: str | None = None, viewer
             recorder.close()
         if handle is not None:
             handle.close()
-    return {"task": task, "level": level, "seed": seed, "out": out, **result}
+    record = {"task": task, "level": level, "seed": seed, "out": out, **result}
+    if chooser is not None:
+        record["selector"] = choices.measure(env.dt).summary() if len(choices) else None
+    return record

@@ -16,7 +16,10 @@ training pit of that level) and the platform. Every robot is dropped over the mi
 Failure: a stage's objective not reached in its window, or a base collision (the env's
 terminate_on_contact segments) during stages 2 and 3 (the paper). The next stage's command and
 indicator follow the moment a stage is done. The indicator is the course stage's skill (oracle), a
-fixed skill's, or zero (policies trained without one).
+fixed skill's, zero (policies trained without one), or the stage-2 selector's choice every step
+(selector): then sequential.json also says which skill it chose in each stage, how often it
+switched and how fast it answered falls with recovery and the wall with climbing
+(mujica/evaluate/switching.py).
 """
 
 from __future__ import annotations
@@ -33,16 +36,18 @@ from mujica.config import ConfigError, check_output_dir
 from mujica.env.rewards import tilt
 from mujica.env.skills import SKILLS
 from mujica.env.success import is_on_platform, is_standing
-from mujica.evaluate.run import EvalConfig, env_config, policy_record, write_atomic
+from mujica.evaluate.run import EvalConfig, check_selector, env_config, policy_record, selector_record, write_atomic
+from mujica.evaluate.switching import ChoiceLog, choice_shares
 from mujica.evaluate.tasks import LEAD, TASK, climb_commands, move_commands, training_level
 from mujica.learn.policy import load_policy
+from mujica.learn.selector import fallen, load_selector
 from mujica.terrain import STEP_WIDTH, Feature, Layout, pit_depth, stairs_step_height
 
 STAGES = ("stair_recovery", "stair_climbing", "platform_climbing")
 STAGE_SKILLS = ("recover", "move", "climb")
 LEVEL = 5
 TREADS, DROP_TREAD, LANDING = 12, 6, 1.0
-INDICATORS = ("oracle", "none", *SKILLS)
+INDICATORS = ("oracle", "none", "selector", *SKILLS)
 SEQUENTIAL_FORMAT = "mujica-sequential"
 
 
@@ -102,17 +107,31 @@ class StageClock:
         return (self.reached_at >= 0).cumprod(1).bool()
 
 
+def selector_choices(choices: ChoiceLog, stages: torch.Tensor, dt: float) -> dict:
+    """The selector's choices on the course: overall (switching.Switching.summary: the climb response
+    from the wall stage's command) and each stage's shares of the skills, from its (T, n) stages."""
+    counted, choice = choices.stacked("counted"), choices.stacked("choice")
+    return {**choices.measure(dt).summary(),
+            "stage_choice": {name: choice_shares(choice, counted & (stages == k)) for k, name in enumerate(STAGES)}}
+
+
 def run_sequential(policy_path: str, out_dir: str, episodes: int = 100, indicator: str = "oracle",
                    cfg: EvalConfig | None = None, stage_window_s: float = 3.0, label: str | None = None,
-                   seed: int = 0, quiet: bool = False) -> dict:
-    """Run the course `episodes` times (one robot each, all at once); write sequential.json."""
+                   seed: int = 0, quiet: bool = False, selector: str | None = None) -> dict:
+    """Run the course `episodes` times (one robot each, all at once); write sequential.json.
+    indicator "selector": the selector file `selector` chooses zeta."""
     from mujica.env import MujicaEnv
 
     if indicator not in INDICATORS:
         raise ConfigError(f"unknown indicator '{indicator}' (known: {', '.join(INDICATORS)})")
+    if (indicator == "selector") != bool(selector):
+        raise ConfigError("the indicator 'selector' needs a selector file (--selector)" if indicator == "selector"
+                          else f"a selector file chooses the indicator: it cannot be used with the indicator {indicator!r}")
     check_output_dir(out_dir, "--out")
     cfg = cfg or EvalConfig()
-    spec = load_policy(policy_path).spec
+    stage1 = load_policy(policy_path)
+    spec = stage1.spec
+    chooser = check_selector(selector, stage1, policy_path) if selector else None
     start_time = time.perf_counter()
     layout, where = course()
     recover = TASK["stairs_recovery"]
@@ -140,6 +159,10 @@ def run_sequential(policy_path: str, out_dir: str, episodes: int = 100, indicato
     env.command_script = script
     obs = env.restart()
     policy = load_policy(policy_path, num_envs=n, device=str(env.device), sampled=cfg.sampled, seed=seed)
+    if chooser is not None:
+        chooser = load_selector(selector, num_envs=n, device=str(env.device))
+    choices, stages = ChoiceLog(), []
+    shown = clock.stage.clone()  # the stage whose command the current observation carries
     legs = robot.NUM_LEG_JOINTS
     landing_x = float(layout.point(0, where["landing"] + 0.2)[0])  # world x of the base 0.2 m onto the landing
     upright = env_cfg.rewards.upright_angle
@@ -148,10 +171,19 @@ def run_sequential(policy_path: str, out_dir: str, episodes: int = 100, indicato
         stage = clock.stage.clamp(0, 2)
         if indicator == "oracle":
             zeta = zetas[stage]
+        elif chooser is not None:
+            skill = chooser(obs)
+            zeta = chooser.indicator(skill)
+            counted = clock.running & (env.episode_length_buf >= env.passive_steps).cpu()  # motors on
+            choices.add(skill, counted, fallen(env), shown == 2)
+            stages.append(clock.stage.clone())
         else:
             zeta = torch.full((n,), 0.0 if indicator == "none" else getattr(skills, indicator).indicator)
+        shown = clock.stage.clone()  # this step's command script reads it
         obs, _, _, extras = env.step(policy(obs, skill_indicator=zeta.to(env.device)))
         policy.reset(extras["terminal_ids"])
+        if chooser is not None:
+            chooser.reset(extras["terminal_ids"])
         gravity, trunk = env.projected_gravity.cpu(), env.trunk_contact.cpu()
         base = env.base_pos.cpu()
         ground = env.terrain.height(env.base_pos[:, :2]).cpu()
@@ -181,6 +213,8 @@ def run_sequential(policy_path: str, out_dir: str, episodes: int = 100, indicato
                                 if bool((reached_at[:, k] >= 0).any()) else None for k in range(3)],
         "failures": {reason: clock.failure.count(reason) for reason in sorted(set(clock.failure) - {""})},
         "time_s": round(time.perf_counter() - start_time, 1),
+        "selector": None if chooser is None else {**selector_record(selector, chooser),
+                                                  **selector_choices(choices, torch.stack(stages), dt)},
     }
     os.makedirs(out_dir, exist_ok=True)
     write_atomic(os.path.join(out_dir, "sequential.json"), json.dumps(results, indent=1))

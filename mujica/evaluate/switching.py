@@ -126,9 +126,29 @@ class ChoiceLog:
             if value is not None:
                 self.steps[key].append(value.cpu())
 
+    def __len__(self) -> int:
+        return len(self.steps["choice"])
+
     def stacked(self, key: str) -> torch.Tensor | None:
         return torch.stack(self.steps[key]) if self.steps[key] else None
 
     def measure(self, dt: float) -> Switching:
         return measure(self.stacked("choice"), self.stacked("counted"), self.stacked("fallen"), dt,
                        self.stacked("climbing"))
+
+
+def describe(summary: dict) -> str:
+    """One line of a `Switching.summary` for the terminal: the choices, the switching, the responses."""
+    def response(name: str, r: dict | None) -> str:
+        if not r or not r["events"]:
+            return f"{name}: none"
+        median = "never" if r["median_delay_s"] is None else f"{r['median_delay_s']:.2f} s"
+        return f"{name}: {r['share_within']:.2f} within {r['within_s']:g} s (median {median}, of {r['events']})"
+
+    chosen = " ".join(f"{s} {v:.2f}" for s, v in summary["choice"].items() if v is not None)
+    parts = [f"selector chose {chosen}",
+             f"switches {summary['switches_per_episode']}/episode {summary['switches_per_s']}/s",
+             response("falls -> recover", summary["fall_response"])]
+    if summary["climb_response"] is not None:
+        parts.append(response("climbing command -> climb", summary["climb_response"]))
+    return "  ".join(parts)
