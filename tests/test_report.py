@@ -160,7 +160,7 @@ def test_write_report_writes_markdown_and_figures(tmp_path):
     assert not (out / "torque_speed_eval_b.png").exists()  # b has no samples
     text = open(path).read()
     for needle in ("MUJICA", "eval_b", "123,456,789", "98,000", "90.0 min", "abc1234",
-                   "| MUJICA (selector) | 95% | 95% | 91% | 100 |", "Stair Recovery", "High Platform Climbing",
+                   "| with skill selector (ours) | MUJICA | 95% | 95% | 91% | 100 |", "Stair Recovery", "High Platform Climbing",
                    "](success_vs_level.png)", "](torque_speed_MUJICA.png)", "mujica/env/success.py",
                    "### stairs_moving", "### slope_recovery", "0.92 ± 0.05"):
         assert needle in text, needle

@@ -4,6 +4,7 @@ report's Table III rows and switching table, and `mujica play --selector`."""
 
 import json
 import math
+import os
 
 import pytest
 import torch
@@ -195,3 +196,31 @@ def test_eval_cli_with_the_selector_prints_its_choices(tiny_selector, tmp_path, 
     assert "slope_recovery     selector chose move" in printed and "falls -> recover:" in printed
     saved = json.loads((tmp_path / "e" / "results.json").read_text())
     assert saved["protocol"]["config"]["selector"] == selector and saved["protocol"]["indicator"] == "selector"
+
+
+# --- mujica report ------------------------------------------------------------------------------------------
+def test_report_has_a_table_iii_row_per_sequential_file_and_the_selector_s_table(tiny_selector, tmp_path):
+    from mujica.evaluate.report import write_report
+
+    selector, policy = tiny_selector
+    ours = tmp_path / "selector"
+    run_sequential(policy, str(ours), episodes=2, indicator="selector", selector=selector, label="tiny",
+                   cfg=EvalConfig(num_threads=1), quiet=True)
+    folders = [str(ours)]
+    for name, mode, success in (("oracle", "oracle", [0.9, 0.8, 0.7]), ("move", "move", [0.1, 0.1, 0.0]),
+                                ("none", "none", [0.5, 0.25, 0.125]), ("again", "move", [0.2, 0.2, 0.0])):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "sequential.json").write_text(json.dumps({
+            "format": "mujica-sequential", "stages": ["stair_recovery", "stair_climbing", "platform_climbing"],
+            "episodes": 100, "stage_success": success, "indicator": mode, "policy": {"label": "tiny"}}))
+        folders.append(str(tmp_path / name))
+    text = open(write_report(folders, str(tmp_path / "report"))).read()
+    assert "| Indicator | Policy | Stair Recovery | Stair Climbing | High Platform Climbing | Episodes |" in text
+    rows = ["| oracle indicator | tiny | 90% | 80% | 70% | 100 |", "| fixed move | tiny | 10% | 10% | 0% | 100 |",
+            "| w/o indicator | tiny | 50% | 25% | 12.5% | 100 |", "| fixed move | tiny (2) | 20% | 20% | 0% | 100 |"]
+    assert [text.index(row) for row in rows] == sorted(text.index(row) for row in rows)  # the folders' order
+    assert "| with skill selector (ours) | tiny |" in text
+    assert "## Skill selector: choices, switching and responses" in text
+    run = os.path.basename(os.path.dirname(selector))  # the selector's name: its run folder
+    assert f"| tiny | {run} | sequential course |" in text and f"| tiny | {run} | sequential: Stair Recovery |" in text
+    assert "## Success rate" not in text and not (tmp_path / "report" / "success_vs_level.png").exists()

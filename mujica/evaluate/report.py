@@ -1,8 +1,11 @@
 """One Markdown report comparing evaluated policies: the paper's Fig. 6, Fig. 5 and Table III.
 
 `write_report(eval_dirs, out_dir)` reads the folders `mujica eval` wrote (results.json, optional
-sequential.json and torque_speed.npz), checks them all before writing anything, then writes
-report.md with its figures (success_vs_level.png, torque_speed_<label>.png) into out_dir.
+sequential.json and torque_speed.npz; or a sequential.json alone, from `mujica eval --sequential`),
+checks them all before writing anything, then writes report.md with its figures
+(success_vs_level.png, torque_speed_<label>.png) into out_dir. Table III has one row per
+sequential.json, named by its indicator mode (oracle, the skill selector, a fixed skill, none); the
+selector's switching and its responses to falls and walls get a table of their own.
 """
 
 from __future__ import annotations
@@ -24,6 +27,8 @@ LEVELS = range(1, 11)
 STAGE_HEADERS = {"stair_recovery": "Stair Recovery", "stair_climbing": "Stair Climbing",
                  "platform_climbing": "High Platform Climbing"}
 DASH = "—"
+# Table III's row names, by sequential.json indicator
+MODES = {"oracle": "oracle indicator", "selector": "with skill selector (ours)", "none": "w/o indicator"}
 
 MEANING = """\
 **What each number means.** *Success*: share of episodes that succeed at the task, as defined in
@@ -40,7 +45,7 @@ class Evaluation:
     """One evaluation folder, read and checked."""
 
     folder: str
-    results: dict
+    results: dict | None  # None: a sequential.json alone
     sequential: dict | None
     npz: str | None
     shares: dict | None  # torque_speed.summarize of the npz, or results.json's copy
@@ -60,9 +65,11 @@ def _read_json(path: str, folder: str) -> dict:
 
 
 def _load(folder: str) -> Evaluation:
-    path = os.path.join(folder, "results.json")
+    path, seq_path = os.path.join(folder, "results.json"), os.path.join(folder, "sequential.json")
     if not os.path.isfile(path):
-        raise ConfigError(f"{folder}: no results.json (not a `mujica eval` folder)")
+        if not os.path.isfile(seq_path):
+            raise ConfigError(f"{folder}: no results.json or sequential.json (not a `mujica eval` folder)")
+        return Evaluation(folder, None, _load_sequential(seq_path, folder), None, None)
     results = _read_json(path, folder)
     if results.get("format") != FORMAT or results.get("schema") != SCHEMA:
         raise ConfigError(f"{folder}: results.json is format {results.get('format')!r} schema "
@@ -71,10 +78,7 @@ def _load(folder: str) -> Evaluation:
     if not isinstance(cells, list) or not all(isinstance(c, dict) and {"task", "level", "success"} <= c.keys()
                                               for c in cells):
         raise ConfigError(f"{folder}: results.json cells must be a list of {{task, level, success, ...}}")
-    seq_path = os.path.join(folder, "sequential.json")
-    sequential = _read_json(seq_path, folder) if os.path.isfile(seq_path) else None
-    if sequential is not None and not isinstance(sequential.get("stage_success"), list):
-        raise ConfigError(f"{folder}: sequential.json lacks its stage_success list")
+    sequential = _load_sequential(seq_path, folder) if os.path.isfile(seq_path) else None
     ts = results.get("torque_speed") or {}
     npz = os.path.join(folder, ts.get("file") or "torque_speed.npz")
     if os.path.isfile(npz):
@@ -84,8 +88,15 @@ def _load(folder: str) -> Evaluation:
     return Evaluation(folder, results, sequential, npz, shares)
 
 
+def _load_sequential(path: str, folder: str) -> dict:
+    sequential = _read_json(path, folder)
+    if not isinstance(sequential.get("stage_success"), list):
+        raise ConfigError(f"{folder}: sequential.json lacks its stage_success list")
+    return sequential
+
+
 def _label(ev: Evaluation) -> str:
-    label = (ev.results.get("policy") or {}).get("label")
+    label = ((ev.results if ev.results is not None else ev.sequential).get("policy") or {}).get("label")
     return str(label) if label else os.path.basename(os.path.normpath(ev.folder))
 
 
@@ -104,11 +115,24 @@ def _unique(names: list[str], suffix: str = " ({})") -> list[str]:
 
 
 def _assign_labels(evals: list[Evaluation]) -> None:
-    for ev, label in zip(evals, _unique([_label(ev) for ev in evals])):
+    """Evaluated policies get distinct labels (their own lines, figures and files); a sequential.json
+    alone keeps its policy's label unless that policy already has a Table III row in its mode: the
+    same policy under other indicators is the point of the table."""
+    scored = [ev for ev in evals if ev.results is not None]
+    for ev, label in zip(scored, _unique([_label(ev) for ev in scored])):
         ev.label = label
+    rows = {(ev.label, ev.sequential.get("indicator")) for ev in scored if ev.sequential}
+    for ev in evals:
+        if ev.results is None:
+            base, mode, k = _label(ev), ev.sequential.get("indicator"), 1
+            ev.label = base
+            while (ev.label, mode) in rows:
+                k += 1
+                ev.label = f"{base} ({k})"
+            rows.add((ev.label, mode))
     # file names from labels: distinct labels can still sanitize to the same slug
-    slugs = [re.sub(r"[^A-Za-z0-9._-]+", "_", ev.label).strip("_") or "policy" for ev in evals]
-    for ev, slug in zip(evals, _unique(slugs, suffix="_{}")):
+    slugs = [re.sub(r"[^A-Za-z0-9._-]+", "_", ev.label).strip("_") or "policy" for ev in scored]
+    for ev, slug in zip(scored, _unique(slugs, suffix="_{}")):
         ev.slug = slug
 
 
@@ -294,12 +318,75 @@ def _sequential_section(evals: list[Evaluation]) -> str | None:
     for ev in with_seq:
         seq = ev.sequential
         got = dict(zip(seq.get("stages") or list(STAGE_HEADERS), seq["stage_success"]))
-        method = f"{ev.label} ({seq['indicator']})" if seq.get("indicator") else ev.label
-        rows.append([method, *(_pct(got.get(s)) for s in stages), seq.get("episodes", DASH)])
-    header = ["Method", *(STAGE_HEADERS.get(s, s.replace("_", " ").title()) for s in stages), "Episodes"]
+        rows.append([_mode(seq.get("indicator")), ev.label, *(_pct(got.get(s)) for s in stages),
+                     seq.get("episodes", DASH)])
+    header = ["Indicator", "Policy", *(_stage_header(s) for s in stages), "Episodes"]
     note = ("Stage-wise success on the chained terrains: the share of episodes that completed every "
-            "stage up to and including that column's.")
+            "stage up to and including that column's. Indicator: what set the skill indicator the policy "
+            "observed - the course stage's skill (oracle), the stage-2 skill selector's choice every step, "
+            "one skill's throughout (fixed), or zero (w/o indicator).")
     return "## Sequential terrains (Table III)\n\n" + note + "\n\n" + _table(header, rows)
+
+
+def _mode(indicator: str | None) -> str:
+    """Table III's name of a sequential.json indicator mode."""
+    return DASH if not indicator else MODES.get(indicator, f"fixed {indicator}")
+
+
+def _stage_header(stage: str) -> str:
+    return STAGE_HEADERS.get(stage, stage.replace("_", " ").title())
+
+
+def _response(r: dict | None) -> str:
+    """A switching response (mujica/evaluate/switching.py): answered within its time, median delay, events."""
+    if not r or not r.get("events"):
+        return DASH
+    median = "never" if r.get("median_delay_s") is None else f"{r['median_delay_s']:.2f} s"
+    return f"{_pct(r.get('share_within'))} within {r.get('within_s', 0.5):g} s, median {median} (of {r['events']})"
+
+
+def _chosen(choice: dict | None) -> str:
+    return DASH if not choice else " / ".join(_pct(choice.get(s)) for s in ("move", "climb", "recover"))
+
+
+def _selector_name(record: dict) -> str:
+    """A selector's name in the report: its run folder, or the file's name."""
+    folder, name = os.path.split(record.get("path") or "")
+    return os.path.basename(folder) if name == "selector.pt" or name.startswith("model_") else os.path.splitext(name)[0]
+
+
+def _selector_rows(ev: Evaluation) -> list[list]:
+    """Per task of results.json, then the sequential course and each stage it reached (choices only)."""
+    evaluated = (ev.results or {}).get("selector") or {}
+    measured = [(evaluated, task, s) for task, s in (evaluated.get("tasks") or {}).items()]
+    seq = (ev.sequential or {}).get("selector")
+    if seq:
+        measured.append((seq, "sequential course", seq))
+    rows = [[ev.label, _selector_name(record), where, _chosen(s.get("choice")),
+             _num(s.get("switches_per_episode"), ".2f"), _num(s.get("switches_per_s"), ".2f"),
+             _response(s.get("fall_response")), _response(s.get("climb_response"))] for record, where, s in measured]
+    for stage, choice in ((seq or {}).get("stage_choice") or {}).items():
+        if choice:
+            rows.append([ev.label, _selector_name(seq), f"sequential: {_stage_header(stage)}", _chosen(choice),
+                         DASH, DASH, DASH, DASH])
+    return rows
+
+
+def _selector_section(evals: list[Evaluation]) -> str | None:
+    rows = [r for ev in evals for r in _selector_rows(ev)]
+    if not rows:
+        return None
+    note = ("Counted over the robot-steps with the motors on, in each robot's measured episode. *Chosen*: "
+            "share of them choosing move / climb / recover. *Switches*: changes of the chosen skill from one "
+            "step to the next, per episode and per second (the choice is not smoothed). *Falls → recover*: "
+            "for each fall onset (tilt over 1 rad or the base on the ground, after a step upright; or still "
+            "down when a dropped robot's passive fall ends), the share answered by choosing recover within "
+            "the time, and the median delay (never: not chosen before the robot was up again or its "
+            "episode ended, in half the falls or more). *Climbing command → climb*: the same from the start "
+            "of a climbing command at the wall.")
+    header = ["Policy", "Selector", "Where", "Chosen (move / climb / recover)", "Switches / episode", "Switches / s",
+              "Falls → recover", "Climbing command → climb"]
+    return "## Skill selector: choices, switching and responses\n\n" + note + "\n\n" + _table(header, rows)
 
 
 def _share_rows(ev: Evaluation) -> list[list]:
@@ -344,29 +431,30 @@ def write_report(eval_dirs: list[str], out_dir: str) -> str:
         raise ConfigError("no evaluation folders given")
     evals = [_load(d) for d in eval_dirs]  # all checks first: a bad folder writes nothing
     _assign_labels(evals)
+    scored = [ev for ev in evals if ev.results is not None]  # the others hold a sequential.json alone
     try:
         os.makedirs(out_dir, exist_ok=True)
     except OSError as e:
         raise ConfigError(f"{out_dir}: cannot create the report folder ({e})") from None
 
-    plot_success(evals, os.path.join(out_dir, "success_vs_level.png"))
     figures = {}
-    for ev in evals:
+    if scored:
+        plot_success(scored, os.path.join(out_dir, "success_vs_level.png"))
+    for ev in scored:
         if ev.npz:
             png = f"torque_speed_{ev.slug}.png"
             torque_speed.plot_torque_speed(ev.npz, os.path.join(out_dir, png), title=ev.label)
             figures[ev.label] = png
 
+    by_task = [_policy_section(scored), _protocol_section(scored), _success_section(scored), _safety_section(scored),
+               _estimator_section(scored)] if scored else []
     sections = [
         "# MUJICA evaluation report",
         MEANING,
-        _policy_section(evals),
-        _protocol_section(evals),
-        _success_section(evals),
-        _safety_section(evals),
-        _estimator_section(evals),
+        *by_task,
         _sequential_section(evals),
-        _torque_section(evals, figures),
+        _selector_section(evals),
+        _torque_section(scored, figures),
     ]
     path = os.path.join(out_dir, "report.md")
     with open(path, "w") as f:
