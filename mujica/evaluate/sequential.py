@@ -131,7 +131,8 @@ def run_sequential(policy_path: str, out_dir: str, episodes: int = 100, indicato
     cfg = cfg or EvalConfig()
     stage1 = load_policy(policy_path)
     spec = stage1.spec
-    chooser = check_selector(selector, stage1, policy_path) if selector else None
+    if selector:
+        check_selector(selector, stage1, policy_path)
     start_time = time.perf_counter()
     layout, where = course()
     recover = TASK["stairs_recovery"]
@@ -159,8 +160,7 @@ def run_sequential(policy_path: str, out_dir: str, episodes: int = 100, indicato
     env.command_script = script
     obs = env.restart()
     policy = load_policy(policy_path, num_envs=n, device=str(env.device), sampled=cfg.sampled, seed=seed)
-    if chooser is not None:
-        chooser = load_selector(selector, num_envs=n, device=str(env.device))
+    chooser = load_selector(selector, num_envs=n, device=str(env.device)) if selector else None
     choices, stages = ChoiceLog(), []
     shown = clock.stage.clone()  # the stage whose command the current observation carries
     legs = robot.NUM_LEG_JOINTS
@@ -175,7 +175,7 @@ def run_sequential(policy_path: str, out_dir: str, episodes: int = 100, indicato
             skill = chooser(obs)
             zeta = chooser.indicator(skill)
             counted = clock.running & (env.episode_length_buf >= env.passive_steps).cpu()  # motors on
-            choices.add(skill, counted, fallen(env), shown == 2)
+            choices.add(skill, counted, fallen(env), climbing=shown == 2)  # the wall's command observed
             stages.append(clock.stage.clone())
         else:
             zeta = torch.full((n,), 0.0 if indicator == "none" else getattr(skills, indicator).indicator)
