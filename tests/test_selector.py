@@ -163,3 +163,30 @@ def test_cli_refuses_bad_stage2_input_in_one_line(stage1, tmp_path, capsys):
 def test_a_stage1_checkpoint_is_no_selector(tiny_runs):
     with pytest.raises(CheckpointError, match="not a selector"):
         load_selector(tiny_runs["p3o"].last_checkpoint)
+
+
+def test_a_choice_is_held_decision_steps_from_the_episode_start(stage1, tmp_path):
+    runner = train(tiny_selector_cfg(stage1, tmp_path, decision_steps=3))
+    assert runner.budget()["env_steps"] == 2 * 8 * 3 * 16  # iterations x choices x steps each x robots
+    selector = load_selector(os.path.join(runner.log_dir, "selector.pt"), num_envs=2)
+    assert selector.decision_steps == 3
+    torch.nn.init.normal_(selector.mlp[0].weight, std=10.0)  # a choice that changes with its input
+    choices = []
+    for t in range(7):
+        if t == 4:
+            selector.reset(torch.tensor([1]))  # robot 1's episode restarts: it chooses afresh
+        choices.append(selector(torch.randn(2, observations.NUM_POLICY_OBS)))
+    choices = torch.stack(choices)
+    assert torch.equal(choices[1], choices[0]) and torch.equal(choices[2], choices[0])
+    assert choices[4, 0] == choices[3, 0] and choices[5, 0] == choices[3, 0]  # robot 0 chose at step 3, holds to 5
+    assert choices[5, 1] == choices[4, 1] and choices[6, 1] == choices[4, 1]  # robot 1 from its restart at 4
+
+
+def test_a_held_choice_sums_its_steps_rewards(stage1, small_cfg):
+    senv = _selector_env(stage1, small_cfg)
+    senv.decision_steps = 3
+    steps_before = senv.env.episode_length_buf.clone()
+    obs, reward, done, extras = senv.step(torch.zeros(8, 1))
+    assert len(extras["logs"]) == 3 and torch.equal(senv.env.episode_length_buf, (steps_before + 3) * (1 - done))
+    assert torch.allclose(senv.env.zeta[:, 0], torch.full((8,), senv.policy.spec["skill_indicators"]["move"]))
+    assert senv.stats["steps"] == 3 and reward.shape == (8,)

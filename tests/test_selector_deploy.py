@@ -30,7 +30,6 @@ from mujica.learn.selector import SELECTOR_OBS, load_selector, save_selector
 
 ATOL = 1e-5
 STEPS = 20
-SHIPPED = os.path.join(os.path.dirname(__file__), "..", "policies", "flat_move_p3o.onnx")  # exported before fingerprints
 CLIMB = 1  # index of climb in the selector's skills
 
 
@@ -43,7 +42,20 @@ def paired(tiny_selector, tmp_path_factory):
     export_onnx(policy_pt, policy_onnx)
     summary = export_selector_onnx(selector_pt, selector_onnx)
     return {"selector_pt": selector_pt, "policy_pt": policy_pt, "policy_onnx": policy_onnx,
-            "selector_onnx": selector_onnx, "summary": summary}
+            "selector_onnx": selector_onnx, "summary": summary, "old_policy_onnx": _without_fingerprint(policy_onnx)}
+
+
+def _without_fingerprint(path: str) -> str:
+    """A copy of a policy export as mujica wrote them before exports recorded their fingerprint."""
+    model = onnx.load(path)
+    for prop in model.metadata_props:
+        if prop.key == "mujica":
+            doc = json.loads(prop.value)
+            del doc["fingerprint"]
+            prop.value = json.dumps(doc)
+    old = path.replace(".onnx", "_old.onnx")
+    onnx.save(model, old)
+    return old
 
 
 @pytest.fixture(scope="module")
@@ -103,7 +115,7 @@ def test_the_selector_export_chooses_as_the_torch_selector_over_recorded_episode
 def test_both_exports_record_the_stage1_policy_s_fingerprint(paired):
     fingerprint = policy_fingerprint(load_policy(paired["policy_pt"]))
     assert OnnxPolicy(paired["policy_onnx"]).fingerprint == fingerprint
-    assert OnnxPolicy(SHIPPED).fingerprint is None  # older exports still load
+    assert OnnxPolicy(paired["old_policy_onnx"]).fingerprint is None  # older exports still load
     props = {p.key: p.value for p in onnx.load(paired["selector_onnx"]).metadata_props}
     meta = json.loads(props["mujica"])
     selector = load_selector(paired["selector_pt"])
@@ -139,7 +151,7 @@ def test_a_selector_refuses_another_policy_in_one_line(paired, tiny_runs, tmp_pa
     with pytest.raises(OnnxSelectorError, match="was trained over the stage-1 policy .* not '.*ppo.onnx'"):
         selector.check_pairing(OnnxPolicy(other))
     with pytest.raises(OnnxSelectorError, match="records no fingerprint .* export it again"):
-        selector.check_pairing(OnnxPolicy(SHIPPED))
+        selector.check_pairing(OnnxPolicy(paired["old_policy_onnx"]))
     with pytest.raises(OnnxSelectorError, match="was trained over"):  # the loop checks it too
         DeployLoop(OnnxPolicy(other), LocalLink(), Script.parse("0:0,0,0"), selector=selector)
     from mujica.cli import main
@@ -224,3 +236,26 @@ def test_the_operator_s_explicit_skill_wins_over_the_selector(paired, climbing, 
     seen.clear()
     result = sim2sim(paired["policy_onnx"], script="0:0,0,0", seconds=0.6, lying=False, stand_s=0.2)
     assert result["skills"] == {"move": 1.0} and result["skill_switches"] == [] and set(seen) == {0.0}
+
+
+def test_the_exported_selector_holds_its_choice_as_the_torch_one(tiny_selector, tmp_path, recording):
+    """A selector that chooses every 3 steps: the runtime's held choices equal torch's on the recording."""
+    selector_pt, _ = tiny_selector
+    state = torch.load(selector_pt, weights_only=False)
+    state["spec"]["decision_steps"] = 3
+    torch.nn.init.normal_(state["mlp"]["0.weight"], std=1.0)  # choices that change with the input
+    held = str(tmp_path / "held.pt")
+    torch.save(state, held)
+    out = str(tmp_path / "held.onnx")
+    export_selector_onnx(held, out)
+    torch_selector = load_selector(held, num_envs=8)
+    runtimes = [OnnxSelector(out) for _ in range(8)]
+    chosen = []
+    for obs, starts in recording:
+        torch_selector.reset(starts)
+        for i in starts.tolist():
+            runtimes[i].reset()
+        expected = torch_selector(obs)
+        assert [runtime(o.numpy()) for runtime, o in zip(runtimes, obs)] == expected.tolist()
+        chosen.append(expected)
+    assert len(torch.stack(chosen).unique()) > 1  # the choices did change: holding them was tested

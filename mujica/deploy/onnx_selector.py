@@ -26,7 +26,8 @@ class OnnxSelectorError(OnnxPolicyError):
 
 class OnnxSelector:
     """One robot's skill selector: policy observation (58,) -> the chosen skill's index (the likeliest
-    under the exported logits); `last_logits` (3,) after each call."""
+    under the exported logits, chosen every `decision_steps` steps from the episode start and held in
+    between); `last_logits` (3,) after each call."""
 
     def __init__(self, path: str, threads: int = 1):
         self.path = path
@@ -39,6 +40,8 @@ class OnnxSelector:
         self.num_obs = meta["observation"]["size"]
         self.policy: dict = meta["policy"]  # the stage-1 policy it was trained over: path, fingerprint, budget
         self.window = np.zeros((self.history, self.num_inputs), dtype=np.float32)
+        self.decision_steps = int(meta.get("spec", {}).get("decision_steps", 1))  # as the torch Selector holds it
+        self._age, self._choice = 0, 0  # steps since the episode began, the choice held
         self._fresh = True
         self.last_logits: np.ndarray | None = None
 
@@ -55,8 +58,9 @@ class OnnxSelector:
                                     f"(fingerprint {policy.fingerprint[:12]})")
 
     def reset(self) -> None:
-        """The next observation starts a new episode: it fills the whole window."""
+        """The next observation starts a new episode: it fills the whole window, and a choice is made on it."""
         self._fresh = True
+        self._age = 0
 
     def run_window(self, window: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Windows (B, H, 57), newest last -> (logits (B, 3), chosen skill (B,) int64); no state is touched."""
@@ -80,7 +84,10 @@ class OnnxSelector:
             self.window[-1] = frame
         logits, skill = self.run_window(self.window[None])
         self.last_logits = logits[0]
-        return int(skill[0])
+        if self._age % self.decision_steps == 0:  # a choice is held decision_steps steps from the episode start
+            self._choice = int(skill[0])
+        self._age += 1
+        return self._choice
 
     def indicator(self, skill: int) -> float:
         """The zeta of skill index `skill`."""

@@ -86,6 +86,8 @@ class SelectorConfig(Config):
     policy: str = param("", doc="the frozen stage-1 policy: a policy file, checkpoint or shipped name")
     env: EnvConfig = dataclasses.field(default_factory=stage2_env)
     history: int = param(6, ge=1, doc="paper Sec. IV-D: the last H observations, H = 6 as the estimator's window")
+    decision_steps: int = param(1, ge=1, doc="policy steps each choice is held: 1 is the paper's 50 Hz selector; "
+                                "more makes each choice a longer stretch of one skill (docs/decisions.md, stage 2)")
     actor_hidden_dims: tuple[int, ...] = param((128, 64), ge=1, nonempty=True,
                                                doc="a 3-way choice from 342 inputs: smaller than the skills' actor")
     critic_hidden_dims: tuple[int, ...] = param((128, 128, 128), ge=1, nonempty=True, doc="as stage 1's critic")
@@ -202,6 +204,9 @@ class Selector:
         self.mlp, self.normalizer, self.spec = mlp, normalizer, spec
         self.device = torch.device(device)
         self.inputs = SkillObservations(num_envs, spec["history"], self.device)
+        self.decision_steps = spec.get("decision_steps", 1)  # files from before the field chose every step
+        self.age = torch.zeros(num_envs, dtype=torch.long, device=self.device)  # steps since each robot's episode began
+        self.choice = torch.zeros(num_envs, dtype=torch.long, device=self.device)
         self.zetas = torch.tensor([spec["skill_indicators"][s] for s in SKILLS], device=self.device)
         self.generator = torch.Generator(device=self.device).manual_seed(seed) if sampled else None
         self.budget: dict = {}
@@ -209,6 +214,10 @@ class Selector:
 
     def reset(self, env_ids: torch.Tensor | None = None) -> None:
         self.inputs.reset(env_ids)
+        if env_ids is None:
+            self.age[:] = 0
+        else:
+            self.age[env_ids.to(self.device)] = 0
 
     @torch.no_grad()
     def __call__(self, obs) -> torch.Tensor:
@@ -220,8 +229,13 @@ class Selector:
         logits = self.mlp(self.normalizer(self.inputs.push(policy_obs)))
         self.last_probs = logits.softmax(-1)
         if self.generator is None:
-            return logits.argmax(-1)
-        return torch.multinomial(self.last_probs, 1, generator=self.generator)[:, 0]
+            new = logits.argmax(-1)
+        else:
+            new = torch.multinomial(self.last_probs, 1, generator=self.generator)[:, 0]
+        decides = self.age % self.decision_steps == 0  # a choice is held decision_steps steps from the episode start
+        self.choice = torch.where(decides, new, self.choice)
+        self.age += 1
+        return self.choice.clone()
 
     def indicator(self, skill: torch.Tensor) -> torch.Tensor:
         return self.zetas[skill.to(self.device)]
@@ -235,8 +249,8 @@ class SelectorEnv:
     Counts for the logs since `pop_stats()`: the chosen skill per robot-step by the robot's row task,
     by terrain and by situation (fallen or not), and skill switches per ended episode."""
 
-    def __init__(self, env, policy: Policy, history: int):
-        self.env, self.policy = env, policy
+    def __init__(self, env, policy: Policy, history: int, decision_steps: int = 1):
+        self.env, self.policy, self.decision_steps = env, policy, decision_steps
         self.num_envs, self.num_actions, self.device, self.cfg = env.num_envs, 1, env.device, env.cfg
         self.zetas = torch.tensor([policy.spec["skill_indicators"][s] for s in SKILLS], device=env.device)
         self.inputs = SkillObservations(env.num_envs, history, env.device)
@@ -249,7 +263,8 @@ class SelectorEnv:
                           else torch.zeros(1, dtype=torch.long))
         self._clear_stats()
         self._env_obs = env.get_observations()
-        self._obs = self._observations(self._env_obs)
+        self._obs = TensorDict({"selector": self.inputs.push(self._env_obs["policy"]), "critic": self._env_obs["critic"]},
+                               batch_size=[self.num_envs], device=self.device)
 
     @property
     def max_episode_length(self) -> int:
@@ -272,29 +287,40 @@ class SelectorEnv:
         self._clear_stats()
         return stats
 
-    def _observations(self, env_obs: TensorDict) -> TensorDict:
-        return TensorDict({"selector": self.inputs.push(env_obs["policy"]), "critic": env_obs["critic"]},
-                          batch_size=[self.num_envs], device=self.device)
-
     def get_observations(self) -> TensorDict:
         return self._obs
 
     def step(self, actions: torch.Tensor):
+        """One choice per robot, held `decision_steps` policy steps: the reward is their sum up to the
+        first episode end among them (a restarted robot's steps after it belong to no choice of its new
+        episode, and carry none); done and time-out if any of them ended. extras["logs"]: every
+        policy step's episode logs."""
         env = self.env
         skill = actions.reshape(-1).round().long().clamp(0, NUM_SKILLS - 1).to(env.device)
         zeta = self.zetas[skill]
-        env.set_skill_indicator(torch.arange(self.num_envs, device=env.device), zeta)  # the critic's copy of o_t
-        self._count(skill)
-        env_obs, rewards, dones, extras = env.step(self.policy(self._env_obs, skill_indicator=zeta))
-        ended = extras["terminal_ids"]
-        self.policy.reset(ended)
-        self.inputs.reset(ended)
-        self.stats["switches"].extend(self.switches[ended.cpu()].tolist())
-        self.switches[ended.cpu()] = 0.0
-        self.choice[ended.cpu()] = -1  # a new episode's first choice is no switch
-        self._env_obs = env_obs
-        self._obs = self._observations(env_obs)
-        return self._obs, rewards, dones, extras
+        reward = torch.zeros(self.num_envs, device=env.device)
+        done = torch.zeros(self.num_envs, dtype=torch.bool, device=env.device)
+        time_out = torch.zeros_like(done)
+        logs = []
+        for _ in range(self.decision_steps):
+            env.set_skill_indicator(torch.arange(self.num_envs, device=env.device), zeta)  # the critic's copy of o_t
+            self._count(skill)
+            env_obs, rewards, dones, extras = env.step(self.policy(self._env_obs, skill_indicator=zeta))
+            reward += torch.where(done, 0.0, rewards)
+            time_out |= extras["time_outs"].bool() & ~done
+            done |= dones.bool()
+            logs.append(extras["log"])
+            ended = extras["terminal_ids"]
+            self.policy.reset(ended)
+            self.inputs.reset(ended)
+            self.stats["switches"].extend(self.switches[ended.cpu()].tolist())
+            self.switches[ended.cpu()] = 0.0
+            self.choice[ended.cpu()] = -1  # a new episode's first choice is no switch
+            self._env_obs = env_obs
+            window = self.inputs.push(env_obs["policy"])
+        self._obs = TensorDict({"selector": window, "critic": env_obs["critic"]}, batch_size=[self.num_envs],
+                               device=self.device)
+        return self._obs, reward, done.long(), {**extras, "time_outs": time_out, "logs": logs}
 
     def _count(self, skill: torch.Tensor) -> None:
         skill = skill.cpu()
@@ -328,7 +354,7 @@ class SelectorEnv:
 def selector_spec(cfg: SelectorConfig, policy_path: str, policy: Policy) -> dict:
     """What a selector file carries: its input and output, and the stage-1 policy it drives."""
     return {"skills": list(SKILLS), "skill_indicators": dict(policy.spec["skill_indicators"]),
-            "history": cfg.history, "input": f"the last {cfg.history} policy observations without zeta "
+            "history": cfg.history, "decision_steps": cfg.decision_steps, "input": f"the last {cfg.history} policy observations without zeta "
                                              f"({SELECTOR_OBS} values each), newest last, flattened",
             "actor_hidden_dims": list(cfg.actor_hidden_dims),
             "policy": {"path": policy_path, "fingerprint": policy_fingerprint(policy), "budget": policy.budget}}
@@ -346,7 +372,7 @@ class SelectorRunner:
         spec = load_policy(self.policy_path).spec
         env = MujicaEnv(policy_env_config(spec, cfg.env))
         policy = load_policy(self.policy_path, num_envs=env.num_envs, device=str(env.device))
-        self.env = SelectorEnv(env, policy, cfg.history)
+        self.env = SelectorEnv(env, policy, cfg.history, cfg.decision_steps)
         self.spec = selector_spec(cfg, self.policy_path, policy)
         obs = self.env.get_observations()
         groups = {"actor": ["selector"], "critic": ["critic"]}
@@ -386,14 +412,15 @@ class SelectorRunner:
             self.episode_returns.extend(self._return[ended].tolist())
             self._return[ended] = 0.0
             rewards_sum += float(rewards.mean())
-            for key, value in extras["log"].items():
-                logs[key].append(float(value))
+            for log in extras["logs"]:
+                for key, value in log.items():
+                    logs[key].append(float(value))
             if bool(extras["diverged"].all()):
                 raise RuntimeError(f"stage 2 stopped in iteration {self.iteration + 1}: every robot's simulation "
                                    f"failed; the last good checkpoint is {self.last_checkpoint or 'none yet'}")
         alg.compute_returns(obs)
         out = {key: sum(v) / len(v) for key, v in logs.items()}
-        out["/selector/reward_per_step"] = rewards_sum / self.cfg.num_steps_per_env
+        out["/selector/reward_per_step"] = rewards_sum / (self.cfg.num_steps_per_env * self.cfg.decision_steps)
         out.update(self._choice_logs(env.pop_stats()))
         return out
 
@@ -450,7 +477,7 @@ class SelectorRunner:
         return stopped
 
     def _log(self, logs: dict, losses: dict, collect_s: float, learn_s: float) -> None:
-        steps = self.cfg.num_steps_per_env * self.env.num_envs
+        steps = self.cfg.num_steps_per_env * self.cfg.decision_steps * self.env.num_envs
         self.last_log = {**logs, **{f"/selector/loss/{k}": v for k, v in losses.items()},
                          "/train/mean_episode_return": sum(self.episode_returns) / max(len(self.episode_returns), 1),
                          "/selector/learning_rate": self.alg.learning_rate,
@@ -462,8 +489,8 @@ class SelectorRunner:
 
     # --- checkpoints ------------------------------------------------------------------------------
     def budget(self) -> dict:
-        return checkpoint.budget(self.iteration, self.iteration * self.cfg.num_steps_per_env * self.env.num_envs,
-                                 self.wall_s)
+        steps = self.iteration * self.cfg.num_steps_per_env * self.cfg.decision_steps * self.env.num_envs
+        return checkpoint.budget(self.iteration, steps, self.wall_s)
 
     def save(self, path: str) -> None:
         state = {"iteration": self.iteration, "ppo": self.alg.save(), "env": self.env.state_dict(),
