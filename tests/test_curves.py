@@ -43,3 +43,15 @@ def test_bad_runs_are_named(tmp_path):
         parse_runs([str(tmp_path / "missing")])
     with pytest.raises(ConfigError, match="holds no checkpoint"):
         parse_runs([f"x={tmp_path}"])
+
+
+def test_a_stage2_run_is_scored_with_its_selector_choosing(tiny_selector, tmp_path):
+    selector_pt, _ = tiny_selector
+    run = os.path.dirname(selector_pt)
+    out = str(tmp_path / "selector.png")
+    curves = learning_curves({"selector": [run]}, ["slope_recovery"], [1], robots=2,
+                             tags=["selector/choice_by_situation/fallen/recover"], out=out, every=2)
+    score = curves["scores"][-1]["slope_recovery"]
+    assert len(score["success"]) == 1
+    assert score["fall_response"] is None or 0.0 <= score["fall_response"] <= 1.0
+    assert os.path.getsize(out) > 10_000

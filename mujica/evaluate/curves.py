@@ -3,6 +3,10 @@ evaluation tasks with the mean action (as deployed, unlike training's logged suc
 sampled actions: a stand within 0.5 rad and 0.5 rad/s is out of reach with the exploration noise),
 and plotted against environment steps beside chosen training scalars.
 
+A stage-2 run's checkpoints are scored the same way with the selector choosing the indicator over
+its frozen stage-1 policy, and with the selector's fall response (the share of falls answered by
+"recover" within 0.5 s, mujica/evaluate/switching.py) beside each task's success.
+
 Runs given as `label=folder` share a curve when their labels match (seeds): the line is their mean,
 the band their range. Scalar tags may hold `*`: the mean over the matching tags (one per terrain, say).
 """
@@ -10,6 +14,7 @@ the band their range. Scalar tags may hold `*`: the mean over the matching tags 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import fnmatch
 import json
 import os
@@ -64,17 +69,28 @@ def checkpoints(folder: str, every: int = 1) -> list[tuple[int, str]]:
 
 
 def score_checkpoint(path: str, tasks: list[str], levels: list[int], robots: int) -> dict:
-    """{task: {"success": [per level], "violation_rate": [...], "fall_rate": [...]}} and the budget."""
+    """{task: {"success": [per level], "violation_rate": [...], "fall_rate": [...]}} and the budget; a
+    stage-2 checkpoint's tasks also hold "fall_response" (its share within 0.5 s, all levels pooled)."""
     from mujica.evaluate.run import EvalConfig, run_task, summarize_cells
     from mujica.evaluate.tasks import TASK
+    from mujica.learn.checkpoint import load_checkpoint
     from mujica.learn.policy import load_policy
+    from mujica.learn.selector import SELECTOR_ALGO
 
-    policy = load_policy(path)
+    state, header = load_checkpoint(path)
     cfg = EvalConfig(tasks=tuple(tasks), levels=tuple(levels), seeds=1, robots=robots, num_threads=1)
-    out = {"steps": policy.budget.get("env_steps"), "wall_s": policy.budget.get("wall_s")}
+    policy_path = path
+    if header["algo"] == SELECTOR_ALGO:  # the selector chooses zeta for the stage-1 policy it was trained over
+        policy_path = state["spec"]["policy"]["path"]
+        cfg = dataclasses.replace(cfg, indicator="selector", selector=path)
+    policy = load_policy(policy_path)
+    out = {"steps": header["budget"].get("env_steps"), "wall_s": header["budget"].get("wall_s")}
     for name in tasks:
-        cells = summarize_cells(name, levels, [run_task(path, policy.spec, TASK[name], cfg, seed=0)])
+        run = run_task(policy_path, policy.spec, TASK[name], cfg, seed=0)
+        cells = summarize_cells(name, levels, [run])
         out[name] = {k: [c[k] for c in cells] for k in ("success", "violation_rate", "fall_rate")}
+        if run.get("switching") is not None:
+            out[name]["fall_response"] = run["switching"].summary()["fall_response"]["share_within"]
     return out
 
 
@@ -106,12 +122,13 @@ def learning_curves(runs: dict[str, list[str]], tasks: list[str], levels: list[i
         json.dump(curves, f, indent=1)
     with open(f"{stem}.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["label", "run", "iteration", "env_steps", "task", "level", "success", "violation_rate", "fall_rate"])
+        w.writerow(["label", "run", "iteration", "env_steps", "task", "level", "success", "violation_rate", "fall_rate",
+                    "fall_response"])
         for s in scores:
             for task in tasks:
                 for k, level in enumerate(levels):
                     w.writerow([s["label"], s["run"], s["iteration"], s["steps"], task, level, s[task]["success"][k],
-                                s[task]["violation_rate"][k], s[task]["fall_rate"][k]])
+                                s[task]["violation_rate"][k], s[task]["fall_rate"][k], s[task].get("fall_response")])
     return curves
 
 
@@ -138,7 +155,10 @@ def _plot(curves: dict, out: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    panels = [(t, k) for t in curves["tasks"] for k in range(len(curves["levels"]))] + list(curves["tags"])
+    panels = [(t, k) for t in curves["tasks"] for k in range(len(curves["levels"]))]
+    panels += [(t, "fall_response") for t in curves["tasks"]
+               if any(s[t].get("fall_response") is not None for s in curves["scores"])]
+    panels += list(curves["tags"])
     cols = min(3, len(panels))
     rows = -(-len(panels) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 3.6 * rows), squeeze=False)
@@ -148,12 +168,15 @@ def _plot(curves: dict, out: str) -> None:
         for label, colour in zip(labels, colours):
             if isinstance(panel, tuple):
                 task, k = panel
+                value = ((lambda s: s[task].get("fall_response")) if k == "fall_response"
+                         else (lambda s: s[task]["success"][k]))
                 by_run: dict[str, list] = {}
                 for s in curves["scores"]:
-                    if s["label"] == label:
-                        by_run.setdefault(s["run"], []).append((s["steps"], s[task]["success"][k]))
+                    if s["label"] == label and value(s) is not None:
+                        by_run.setdefault(s["run"], []).append((s["steps"], value(s)))
                 series = [(np.array([p[0] for p in v]), np.array([p[1] for p in v])) for v in by_run.values()]
-                ax.set_title(f"{task}, level {curves['levels'][k]}: success (mean action)")
+                ax.set_title(f"{task}: falls answered by 'recover' within 0.5 s" if k == "fall_response"
+                             else f"{task}, level {curves['levels'][k]}: success (mean action)")
                 ax.set_ylim(-0.03, 1.03)
             else:
                 series = [(np.array(r["steps"]), np.array(r["values"])) for r in curves["tags"][panel]
