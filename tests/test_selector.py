@@ -190,3 +190,7 @@ def test_a_held_choice_sums_its_steps_rewards(stage1, small_cfg):
     assert len(extras["logs"]) == 3 and torch.equal(senv.env.episode_length_buf, (steps_before + 3) * (1 - done))
     assert torch.allclose(senv.env.zeta[:, 0], torch.full((8,), senv.policy.spec["skill_indicators"]["move"]))
     assert senv.stats["steps"] == 3 and reward.shape == (8,)
+    senv.env.episode_step_limit[:4] = senv.env.episode_length_buf[:4] + 2  # four episodes end inside the next hold
+    obs, reward, done, extras = senv.step(torch.ones(8, 1))
+    assert done[:4].all() and torch.equal(senv.env.episode_length_buf[:4], torch.ones(4, dtype=torch.long))
+    assert torch.allclose(senv.env.zeta[:, 0], torch.full((8,), senv.policy.spec["skill_indicators"]["climb"]))

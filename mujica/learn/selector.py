@@ -326,7 +326,7 @@ class SelectorEnv:
         skill = skill.cpu()
         one_hot = torch.nn.functional.one_hot(skill, NUM_SKILLS).float()
         self.switches += ((self.choice >= 0) & (skill != self.choice)).float()
-        self.choice = skill
+        self.choice = skill.clone()  # its own tensor: an ended episode marks its robot in it
         moving = ~self.env.passive.cpu()  # a robot in its passive fall has no say: its choice is not counted
         self.stats["task"].index_add_(0, self.env.skill.cpu()[moving], one_hot[moving])
         self.stats["terrain"].index_add_(0, self._terrain_kind().cpu()[moving], one_hot[moving])
