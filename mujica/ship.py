@@ -3,6 +3,8 @@
 checkpoint, its whole training config, the exact commands of every training session, the budget
 (iterations, environment steps, wall time, machine, code revision) and, when given, the evaluation
 (results.json and the report, copied under NAME_eval/). `mujica eval|play --policy NAME` finds it.
+A stage-2 run ships its selector the same way (NAME.pt the selector file, NAME.onnx its export, the
+card naming the stage-1 policy it drives by fingerprint): `--selector NAME` finds it.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import shutil
 from mujica.config import ConfigError
 from mujica.learn import checkpoint
 from mujica.learn.policy import load_policy, save_policy
+from mujica.learn.selector import SELECTOR_ALGO, load_selector, save_selector
 
 CARD_FORMAT = "mujica-policy-card"
 
@@ -32,20 +35,27 @@ def ship(source: str, name: str, out_dir: str = "policies", eval_dir: str | None
     for folder, what in ((eval_dir, "results.json"), (report_dir, "report.md")):
         if folder is not None and not os.path.isfile(os.path.join(folder, what)):
             raise ConfigError(f"'{folder}' holds no {what}")
-    policy = load_policy(path)  # every check before anything is written
     _, header = checkpoint.load_checkpoint(path)
+    stage2 = header["algo"] == SELECTOR_ALGO
+    trained = load_selector(path) if stage2 else load_policy(path)  # every check before anything is written
     os.makedirs(out_dir, exist_ok=True)
     base = os.path.join(out_dir, name)
-    save_policy(f"{base}.pt", policy, policy.budget)
-    from mujica.deploy.export import export_onnx
+    from mujica.deploy.export import export_onnx, export_selector_onnx
 
-    export_onnx(f"{base}.pt", f"{base}.onnx")
+    if stage2:
+        save_selector(f"{base}.pt", trained)
+        export_selector_onnx(f"{base}.pt", f"{base}.onnx")
+    else:
+        save_policy(f"{base}.pt", trained, trained.budget)
+        export_onnx(f"{base}.pt", f"{base}.onnx")
     run_dir = os.path.dirname(os.path.abspath(path))
     commands_file = os.path.join(run_dir, "commands.txt")
     commands = open(commands_file).read().splitlines() if os.path.isfile(commands_file) else []
     card = {"format": CARD_FORMAT, "name": name, "note": note, "source": os.path.abspath(path),
-            "iteration": header["iteration"], "budget": policy.budget, "commands": commands,
-            "config": header["config"], "files": {"policy": f"{name}.pt", "onnx": f"{name}.onnx"}}
+            "iteration": header["iteration"], "budget": trained.budget, "commands": commands,
+            "config": header["config"], "files": {"selector" if stage2 else "policy": f"{name}.pt", "onnx": f"{name}.onnx"}}
+    if stage2:
+        card["drives"] = trained.spec["policy"]  # the stage-1 policy: its path, fingerprint and budget
     if eval_dir is not None or report_dir is not None:
         target = f"{base}_eval"
         os.makedirs(target, exist_ok=True)

@@ -61,3 +61,17 @@ def test_ship_refuses_bad_input_before_writing(run_dir, tmp_path):
     with pytest.raises(ConfigError, match="holds no results.json"):
         ship(run_dir, "x", str(tmp_path / "p"), eval_dir=str(tmp_path))
     assert not os.path.exists(tmp_path / "p")
+
+
+def test_ship_writes_a_selector_its_export_and_its_card(tiny_selector, tmp_path):
+    from mujica.deploy.onnx_selector import OnnxSelector
+    from mujica.learn.selector import load_selector
+
+    selector_pt, policy_pt = tiny_selector
+    out = ship(os.path.dirname(selector_pt), "sel", out_dir=str(tmp_path))
+    shipped = load_selector(out["selector"])
+    assert shipped.spec["policy"]["fingerprint"] == load_selector(selector_pt).spec["policy"]["fingerprint"]
+    assert OnnxSelector(out["onnx"]).policy["fingerprint"] == shipped.spec["policy"]["fingerprint"]
+    with open(out["card"]) as f:
+        card = json.load(f)
+    assert card["drives"]["path"] == policy_pt and card["files"] == {"selector": "sel.pt", "onnx": "sel.onnx"}
