@@ -54,7 +54,7 @@ def measure(policy_path: str, rule: str, robots: int, steps: int, seed: int) -> 
             count.index_add_(0, env.skill, torch.ones(robots))
             down += float(fallen(env).float().mean())
     return {"rule": rule, "reward_per_step": round(float(total.sum() / count.sum()), 5),
-            "by_row_task": {s: round(float(total[i] / count[i]), 5) for i, s in enumerate(SKILLS)},
+            "by_row_task": {s: round(float(total[i] / count[i]), 5) if count[i] else None for i, s in enumerate(SKILLS)},
             "fallen_share": round(down / (steps - SKIP), 3), "robots": robots, "steps": steps}
 
 
