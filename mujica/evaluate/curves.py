@@ -133,10 +133,11 @@ def learning_curves(runs: dict[str, list[str]], tasks: list[str], levels: list[i
 
 
 def steps_per_iteration(run_dir: str) -> int:
-    """Environment steps per iteration of a run, from the config.json `mujica train` wrote there."""
+    """Environment steps per iteration of a run, from the config.json `mujica train` wrote there (a
+    stage-2 run's choices each hold `decision_steps` policy steps)."""
     with open(os.path.join(run_dir, "config.json")) as f:
         cfg = json.load(f)
-    return cfg["env"]["num_envs"] * cfg["num_steps_per_env"]
+    return cfg["env"]["num_envs"] * cfg["num_steps_per_env"] * cfg.get("decision_steps", 1)
 
 
 def _band(ax, series: list[tuple[np.ndarray, np.ndarray]], label: str, colour: str) -> None:
