@@ -194,3 +194,8 @@ def test_a_held_choice_sums_its_steps_rewards(stage1, small_cfg):
     obs, reward, done, extras = senv.step(torch.ones(8, 1))
     assert done[:4].all() and torch.equal(senv.env.episode_length_buf[:4], torch.ones(4, dtype=torch.long))
     assert torch.allclose(senv.env.zeta[:, 0], torch.full((8,), senv.policy.spec["skill_indicators"]["climb"]))
+
+
+def test_a_selector_file_is_no_policy(tiny_selector):
+    with pytest.raises(CheckpointError, match="is a stage-2 skill selector, not a policy"):
+        load_policy(tiny_selector[0])

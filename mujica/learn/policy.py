@@ -250,6 +250,8 @@ def load_policy(path: str, num_envs: int = 1, device: str = "cpu", sampled: bool
         state = torch.load(path, weights_only=False, map_location=device)  # our own files only
     except Exception as err:
         raise CheckpointError(f"'{path}' cannot be read ({type(err).__name__}: {err})") from err
+    if isinstance(state, dict) and state.get("format") == "mujica-selector":  # selector.SELECTOR_FORMAT (above us)
+        raise CheckpointError(f"'{path}' is a stage-2 skill selector, not a policy: give it as --selector")
     if isinstance(state, dict) and state.get("format") == POLICY_FORMAT:
         if state["schema"] not in READS_SCHEMAS:
             why = POLICY_CHANGES.get(state["schema"], "written by a newer mujica: update this one")
