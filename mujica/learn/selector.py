@@ -254,13 +254,14 @@ class SelectorEnv:
         self.num_envs, self.num_actions, self.device, self.cfg = env.num_envs, 1, env.device, env.cfg
         self.zetas = torch.tensor([policy.spec["skill_indicators"][s] for s in SKILLS], device=env.device)
         self.inputs = SkillObservations(env.num_envs, history, env.device)
-        self.choice = torch.zeros(env.num_envs, dtype=torch.long)  # the skill chosen last step
-        self.switches = torch.zeros(env.num_envs)  # this episode's changes of skill
+        self.choice = torch.zeros(env.num_envs, dtype=torch.long, device=env.device)  # the skill chosen last step
+        self.switches = torch.zeros(env.num_envs, device=env.device)  # this episode's changes of skill
+        self._everyone = torch.arange(env.num_envs, device=env.device)
         curriculum = env.curriculum
         kinds = sorted({kind for _, kind in env.terrain.rows}) if curriculum is not None else ["flat"]
         self.kinds = kinds
         self._row_kind = (torch.tensor([kinds.index(k) for _, k in env.terrain.rows]) if curriculum is not None
-                          else torch.zeros(1, dtype=torch.long))
+                          else torch.zeros(1, dtype=torch.long)).to(env.device)
         self._clear_stats()
         self._env_obs = env.get_observations()
         self._obs = TensorDict({"selector": self.inputs.push(self._env_obs["policy"]), "critic": self._env_obs["critic"]},
@@ -275,12 +276,15 @@ class SelectorEnv:
         return self.env.episode_length_buf
 
     def _terrain_kind(self) -> torch.Tensor:
-        rows = self.env.curriculum.rows if self.env.curriculum is not None else torch.zeros(self.num_envs, dtype=torch.long)
-        return self._row_kind[rows]
+        if self.env.curriculum is None:
+            return torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
+        return self._row_kind[self.env.curriculum.rows]
 
     def _clear_stats(self) -> None:
-        self.stats = {"task": torch.zeros(NUM_SKILLS, NUM_SKILLS), "terrain": torch.zeros(len(self.kinds), NUM_SKILLS),
-                      "situation": torch.zeros(2, NUM_SKILLS), "switches": [], "steps": 0}
+        """Counts on the env's device, read once per iteration (no host sync per step)."""
+        zeros = lambda *shape: torch.zeros(*shape, device=self.device)  # noqa: E731
+        self.stats = {"task": zeros(NUM_SKILLS, NUM_SKILLS), "terrain": zeros(len(self.kinds), NUM_SKILLS),
+                      "situation": zeros(2, NUM_SKILLS), "switches": zeros(()), "episodes": 0, "steps": 0}
 
     def pop_stats(self) -> dict:
         stats = self.stats
@@ -303,7 +307,7 @@ class SelectorEnv:
         time_out = torch.zeros_like(done)
         logs = []
         for _ in range(self.decision_steps):
-            env.set_skill_indicator(torch.arange(self.num_envs, device=env.device), zeta)  # the critic's copy of o_t
+            env.set_skill_indicator(self._everyone, zeta)  # the critic's copy of o_t
             self._count(skill)
             env_obs, rewards, dones, extras = env.step(self.policy(self._env_obs, skill_indicator=zeta))
             reward += torch.where(done, 0.0, rewards)
@@ -313,9 +317,10 @@ class SelectorEnv:
             ended = extras["terminal_ids"]
             self.policy.reset(ended)
             self.inputs.reset(ended)
-            self.stats["switches"].extend(self.switches[ended.cpu()].tolist())
-            self.switches[ended.cpu()] = 0.0
-            self.choice[ended.cpu()] = -1  # a new episode's first choice is no switch
+            self.stats["switches"] += self.switches[ended].sum()
+            self.stats["episodes"] += len(ended)
+            self.switches[ended] = 0.0
+            self.choice[ended] = -1  # a new episode's first choice is no switch
             self._env_obs = env_obs
             window = self.inputs.push(env_obs["policy"])
         self._obs = TensorDict({"selector": window, "critic": env_obs["critic"]}, batch_size=[self.num_envs],
@@ -323,14 +328,13 @@ class SelectorEnv:
         return self._obs, reward, done.long(), {**extras, "time_outs": time_out, "logs": logs}
 
     def _count(self, skill: torch.Tensor) -> None:
-        skill = skill.cpu()
-        one_hot = torch.nn.functional.one_hot(skill, NUM_SKILLS).float()
+        # a robot in its passive fall has no say: its choice is not counted
+        one_hot = torch.nn.functional.one_hot(skill, NUM_SKILLS).float() * (~self.env.passive)[:, None]
         self.switches += ((self.choice >= 0) & (skill != self.choice)).float()
         self.choice = skill.clone()  # its own tensor: an ended episode marks its robot in it
-        moving = ~self.env.passive.cpu()  # a robot in its passive fall has no say: its choice is not counted
-        self.stats["task"].index_add_(0, self.env.skill.cpu()[moving], one_hot[moving])
-        self.stats["terrain"].index_add_(0, self._terrain_kind().cpu()[moving], one_hot[moving])
-        self.stats["situation"].index_add_(0, fallen(self.env).cpu().long()[moving], one_hot[moving])
+        self.stats["task"].index_add_(0, self.env.skill, one_hot)
+        self.stats["terrain"].index_add_(0, self._terrain_kind(), one_hot)
+        self.stats["situation"].index_add_(0, fallen(self.env).long(), one_hot)
         self.stats["steps"] += 1
 
     def state_dict(self) -> dict:
@@ -400,7 +404,8 @@ class SelectorRunner:
     def _collect(self) -> dict[str, float]:
         env, alg = self.env, self.alg
         obs = env.get_observations().to(self.device)
-        rewards_sum = 0.0
+        rewards_sum = torch.zeros((), device=env.device)
+        all_failed = torch.zeros((), dtype=torch.bool, device=env.device)
         logs: dict[str, list[float]] = collections.defaultdict(list)
         for _ in range(self.cfg.num_steps_per_env):
             actions = alg.act(obs)
@@ -411,16 +416,17 @@ class SelectorRunner:
             ended = dones.cpu().bool()
             self.episode_returns.extend(self._return[ended].tolist())
             self._return[ended] = 0.0
-            rewards_sum += float(rewards.mean())
+            rewards_sum += rewards.mean()
+            all_failed |= extras["diverged"].all()  # read once after the rollout: no sync per step
             for log in extras["logs"]:
                 for key, value in log.items():
                     logs[key].append(float(value))
-            if bool(extras["diverged"].all()):
-                raise RuntimeError(f"stage 2 stopped in iteration {self.iteration + 1}: every robot's simulation "
-                                   f"failed; the last good checkpoint is {self.last_checkpoint or 'none yet'}")
+        if bool(all_failed):
+            raise RuntimeError(f"stage 2 stopped in iteration {self.iteration + 1}: every robot's simulation failed in "
+                               f"one step; the last good checkpoint is {self.last_checkpoint or 'none yet'}")
         alg.compute_returns(obs)
         out = {key: sum(v) / len(v) for key, v in logs.items()}
-        out["/selector/reward_per_step"] = rewards_sum / (self.cfg.num_steps_per_env * self.cfg.decision_steps)
+        out["/selector/reward_per_step"] = float(rewards_sum) / (self.cfg.num_steps_per_env * self.cfg.decision_steps)
         out.update(self._choice_logs(env.pop_stats()))
         return out
 
@@ -428,14 +434,14 @@ class SelectorRunner:
         """Fractions of robot-steps choosing each skill: by row task, by terrain, by situation."""
         out = {}
         for table, names in (("task", SKILLS), ("terrain", self.env.kinds), ("situation", ("upright", "fallen"))):
-            counts = stats[table]
+            counts = stats[table].cpu()
             for i, name in enumerate(names):
                 total = counts[i].sum()
                 if total > 0:
                     for k, skill in enumerate(SKILLS):
                         out[f"/selector/choice_by_{table}/{name}/{skill}"] = float(counts[i, k] / total)
-        if stats["switches"]:
-            out["/selector/switches_per_episode"] = sum(stats["switches"]) / len(stats["switches"])
+        if stats["episodes"]:
+            out["/selector/switches_per_episode"] = float(stats["switches"]) / stats["episodes"]
         return out
 
     def learn_until(self, num_iterations: int, should_stop: Callable[[], bool] | None = None) -> bool:
