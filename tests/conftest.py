@@ -54,6 +54,24 @@ def tiny_selector(tiny_runs, tmp_path_factory):
     return os.path.join(runner.log_dir, "selector.pt"), policy
 
 
+def record_episodes(steps: int) -> list:
+    """8 robots x `steps` zero-action steps: [(observations (8, 58), ids whose episode starts with them)],
+    with 10-step move and climb episodes so that windows restart mid-recording."""
+    from mujica.env import EnvConfig, MujicaEnv
+
+    cfg = EnvConfig(num_envs=8, num_threads=1)
+    cfg = cfg.override("skills.move.episode_length_s=0.2").override("skills.climb.episode_length_s=0.2")
+    env = MujicaEnv(cfg)
+    obs, fresh = env.get_observations()["policy"].clone(), torch.arange(8)
+    frames = []
+    for _ in range(steps):
+        frames.append((obs, fresh))
+        next_obs, _, _, extras = env.step(torch.zeros(8, 16))
+        obs, fresh = next_obs["policy"].clone(), extras["terminal_ids"].clone()
+    assert sum(len(ids) for _, ids in frames[1:]) > 0  # some windows did restart
+    return frames
+
+
 class EmulatorProcess:
     """`python -m mujica.deploy.dds` (the emulated robot on DDS) in its own process, as the robot is; a
     context manager: on exit it is interrupted and `output` holds its summary line(s)."""

@@ -15,10 +15,10 @@ import onnx
 import pytest
 import torch
 
+from conftest import record_episodes
 from mujica.config import ConfigError
 from mujica.deploy.export import export_onnx, main
 from mujica.deploy.onnx_policy import OnnxPolicy, OnnxPolicyError
-from mujica.env import EnvConfig, MujicaEnv
 from mujica.learn.policy import load_policy
 
 ATOL = 1e-5
@@ -40,19 +40,7 @@ def exported(tiny_runs, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def recording():
-    """8 robots x 25 zero-action steps: [(observations (8, 58), ids whose episode starts with them)].
-    Short move/climb episodes (10 steps) so that windows restart mid-recording."""
-    cfg = EnvConfig(num_envs=8, num_threads=1)
-    cfg = cfg.override("skills.move.episode_length_s=0.2").override("skills.climb.episode_length_s=0.2")
-    env = MujicaEnv(cfg)
-    obs, fresh = env.get_observations()["policy"].clone(), torch.arange(8)
-    frames = []
-    for _ in range(STEPS):
-        frames.append((obs, fresh))
-        next_obs, _, _, extras = env.step(torch.zeros(8, 16))
-        obs, fresh = next_obs["policy"].clone(), extras["terminal_ids"].clone()
-    assert sum(len(ids) for _, ids in frames[1:]) > 0  # some windows did restart
-    return frames
+    return record_episodes(STEPS)
 
 
 @pytest.mark.parametrize("algo", ["p3o", "ppo"])

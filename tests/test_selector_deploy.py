@@ -17,6 +17,7 @@ import onnx
 import pytest
 import torch
 
+from conftest import record_episodes
 from mujica.config import ConfigError
 from mujica.deploy.emulator import LocalLink
 from mujica.deploy.export import export_onnx, export_selector_onnx
@@ -24,7 +25,6 @@ from mujica.deploy.loop import DeployLoop, Script
 from mujica.deploy.onnx_policy import OnnxPolicy
 from mujica.deploy.onnx_selector import OnnxSelector, OnnxSelectorError
 from mujica.deploy.sim2sim import sim2sim
-from mujica.env import EnvConfig, MujicaEnv
 from mujica.learn.policy import load_policy, policy_fingerprint
 from mujica.learn.selector import SELECTOR_OBS, load_selector, save_selector
 
@@ -74,19 +74,7 @@ def climbing(paired, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def recording():
-    """8 robots x 20 zero-action steps: [(observations (8, 58), ids whose episode starts with them)],
-    with 10-step move and climb episodes so that windows restart mid-recording."""
-    cfg = EnvConfig(num_envs=8, num_threads=1)
-    cfg = cfg.override("skills.move.episode_length_s=0.2").override("skills.climb.episode_length_s=0.2")
-    env = MujicaEnv(cfg)
-    obs, fresh = env.get_observations()["policy"].clone(), torch.arange(8)
-    frames = []
-    for _ in range(STEPS):
-        frames.append((obs, fresh))
-        next_obs, _, _, extras = env.step(torch.zeros(8, 16))
-        obs, fresh = next_obs["policy"].clone(), extras["terminal_ids"].clone()
-    assert sum(len(ids) for _, ids in frames[1:]) > 0  # some windows did restart
-    return frames
+    return record_episodes(STEPS)
 
 
 def test_the_selector_export_chooses_as_the_torch_selector_over_recorded_episodes(paired, recording):
