@@ -86,6 +86,19 @@ def save_checkpoint(path: str, state: dict, *, algo: str, config: dict, iteratio
     atomic_save(state, path)
 
 
+SELECTOR_FORMAT = "mujica-selector"  # a stage-2 selector file (learn/selector.py), which a policy reader refuses by name
+
+
+def read_file(path: str, what: str, map_location=None):
+    """The object torch saved in one of our own files; CheckpointError when missing or unreadable."""
+    if not os.path.isfile(path):
+        raise CheckpointError(f"no {what} file '{path}'")
+    try:
+        return torch.load(path, weights_only=False, map_location=map_location)  # our own files only
+    except Exception as err:
+        raise CheckpointError(f"'{path}' cannot be read ({type(err).__name__}: {err})") from err
+
+
 def load_checkpoint(path: str, map_location=None) -> tuple[dict, dict]:
     """(state, header) of a checkpoint; CheckpointError with one line saying why it cannot be used."""
     if not os.path.isfile(path):

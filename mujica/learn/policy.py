@@ -20,7 +20,7 @@ from mujica import robot
 from mujica.config import ConfigError
 from mujica.env import observations
 from mujica.env.config import EnvConfig, ObsConfig, RandomizationConfig
-from mujica.learn.checkpoint import CheckpointError, atomic_save, load_checkpoint
+from mujica.learn.checkpoint import SELECTOR_FORMAT, CheckpointError, atomic_save, load_checkpoint, read_file
 from mujica.learn.estimator import EstimatorConfig, ObservationHistory, StateEstimator
 from mujica.motor import MotorConfig
 
@@ -244,13 +244,8 @@ def resolve_policy(name_or_path: str, suffix: str = ".pt") -> str:
 def load_policy(path: str, num_envs: int = 1, device: str = "cpu", sampled: bool = False, seed: int = 0) -> Policy:
     """A `Policy` for `num_envs` robots from a policy file or a training checkpoint (P3O or PPO).
     sampled: actions drawn around the mean with the trained noise std, seeded by `seed`."""
-    if not os.path.isfile(path):
-        raise CheckpointError(f"no policy file '{path}'")
-    try:
-        state = torch.load(path, weights_only=False, map_location=device)  # our own files only
-    except Exception as err:
-        raise CheckpointError(f"'{path}' cannot be read ({type(err).__name__}: {err})") from err
-    if isinstance(state, dict) and state.get("format") == "mujica-selector":  # selector.SELECTOR_FORMAT (above us)
+    state = read_file(path, "policy", map_location=device)
+    if isinstance(state, dict) and state.get("format") == SELECTOR_FORMAT:
         raise CheckpointError(f"'{path}' is a stage-2 skill selector, not a policy: give it as --selector")
     if isinstance(state, dict) and state.get("format") == POLICY_FORMAT:
         if state["schema"] not in READS_SCHEMAS:

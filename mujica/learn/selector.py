@@ -35,15 +35,15 @@ from tqdm import tqdm
 from mujica import robot
 from mujica.config import Config, ConfigError, check_device_name, nested, param
 from mujica.env import observations
-from mujica.env.config import ClimbRewards, EnvConfig, MoveRewards, RecoverRewards, RewardConfig, SkillRewards
+from mujica.env.config import ClimbRewards, EnvConfig, MoveRewards, RecoverRewards, SkillRewards
 from mujica.env.rewards import tilt
 from mujica.env.skills import SKILLS
 from mujica.learn import checkpoint
-from mujica.learn.checkpoint import CheckpointError, atomic_save
+from mujica.learn.checkpoint import SELECTOR_FORMAT, CheckpointError, atomic_save
 from mujica.learn.p3o import PPOConfig
 from mujica.learn.policy import Policy, load_policy, policy_env_config, policy_fingerprint, resolve_policy
 
-SELECTOR_FORMAT, SELECTOR_SCHEMA = "mujica-selector", 1
+SELECTOR_SCHEMA = 1
 SELECTOR_ALGO = "selector"  # the checkpoint header's algo
 NUM_SKILLS = len(SKILLS)
 SELECTOR_OBS = observations.INDICATOR_INDEX  # o_t without zeta (its last value): 57
@@ -537,12 +537,7 @@ def save_selector(path: str, selector: Selector) -> None:
 
 def load_selector(path: str, num_envs: int = 1, device: str = "cpu", sampled: bool = False, seed: int = 0) -> Selector:
     """A `Selector` for `num_envs` robots from a selector file or a stage-2 training checkpoint."""
-    if not os.path.isfile(path):
-        raise CheckpointError(f"no selector file '{path}'")
-    try:
-        state = torch.load(path, weights_only=False, map_location=device)  # our own files only
-    except Exception as err:
-        raise CheckpointError(f"'{path}' cannot be read ({type(err).__name__}: {err})") from err
+    state = checkpoint.read_file(path, "selector", map_location=device)
     if isinstance(state, dict) and state.get("format") == SELECTOR_FORMAT:
         if state["schema"] != SELECTOR_SCHEMA:
             raise CheckpointError(f"selector '{path}' is of schema {state['schema']}, this mujica reads "
