@@ -76,6 +76,15 @@ def _without_indicator(shared_reward: bool) -> Callable[[], TrainConfig]:
     return build
 
 
+def _dreamwaq_p3o() -> TrainConfig:
+    cfg = _cpu()
+    # DreamWaQ's estimator in ours' place (same window H, latent size and learning rate): velocity
+    # explicit, the rest implicit through the beta-VAE; a 2-layer encoder about as large as ours
+    estimator = dataclasses.replace(cfg.estimator, model="dreamwaq", heads=("velocity",), memory="window",
+                                    frame_dims=(128, 64), decoder_dims=(64, 128))
+    return dataclasses.replace(cfg, estimator=estimator)
+
+
 def _without_dc_constraint() -> TrainConfig:
     cfg = _cpu()
     motor = dataclasses.replace(cfg.env.motor, envelope=False, torque_cap=UNCONSTRAINED_TORQUE_CAP)
@@ -111,6 +120,12 @@ PRESETS = {p.name: p for p in (
            paper="MUJICA w/o Wheel Height: Training without wheel-ground distance estimation."),
     Preset("no-collision", "mujica without the segment collision head (18 values fewer)", _without_head("collision"),
            paper="MUJICA w/o Collision: Training without robot segment collision estimation."),
+    Preset("dreamwaq-p3o", "P3O with the same constraints, DreamWaQ's context-aided estimator in place of ours: a "
+                           "beta-VAE over the observation window that estimates the base velocity explicitly and "
+                           "a latent implicitly, trained to reconstruct the next observation (Nahrendra et al. 2023)",
+           _dreamwaq_p3o,
+           paper="DreamWaQ + P3O: A framework trained with constraints, which explicitly estimates base linear "
+                 "velocity and implicitly infers privileged state using the context-aided VAE estimator network."),
     Preset("vanilla-ppo", "the ppo preset: rsl_rl's PPO and runner, no estimator, no constraint cost (the "
                           "motors keep their envelope); actor on o_t, critic on the privileged observation "
                           "(Eq. 3) as ours: 'only proprioception' is what the deployed policy reads, the critic "

@@ -51,7 +51,7 @@ def actor_inputs(runner) -> int:
 
 # --- the list ----------------------------------------------------------------------------------------
 def test_the_methods_are_listed_with_the_papers_words(capsys):
-    assert METHODS == ("mujica", "no-velocity", "no-wheel-height", "no-collision", "vanilla-ppo",
+    assert METHODS == ("mujica", "no-velocity", "no-wheel-height", "no-collision", "dreamwaq-p3o", "vanilla-ppo",
                        "no-indicator-shared", "no-indicator-separate", "no-dc-constraint")
     cli.main(["presets"])
     out = capsys.readouterr().out
@@ -61,7 +61,7 @@ def test_the_methods_are_listed_with_the_papers_words(capsys):
     for name in METHODS:
         assert f'paper: "{PRESETS[name].paper}"' in out
     assert "w/o Wheel Height: Training without wheel-ground distance estimation" in out
-    assert "dreamwaq" not in out.lower()  # not implemented: not listed
+    assert "context-aided VAE estimator network" in out
 
 
 def test_ours_is_the_cpu_preset_and_vanilla_ppo_the_ppo_one():
@@ -77,6 +77,7 @@ def test_every_method_differs_from_ours_only_in_what_it_names():
     for name in DROPPED:
         assert changed[name] == {"estimator.heads"}
     assert changed["vanilla-ppo"] == {"algo"}
+    assert changed["dreamwaq-p3o"] == {"estimator.model", "estimator.heads", "estimator.memory", "estimator.frame_dims"}
     assert changed["no-indicator-separate"] == {"env.obs.skill_indicator"}
     assert {"env.obs.skill_indicator"} < changed["no-indicator-shared"] <= {"env.obs.skill_indicator"} | reward_fields
     assert changed["no-dc-constraint"] == {"env.motor.envelope", "env.motor.torque_cap", "constraints",
@@ -119,9 +120,11 @@ def test_each_methods_policy_runs_an_evaluation_task(runs, name):
     from mujica.evaluate.run import summarize_cells
 
     est = summarize_cells("stairs_recovery", [1], [out])[0]["estimator"]
-    missing = {"velocity": "velocity_error", "collision_logits": "collision_accuracy",
-               "wheel_distance": "wheel_distance_error"}.get(DROPPED.get(name, (None, None))[1])
-    assert [k for k, v in est.items() if v is None] == ([missing] if missing else [])
+    # a dash for each estimate the policy does not make (a dropped head; DreamWaQ's has the velocity only)
+    error = {"velocity": "velocity_error", "collision_logits": "collision_accuracy",
+             "wheel_distance": "wheel_distance_error"}
+    parts = dict(load_policy(path).estimator.parts)
+    assert {k for k, v in est.items() if v is None} == {e for part, e in error.items() if part not in parts}
 
 
 # --- the estimator ablations ---------------------------------------------------------------------------
@@ -176,6 +179,105 @@ def test_heads_are_checked_and_old_estimator_configs_have_all_three():
     saved = EstimatorConfig().to_dict()
     del saved["heads"]
     assert EstimatorConfig.from_dict(saved).heads == ("velocity", "collision", "wheel_distance")
+
+
+# --- DreamWaQ + P3O --------------------------------------------------------------------------------------
+DREAMWAQ_FEATURES = 3 + 16  # v_hat and the posterior mean
+
+
+def test_dreamwaq_p3o_puts_a_beta_vae_in_place_of_our_estimator(runs):
+    from mujica.learn.estimator import ContextEstimator
+
+    ours, theirs = runs["mujica"], runs["dreamwaq-p3o"]
+    est = theirs.estimator.estimator
+    assert isinstance(est, ContextEstimator) and not hasattr(est, "prototypes") and not hasattr(est, "gru")
+    assert [p for p, _ in est.parts] == ["velocity", "latent", "latent_log_var"]
+    assert est.head.out_features == 3 + 2 * 16 and est.decoder[-1].out_features == NUM_POLICY_OBS
+    assert est.encoder[0].in_features == 6 * NUM_POLICY_OBS  # the flattened window
+    assert actor_inputs(theirs) == NUM_POLICY_OBS + DREAMWAQ_FEATURES
+    logged = {k.removeprefix("/estimator/") for k in theirs.last_log if k.startswith("/estimator/")}
+    assert {"velocity_loss", "reconstruction_loss", "kl_loss", "total_loss", "velocity_error"} <= logged
+    assert not logged & {"swav_loss", "collision_loss", "wheel_distance_loss", "collision_accuracy"}
+    # the rest is ours: P3O with both constraints
+    assert theirs.num_costs == ours.num_costs == 2 and type(theirs.alg) is type(ours.alg)
+    # no state between steps: the window is its memory
+    assert est.hidden_size == 0 and theirs.policy.hidden.shape == (theirs.env.num_envs, 0)
+    policy = load_policy(policy_file(theirs))
+    assert isinstance(policy.estimator, ContextEstimator) and policy.actor[0].in_features == actor_inputs(theirs)
+
+
+def test_dreamwaq_p3o_exports_and_runs_from_onnx_as_in_torch(runs, tmp_path):
+    import numpy as np
+
+    from mujica.deploy.export import export_onnx
+    from mujica.deploy.onnx_policy import OnnxPolicy
+
+    out = str(tmp_path / "dreamwaq.onnx")
+    summary = export_onnx(policy_file(runs["dreamwaq-p3o"]), out)
+    assert "hidden" not in summary["inputs"] and summary["outputs"]["estimate"] == ["batch", 3 + 2 * 16]
+    onnx, torch_policy = OnnxPolicy(out), load_policy(policy_file(runs["dreamwaq-p3o"]))
+    rng = np.random.default_rng(0)
+    for _ in range(8):  # the window fills over the calls: both sides keep theirs
+        obs = rng.normal(size=NUM_POLICY_OBS).astype(np.float32)
+        np.testing.assert_allclose(onnx(obs), torch_policy(torch.from_numpy(obs)[None])[0].numpy(), atol=1e-5)
+    np.testing.assert_allclose(onnx.last_estimate["velocity"], torch_policy.last_estimate["velocity"][0].numpy(),
+                               atol=1e-5)
+
+
+def _vae_batch(steps=4, n=64, num_obs=12, seed=0):
+    """Windows whose velocity (3 values of the newest frame) and next observation (a function of 6 of its
+    values: the velocity's 3 and 3 only a latent can carry) follow from the window: learnable targets."""
+    g = torch.Generator().manual_seed(seed)
+    history = torch.randn(steps, n, 6, num_obs, generator=g)
+    mix = torch.randn(6, num_obs, generator=g)
+    return {"history": history, "hidden": torch.zeros(steps, n, 0), "starts": torch.zeros(steps, n, dtype=torch.bool),
+            "next_obs": torch.tanh(history[..., -1, :6] @ mix), "velocity": history[..., -1, :3].clone(),
+            "collision": torch.zeros(steps, n, 18), "wheel_distance": torch.zeros(steps, n, 4),
+            "valid": torch.ones(steps, n, dtype=torch.bool)}
+
+
+def test_dreamwaq_estimator_learns_its_targets_and_its_kl_is_the_gaussians():
+    from mujica.learn.estimator import ContextEstimator
+
+    cfg = preset("dreamwaq-p3o").estimator
+    trained = {}
+    for beta in (cfg.kl_weight, 100.0):  # the KL term acts: a large beta squeezes the latent, and o_{t+1} with it
+        torch.manual_seed(0)
+        learner = EstimatorLearner(12, dataclasses.replace(cfg, kl_weight=beta), generator=torch.Generator().manual_seed(0))
+        batch = _vae_batch()
+        first = learner.update(**batch)
+        for _ in range(150):
+            trained[beta] = learner.update(**batch)
+        assert trained[beta]["velocity_loss"] < 0.2 * first["velocity_loss"]
+    ours, squeezed = trained[cfg.kl_weight], trained[100.0]
+    assert ours["reconstruction_loss"] < 0.2 * first["reconstruction_loss"]
+    assert ours["velocity_error"] < 0.2 * ours["zero_velocity_error"]
+    assert squeezed["kl_loss"] < 0.2 * ours["kl_loss"] and squeezed["reconstruction_loss"] > 3 * ours["reconstruction_loss"]
+    # the KL term is D_KL(N(mu, sigma^2) || N(0, I)), in nats per sample, weighted beta / num_obs
+    est = ContextEstimator(12, cfg)
+    mu, log_var = torch.tensor([[0.5, -1.0] + [0.0] * 14]), torch.tensor([[0.0, 2.0 * torch.log(torch.tensor(2.0))] + [0.0] * 14])
+    out = torch.cat([torch.zeros(1, 3), mu, log_var], 1)
+    kl, weight = est.losses(out, torch.zeros(1, 12), torch.zeros(1, 3), None, None, torch.Generator())["kl_loss"]
+    expected = 0.5 * 0.25 + 0.5 * (4.0 + 1.0 - 1.0 - 2.0 * float(torch.log(torch.tensor(2.0))))
+    assert float(kl) == pytest.approx(expected, rel=1e-5) and weight == pytest.approx(cfg.kl_weight / 12)
+
+
+def test_dreamwaq_updates_are_reproducible_from_their_generator():
+    cfg = preset("dreamwaq-p3o").estimator
+    stats = []
+    for seed in (0, 0, 1):
+        torch.manual_seed(0)  # same initial weights; only the learner's generator differs
+        learner = EstimatorLearner(12, cfg, generator=torch.Generator().manual_seed(seed))
+        stats.append(learner.update(**_vae_batch())["reconstruction_loss"])
+    assert stats[0] == stats[1] != stats[2]
+
+
+def test_dreamwaq_refuses_our_heads_or_a_carried_memory():
+    with pytest.raises(ConfigError, match="EstimatorConfig.model"):
+        EstimatorConfig(model="dreamwaq", memory="window")  # all three heads
+    with pytest.raises(ConfigError, match="EstimatorConfig.model"):
+        EstimatorConfig(model="dreamwaq", heads=("velocity",))  # carried memory
+    EstimatorConfig(model="dreamwaq", heads=("velocity",), memory="window")
 
 
 # --- vanilla PPO -----------------------------------------------------------------------------------------
@@ -307,6 +409,8 @@ def test_a_config_saved_before_the_method_fields_reads_as_ours():
     saved = preset("cpu").to_dict()
     del saved["constraints"], saved["estimator"]["heads"], saved["env"]["obs"]["skill_indicator"]
     del saved["env"]["motor"]["torque_cap"]
+    for field in ("model", "decoder_dims", "reconstruction_weight", "kl_weight"):  # DreamWaQ's (issue 16)
+        del saved["estimator"][field]
     for skill, weights in saved["env"]["rewards"].items():
         if isinstance(weights, dict):  # only the terms each skill had then
             for term in [t for t, w in weights.items() if w == 0.0 and not (skill == "move" and t == "leg_pose")]:
@@ -347,8 +451,8 @@ def test_bench_methods_trains_each_at_one_budget_resumes_evaluates_and_reports(t
 def test_bench_methods_refuses_an_unknown_method_or_no_budget_before_any_work(tmp_path):
     from mujica.bench import bench_methods
 
-    with pytest.raises(ConfigError, match="dreamwaq"):
-        bench_methods(("dreamwaq-p3o",), steps=100, out=str(tmp_path))
+    with pytest.raises(ConfigError, match="rma"):
+        bench_methods(("rma",), steps=100, out=str(tmp_path))
     with pytest.raises(ConfigError, match="one budget"):
         bench_methods(("mujica",), out=str(tmp_path))
     with pytest.raises(ConfigError, match="one budget"):

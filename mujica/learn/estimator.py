@@ -17,6 +17,10 @@ Its memory (`EstimatorConfig.memory`):
 - "window", the earlier stateless variant: an MLP per frame, then the GRU over the window from a zero
   state every step, so the memory is the window alone (H = 6 steps, 0.12 s).
 `ObservationHistory` refills the window at each episode start, so nothing leaks across episodes.
+
+`EstimatorConfig.model` = "dreamwaq" builds DreamWaQ's estimator instead (`ContextEstimator`, the
+baseline of the paper's Fig. 6); `make_estimator` builds either, and `EstimatorLearner` trains either
+through its `losses`.
 """
 
 from __future__ import annotations
@@ -40,6 +44,9 @@ class EstimatorConfig(Config):
     """Estimator sizes and its update. The paper gives no sizes: these are HIM-like and chosen
     to keep the update cheap on 2 CPU cores."""
 
+    model: str = param("mujica", choices=("mujica", "dreamwaq"),
+                       doc="mujica: the paper's GRU estimator with the SwAV latent (`StateEstimator`); dreamwaq: "
+                           "DreamWaQ's beta-VAE context estimator (`ContextEstimator`), the Fig. 6 baseline")
     history: int = param(6, ge=1, doc="paper: H = 6 past observations")
     heads: tuple[str, ...] = param(tuple(HEADS), doc="the explicit estimates predicted, trained and given to the "
                                    "actor (velocity, collision, wheel_distance); leaving one out is the paper's "
@@ -64,6 +71,12 @@ class EstimatorConfig(Config):
     wheel_distance_weight: float = param(10.0, ge=0, doc="distances are 0-0.2 m: x10 brings their MSE to the "
                                          "velocity's scale")
     swav_weight: float = param(1.0, ge=0, doc="weight of the SwAV loss")
+    decoder_dims: tuple[int, ...] = param((64, 128), ge=1, nonempty=True,
+                                          doc="dreamwaq only: the decoder MLP, the encoder's mirror")
+    reconstruction_weight: float = param(1.0, ge=0, doc="dreamwaq only: weight of the o_{t+1} reconstruction MSE")
+    kl_weight: float = param(0.1, ge=0, doc="dreamwaq only: beta of the beta-VAE, in the per-sample sum convention "
+                             "(DreamWaQ gives no value); 1 let the latent carry 0.6 nats where 3 hidden values set "
+                             "o_{t+1}, 0.1 keeps 4.7 and a 3x better reconstruction (docs/decisions.md)")
     num_epochs: int = param(1, ge=1, doc="passes over a rollout; one keeps the update cheap")
     num_mini_batches: int = param(4, ge=1, doc="as PPO's minibatches of the same rollout (split by robot: "
                                   "each keeps its whole sequence)")
@@ -80,6 +93,10 @@ class EstimatorConfig(Config):
         if unknown or len(set(self.heads)) != len(self.heads):
             raise ConfigError(f"config field 'EstimatorConfig.heads' = {self.heads}: each of "
                               f"{', '.join(HEADS)} at most once")
+        if self.model == "dreamwaq" and (self.heads != ("velocity",) or self.memory != "window"):
+            raise ConfigError(f"config field 'EstimatorConfig.model' = 'dreamwaq' estimates the velocity alone from "
+                              f"the window: needs heads ('velocity',) and memory 'window', got {self.heads} and "
+                              f"{self.memory!r}")
 
 
 def _mlp(dims: list[int]) -> nn.Sequential:
@@ -129,7 +146,7 @@ class StateEstimator(nn.Module):
         frame_dims, reference_dims = [num_in, *cfg.frame_dims], [num_obs, *cfg.reference_dims]
         self.frame = _mlp(frame_dims)
         self.gru = nn.GRU(frame_dims[-1], cfg.gru_hidden, batch_first=True)  # one ONNX GRU node in both modes
-        self.head = nn.Linear(cfg.gru_hidden, self.num_features)
+        self.head = nn.Linear(cfg.gru_hidden, self.num_outputs)
         self.reference = nn.Sequential(_mlp(reference_dims), nn.Linear(reference_dims[-1], cfg.latent_dim))
         self.prototypes = nn.Parameter(torch.randn(cfg.num_prototypes, cfg.latent_dim))
 
@@ -141,12 +158,23 @@ class StateEstimator(nn.Module):
         return heads + (("latent", self.cfg.latent_dim),)
 
     @property
-    def num_features(self) -> int:
+    def num_outputs(self) -> int:
+        """Size of `forward`'s output (the ONNX export's "estimate")."""
         return sum(size for _, size in self.parts)
+
+    @property
+    def num_features(self) -> int:
+        """Size of what the actor reads (`to_features`): all of the output."""
+        return self.num_outputs
+
+    @property
+    def hidden_size(self) -> int:
+        """Width of the state h carried between calls (the caller keeps it per robot)."""
+        return self.cfg.gru_hidden
 
     def forward(self, history: torch.Tensor, hidden: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, H, num_obs), newest frame last, and h_{t-1} (B, gru_hidden) (None: zeros, an episode's
-        start) -> (B, num_features), the collision part logits, and h_t. In window mode h_{t-1} is not
+        start) -> (B, num_outputs), the collision part logits, and h_t. In window mode h_{t-1} is not
         read: the GRU starts from zero over the window."""
         if history.dim() != 3 or history.shape[-1] != self.num_obs:
             raise ValueError(f"history must be (B, H, {self.num_obs}), got {tuple(history.shape)}")
@@ -181,6 +209,120 @@ class StateEstimator(nn.Module):
                       "latent": lambda x: F.normalize(x, dim=-1)}
         return torch.cat([as_feature[name](part) for name, part in self.split(out).items()], dim=-1)
 
+    @property
+    def loss_names(self) -> tuple[str, ...]:
+        """The losses `losses` returns, in order: each configured head's, then the SwAV loss."""
+        return tuple(k for k, head in (("velocity_loss", "velocity"), ("collision_loss", "collision"),
+                                       ("wheel_distance_loss", "wheel_distance"), ("swav_loss", None))
+                     if head is None or head in self.cfg.heads)
+
+    def losses(self, out: torch.Tensor, next_obs: torch.Tensor, velocity: torch.Tensor, collision: torch.Tensor,
+               wheel_distance: torch.Tensor, generator: torch.Generator) -> dict[str, tuple[torch.Tensor, float]]:
+        """{name: (loss, weight)} of a batch of outputs against the true state and o_{t+1}; absent heads
+        have none. (`generator` is for estimators that sample; this one does not.)"""
+        cfg, pred = self.cfg, self.split(out)
+        weighted = {}
+        if "velocity" in cfg.heads:
+            weighted["velocity_loss"] = (F.mse_loss(pred["velocity"], velocity), cfg.velocity_weight)
+        if "collision" in cfg.heads:
+            weighted["collision_loss"] = (F.binary_cross_entropy_with_logits(pred["collision_logits"], collision),
+                                          cfg.collision_weight)
+        if "wheel_distance" in cfg.heads:
+            weighted["wheel_distance_loss"] = (F.mse_loss(pred["wheel_distance"], wheel_distance),
+                                               cfg.wheel_distance_weight)
+        weighted["swav_loss"] = (swav_loss(pred["latent"], self.reference(next_obs), self.prototypes, cfg.temperature,
+                                           cfg.sinkhorn_epsilon, cfg.sinkhorn_iterations), cfg.swav_weight)
+        return weighted
+
+
+class ContextEstimator(nn.Module):
+    """DreamWaQ's context-aided estimator network, CENet (Nahrendra, Yu and Myung, "DreamWaQ: Learning
+    Robust Quadrupedal Locomotion With Implicit Terrain Imagination via Deep Reinforcement Learning",
+    ICRA 2023, Sec. III-C), written from the paper's description.
+
+    One encoder reads the flattened window o_{t-H:t} and outputs the body velocity v_hat_t (explicit)
+    and the posterior q(z_t | o_{t-H:t}) = N(mu_t, diag sigma_t^2) of a latent context z_t (implicit);
+    a decoder reconstructs o_{t+1} from [v_hat_t, z_t], z_t drawn by the reparameterization trick. The
+    loss is DreamWaQ's L_CE = L_est + L_VAE, with
+        L_est = MSE(v_hat_t, v_t),
+        L_VAE = MSE(o_hat_{t+1}, o_{t+1}) + beta * D_KL(q(z_t | o_{t-H:t}) || N(0, I)).
+    The actor reads [v_hat_t, mu_t] (the posterior mean, not a draw: the same input in training and
+    on the robot). No state is carried between calls (`hidden_size` 0): the window is the memory.
+    """
+
+    def __init__(self, num_obs: int, cfg: EstimatorConfig, num_segments: int = 18, num_wheels: int = 4):
+        super().__init__()
+        self.cfg = cfg
+        self.num_obs, self.num_segments, self.num_wheels = num_obs, num_segments, num_wheels
+        encoder_dims = [num_obs * cfg.history, *cfg.frame_dims]
+        self.encoder = _mlp(encoder_dims)
+        self.head = nn.Linear(encoder_dims[-1], self.num_outputs)
+        decoder_dims = [3 + cfg.latent_dim, *cfg.decoder_dims]
+        self.decoder = nn.Sequential(_mlp(decoder_dims), nn.Linear(decoder_dims[-1], num_obs))
+
+    @property
+    def parts(self) -> tuple[tuple[str, int], ...]:
+        """(name, size) of each part of the output: velocity, the posterior's mean and log variance."""
+        return (("velocity", 3), ("latent", self.cfg.latent_dim), ("latent_log_var", self.cfg.latent_dim))
+
+    @property
+    def num_outputs(self) -> int:
+        return sum(size for _, size in self.parts)
+
+    @property
+    def num_features(self) -> int:
+        return 3 + self.cfg.latent_dim  # v_hat and mu: the log variance only trains the VAE
+
+    @property
+    def hidden_size(self) -> int:
+        return 0
+
+    def forward(self, history: torch.Tensor, hidden: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, H, num_obs), newest frame last -> (B, num_outputs) and an empty state (B, 0); `hidden`
+        is not read."""
+        if history.dim() != 3 or history.shape[-1] != self.num_obs:
+            raise ValueError(f"history must be (B, H, {self.num_obs}), got {tuple(history.shape)}")
+        return self.head(self.encoder(history.flatten(1))), history.new_zeros(len(history), 0)
+
+    def sequence(self, history: torch.Tensor, hidden: torch.Tensor, starts: torch.Tensor) -> torch.Tensor:
+        """A rollout's outputs (T, B, num_outputs) from its windows (T, B, H, num_obs): one batched call."""
+        return self(history.flatten(0, 1))[0].unflatten(0, starts.shape)
+
+    def split(self, out: torch.Tensor) -> dict[str, torch.Tensor]:
+        names, sizes = zip(*self.parts)
+        return dict(zip(names, out.split(sizes, dim=-1)))
+
+    def to_features(self, out: torch.Tensor) -> torch.Tensor:
+        """[v_hat, mu] from an output of `forward` (not detached: the caller decides)."""
+        return out[..., :self.num_features]
+
+    @property
+    def loss_names(self) -> tuple[str, ...]:
+        return ("velocity_loss", "reconstruction_loss", "kl_loss")
+
+    def losses(self, out: torch.Tensor, next_obs: torch.Tensor, velocity: torch.Tensor, collision: torch.Tensor,
+               wheel_distance: torch.Tensor, generator: torch.Generator) -> dict[str, tuple[torch.Tensor, float]]:
+        """L_est, the reconstruction and the KL term (nats per sample) with their weights; z is drawn
+        with `generator` (CPU), so an update is reproducible. Collisions and wheel distances are not
+        DreamWaQ's targets."""
+        cfg, pred = self.cfg, self.split(out)
+        mean, log_var = pred["latent"], pred["latent_log_var"].clamp(-10.0, 10.0)  # exp() stays finite
+        noise = torch.randn(mean.shape, generator=generator).to(mean.device)
+        z = mean + torch.exp(0.5 * log_var) * noise
+        reconstruction = self.decoder(torch.cat([pred["velocity"], z], dim=-1))
+        kl = -0.5 * (1.0 + log_var - mean.square() - log_var.exp()).sum(-1).mean()
+        # the reconstruction is a mean over the num_obs values: beta / num_obs is beta on their sum
+        return {"velocity_loss": (F.mse_loss(pred["velocity"], velocity), cfg.velocity_weight),
+                "reconstruction_loss": (F.mse_loss(reconstruction, next_obs), cfg.reconstruction_weight),
+                "kl_loss": (kl, cfg.kl_weight / self.num_obs)}
+
+
+def make_estimator(num_obs: int, cfg: EstimatorConfig, num_segments: int = 18,
+                   num_wheels: int = 4) -> StateEstimator | ContextEstimator:
+    """The estimator `cfg.model` names."""
+    cls = ContextEstimator if cfg.model == "dreamwaq" else StateEstimator
+    return cls(num_obs, cfg, num_segments, num_wheels)
+
 
 class EstimatorLearner:
     """Owns a `StateEstimator` and its Adam optimizer (separate from the policy's)."""
@@ -189,7 +331,7 @@ class EstimatorLearner:
                  num_wheels: int = 4, generator: torch.Generator | None = None, device: str = "cpu"):
         self.cfg = cfg = cfg or EstimatorConfig()
         self.device = torch.device(device)
-        self.estimator = StateEstimator(num_obs, cfg, num_segments, num_wheels).to(self.device)
+        self.estimator = make_estimator(num_obs, cfg, num_segments, num_wheels).to(self.device)
         self.optimizer = torch.optim.Adam(self.estimator.parameters(), lr=cfg.learning_rate)
         # minibatch order comes from this CPU generator only (not the global RNG): reproducible
         self.generator = generator if generator is not None else torch.Generator().manual_seed(0)
@@ -236,42 +378,30 @@ class EstimatorLearner:
 
     @property
     def stat_keys(self) -> tuple[str, ...]:
-        """What `update` returns besides the references: each configured head's loss (and error), the
-        SwAV loss, the total."""
-        heads = self.cfg.heads
-        return tuple(k for k, head in (
-            ("velocity_loss", "velocity"), ("collision_loss", "collision"), ("wheel_distance_loss", "wheel_distance"),
-            ("swav_loss", None), ("total_loss", None), ("velocity_error", "velocity"),
-            ("collision_accuracy", "collision")) if head is None or head in heads)
+        """What `update` returns besides the references: the estimator's losses, the total, and the
+        errors of the heads there are (velocity, collision)."""
+        parts = dict(self.estimator.parts)
+        errors = tuple(k for k, part in (("velocity_error", "velocity"), ("collision_accuracy", "collision_logits"))
+                       if part in parts)
+        return (*self.estimator.loss_names, "total_loss", *errors)
 
     def _step(self, out, next_obs, velocity, collision, wheel_distance) -> dict[str, float]:
-        cfg, est = self.cfg, self.estimator
+        est = self.estimator
         pred = est.split(out)
-        heads = cfg.heads
-        weighted = {}  # name: (loss, weight), in the order they are summed; absent heads have none
-        if "velocity" in heads:
-            weighted["velocity_loss"] = (F.mse_loss(pred["velocity"], velocity), cfg.velocity_weight)
-        if "collision" in heads:
-            weighted["collision_loss"] = (F.binary_cross_entropy_with_logits(pred["collision_logits"], collision),
-                                          cfg.collision_weight)
-        if "wheel_distance" in heads:
-            weighted["wheel_distance_loss"] = (F.mse_loss(pred["wheel_distance"], wheel_distance),
-                                               cfg.wheel_distance_weight)
-        weighted["swav_loss"] = (swav_loss(pred["latent"], est.reference(next_obs), est.prototypes, cfg.temperature,
-                                           cfg.sinkhorn_epsilon, cfg.sinkhorn_iterations), cfg.swav_weight)
+        weighted = est.losses(out, next_obs, velocity, collision, wheel_distance, self.generator)
         total = None
         for loss, weight in weighted.values():
             total = weight * loss if total is None else total + weight * loss
         self.optimizer.zero_grad()
         total.backward()
-        nn.utils.clip_grad_norm_(est.parameters(), cfg.max_grad_norm)
+        nn.utils.clip_grad_norm_(est.parameters(), self.cfg.max_grad_norm)
         self.optimizer.step()
         with torch.no_grad():
             stats = {k: loss.item() for k, (loss, _) in weighted.items()}
             stats["total_loss"] = total.item()
-            if "velocity" in heads:
+            if "velocity" in pred:
                 stats["velocity_error"] = (pred["velocity"] - velocity).norm(dim=-1).mean().item()
-            if "collision" in heads:  # logit > 0 is probability > 0.5
+            if "collision_logits" in pred:  # logit > 0 is probability > 0.5
                 hits = (pred["collision_logits"] > 0).float() == collision
                 stats["collision_accuracy"] = hits.float().mean().item()
         return stats

@@ -21,7 +21,7 @@ from mujica.config import ConfigError
 from mujica.env import observations
 from mujica.env.config import EnvConfig, ObsConfig, RandomizationConfig
 from mujica.learn.checkpoint import SELECTOR_FORMAT, CheckpointError, atomic_save, load_checkpoint, read_file
-from mujica.learn.estimator import EstimatorConfig, ObservationHistory, StateEstimator
+from mujica.learn.estimator import ContextEstimator, EstimatorConfig, ObservationHistory, StateEstimator, make_estimator
 from mujica.motor import MotorConfig
 
 POLICY_FORMAT = "mujica-policy"
@@ -41,15 +41,16 @@ class Policy:
     constrains.
 
     With an estimator, the last `history` observations of each robot feed it (newest last) with its
-    GRU state `hidden` (N, gru_hidden), carried from call to call, and its features f_t go to the
-    actor beside o_t; `reset(ids)` marks robots whose episodes restart, so their window refills with
-    their next observation and their GRU state restarts from zero. `last_estimate` holds the
-    estimator's parts (velocity, collision logits, wheel distances, latent) after each call."""
+    state `hidden` (N, estimator.hidden_size: the GRU's; none for DreamWaQ's), carried from call to
+    call, and its features f_t go to the actor beside o_t; `reset(ids)` marks robots whose episodes
+    restart, so their window refills with their next observation and their state restarts from zero.
+    `last_estimate` holds the estimator's parts (velocity, collision logits, wheel distances, latent)
+    after each call."""
 
-    def __init__(self, actor: torch.nn.Module, normalizer: torch.nn.Module, estimator: StateEstimator | None = None,
-                 num_envs: int = 1, num_obs: int = observations.NUM_POLICY_OBS, history: int = 1,
-                 device: str | torch.device = "cpu", noise_std: torch.Tensor | None = None, sampled: bool = False,
-                 seed: int = 0, spec: dict | None = None):
+    def __init__(self, actor: torch.nn.Module, normalizer: torch.nn.Module,
+                 estimator: StateEstimator | ContextEstimator | None = None, num_envs: int = 1,
+                 num_obs: int = observations.NUM_POLICY_OBS, history: int = 1, device: str | torch.device = "cpu",
+                 noise_std: torch.Tensor | None = None, sampled: bool = False, seed: int = 0, spec: dict | None = None):
         if sampled and noise_std is None:
             raise ValueError("a sampled policy needs its noise_std")
         self.actor, self.normalizer, self.estimator = actor, normalizer, estimator
@@ -57,7 +58,7 @@ class Policy:
         self.num_obs, self.spec = num_obs, spec or {}
         self.history = ObservationHistory(num_envs, history if estimator is not None else 1, num_obs, self.device)
         self._fresh = torch.ones(num_envs, dtype=torch.bool, device=self.device)
-        self.hidden = torch.zeros(num_envs, estimator.cfg.gru_hidden if estimator is not None else 0, device=self.device)
+        self.hidden = torch.zeros(num_envs, estimator.hidden_size if estimator is not None else 0, device=self.device)
         self.noise_std = noise_std
         self.std = noise_std if sampled else None
         self.generator = torch.Generator(device=self.device).manual_seed(seed) if sampled else None
@@ -190,7 +191,7 @@ def _build(spec: dict, actor_state: dict, normalizer_state: dict, estimator_stat
     estimator = None
     num_in = num_obs
     if est_cfg is not None:
-        estimator = StateEstimator(num_obs, est_cfg, num_segments=len(robot.SEGMENTS), num_wheels=4)
+        estimator = make_estimator(num_obs, est_cfg, num_segments=len(robot.SEGMENTS), num_wheels=4)
         estimator.load_state_dict(estimator_state)
         estimator.to(device).eval()
         num_in += estimator.num_features

@@ -64,7 +64,7 @@ class P3ORunner:
         # what the estimator learns from, per rollout step: its window, h_{t-1}, the episode starts,
         # o_{t+1} and the true state at t (named as `EstimatorLearner.update`'s arguments)
         self.est_data = {
-            "history": z(cfg.estimator.history, num_obs), "hidden": z(cfg.estimator.gru_hidden),
+            "history": z(cfg.estimator.history, num_obs), "hidden": z(self.estimator.estimator.hidden_size),
             "starts": torch.zeros(steps, n, dtype=torch.bool, device=self.device), "next_obs": z(num_obs),
             "velocity": z(3), "collision": z(len(robot.SEGMENTS)), "wheel_distance": z(4),
             "valid": torch.zeros(steps, n, dtype=torch.bool, device=self.device),
