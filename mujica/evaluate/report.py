@@ -186,22 +186,27 @@ def _tasks(evals: list[Evaluation]) -> list[str]:
 
 def plot_success(evals: list[Evaluation], out_png: str) -> str:
     """Fig. 6 style: one panel per task, success vs evaluation level, a line and ± std band per policy."""
+    return _plot_lines(_tasks(evals), {ev.label: {t: _cells(ev, t) for t in _tasks(evals)} for ev in evals}, out_png)
+
+
+def _plot_lines(tasks: list[str], lines: dict[str, dict[str, list[dict]]], out_png: str) -> str:
+    """One panel per task; per label a line through its cells' success and a band of ± their success_std."""
     import matplotlib
     matplotlib.use("Agg")  # files only: no display on training machines
     import matplotlib.pyplot as plt
 
-    tasks = _tasks(evals) or ["(no tasks)"]
+    tasks = tasks or ["(no tasks)"]
     fig, axes = plt.subplots(1, len(tasks), figsize=(3.4 * len(tasks), 3.2), squeeze=False, sharey=True)
     for ax, task in zip(axes[0], tasks):
-        for i, ev in enumerate(evals):
-            cells = _cells(ev, task)
+        for i, (label, by_task) in enumerate(lines.items()):
+            cells = by_task.get(task) or []
             if not cells:
                 continue
             x = np.array([c["level"] for c in cells])
             y = np.array([c["success"] for c in cells], dtype=float)
             std = np.array([c.get("success_std") or 0.0 for c in cells], dtype=float)
             colour = f"C{i % 10}"
-            ax.plot(x, y, marker="o", ms=3, color=colour, label=ev.label)
+            ax.plot(x, y, marker="o", ms=3, color=colour, label=label)
             ax.fill_between(x, np.clip(y - std, 0, 1), np.clip(y + std, 0, 1), color=colour, alpha=0.2, lw=0)
         ax.set_title(task.replace("_", " "), fontsize=10)
         ax.set_xticks(list(LEVELS))
@@ -277,6 +282,47 @@ def _success_section(evals: list[Evaluation]) -> str:
                 row.append(DASH if c is None else f"{c['success']:.2f} ± {c.get('success_std') or 0.0:.2f}")
             rows.append(row)
         parts += [f"### {task}", _table(["Level"] + [ev.label for ev in evals], rows)]
+    return "\n\n".join(parts)
+
+
+# `mujica bench methods` labels each training seed's evaluation "<method> seed <k>"
+SEED_LABEL = re.compile(r"^(?P<method>.+) seed (?P<seed>\d+)$")
+
+
+def _by_method(evals: list[Evaluation]) -> dict[str, list[Evaluation]]:
+    """{method: the evaluations of its training seeds}, by their labels, when some method has more
+    than one seed; otherwise {} (each policy is its own line already)."""
+    groups: dict[str, list[Evaluation]] = {}
+    for ev in evals:
+        match = SEED_LABEL.match(ev.label)
+        groups.setdefault(match["method"] if match else ev.label, []).append(ev)
+    return groups if any(len(g) > 1 for g in groups.values()) else {}
+
+
+def _method_cells(group: list[Evaluation], task: str) -> list[dict]:
+    """Per level evaluated for every seed of the group: the mean of the seeds' success rates and
+    their standard deviation across the training seeds."""
+    by_seed = [{c["level"]: c["success"] for c in _cells(ev, task)} for ev in group]
+    levels = sorted(set.intersection(*(set(d) for d in by_seed)))
+    return [{"level": lvl, "success": float(np.mean([d[lvl] for d in by_seed])),
+             "success_std": float(np.std([d[lvl] for d in by_seed])), "seeds": len(group)} for lvl in levels]
+
+
+def _method_section(groups: dict[str, list[Evaluation]], tasks: list[str]) -> str:
+    parts = ["## Success by method, over its training seeds (Fig. 6)",
+             "One line per method: the mean over its training seeds of each seed's success rate, the band ± "
+             "their standard deviation across seeds (the spread training gives, not the evaluation's).",
+             "![Success rate per task and evaluation level, one line per method](success_vs_level_by_method.png)"]
+    header = ["Method", "Seeds", *(t.replace("_", " ") for t in tasks)]
+    rows = []
+    for method, group in groups.items():
+        row = [method, len(group)]
+        for task in tasks:
+            per_seed = [_mean(c["success"] for c in _cells(ev, task)) for ev in group]
+            per_seed = [v for v in per_seed if v is not None]
+            row.append(f"{np.mean(per_seed):.2f} ± {np.std(per_seed):.2f}" if per_seed else DASH)
+        rows.append(row)
+    parts += ["Mean success over the evaluated levels, mean ± std over training seeds:", _table(header, rows)]
     return "\n\n".join(parts)
 
 
@@ -438,15 +484,21 @@ def write_report(eval_dirs: list[str], out_dir: str) -> str:
         raise ConfigError(f"{out_dir}: cannot create the report folder ({e})") from None
 
     figures = {}
+    groups = _by_method(scored)
     if scored:
         plot_success(scored, os.path.join(out_dir, "success_vs_level.png"))
+    if groups:
+        tasks = _tasks(scored)
+        _plot_lines(tasks, {m: {t: _method_cells(g, t) for t in tasks} for m, g in groups.items()},
+                    os.path.join(out_dir, "success_vs_level_by_method.png"))
     for ev in scored:
         if ev.npz:
             png = f"torque_speed_{ev.slug}.png"
             torque_speed.plot_torque_speed(ev.npz, os.path.join(out_dir, png), title=ev.label)
             figures[ev.label] = png
 
-    by_task = [_policy_section(scored), _protocol_section(scored), _success_section(scored), _safety_section(scored),
+    by_task = [_policy_section(scored), _protocol_section(scored), _success_section(scored),
+               _method_section(groups, _tasks(scored)) if groups else None, _safety_section(scored),
                _estimator_section(scored)] if scored else []
     sections = [
         "# MUJICA evaluation report",
