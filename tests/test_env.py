@@ -273,3 +273,26 @@ def test_a_diverged_robot_keeps_its_curriculum_level(small_cfg):
     _, _, dones, extras = env.step(torch.zeros(env.num_envs, 16))
     assert bool(extras["diverged"][move[0]]) and torch.all(dones[move] == 1)
     assert int(env.curriculum.levels[move[0]]) == 0
+
+
+def test_scan_points_are_the_offsets_turned_by_the_yaw_alone():
+    """Hand math: each scan offset rotated by the base's heading (not its roll or pitch), then moved to the base."""
+    import numpy as np
+
+    from mujica.env.observations import SCAN_POINTS, scan_points
+
+    rng = np.random.default_rng(3)
+    yaw, roll, pitch = rng.uniform(-math.pi, math.pi, 5), rng.uniform(-0.5, 0.5, 5), rng.uniform(-0.5, 0.5, 5)
+    quats = []
+    for y, r, p in zip(yaw, roll, pitch):  # z-y-x intrinsic: yaw, then pitch, then roll
+        cy, sy, cp, sp = math.cos(y / 2), math.sin(y / 2), math.cos(p / 2), math.sin(p / 2)
+        cr, sr = math.cos(r / 2), math.sin(r / 2)
+        quats.append([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+                      cr * cp * sy - sr * sp * cy])
+    base = rng.uniform(-20, 20, (5, 3))
+    got = scan_points(torch.tensor(base, dtype=torch.float32), torch.tensor(quats, dtype=torch.float32)).numpy()
+    offsets = SCAN_POINTS.numpy().astype(np.float64)
+    for k in range(5):
+        c, s = math.cos(yaw[k]), math.sin(yaw[k])
+        expected = base[k, :2] + offsets @ np.array([[c, s], [-s, c]])
+        np.testing.assert_allclose(got[k], expected, atol=2e-5)
