@@ -67,6 +67,10 @@ class FlatGround:
         """Ground height (...,) under points xy (..., 2)."""
         return torch.zeros(xy.shape[:-1], dtype=xy.dtype, device=xy.device)
 
+    def height_at(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """`height` of points given as separate coordinate tensors (no interleaved (..., 2) copy)."""
+        return torch.zeros_like(x)
+
 
 @dataclasses.dataclass
 class TerrainConfig(Config):
@@ -194,20 +198,27 @@ class HeightMap:
 
     def height(self, xy: torch.Tensor) -> torch.Tensor:
         """Heights (...,) under world points xy (..., 2); points off the map take the edge's height."""
-        grid = (xy.to(torch.float32) - self.origin.to(xy.device)) / self.scale
+        return self.height_at(xy[..., 0], xy[..., 1])
+
+    def height_at(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """`height` of points given as separate coordinate tensors of one shape: contiguous ones
+        skip torch's slow strided path (the height scan's 187 points per robot)."""
+        dtype, origin = x.dtype, self.origin.to(x.device)
         rows, cols = self.heights.shape
-        gx = grid[..., 0].clamp(0.0, rows - 1.0)
-        gy = grid[..., 1].clamp(0.0, cols - 1.0)
+        gx = ((x.to(torch.float32) - origin[0]) / self.scale).clamp(0.0, rows - 1.0)
+        gy = ((y.to(torch.float32) - origin[1]) / self.scale).clamp(0.0, cols - 1.0)
         x0 = gx.floor().clamp(max=rows - 2)
         y0 = gy.floor().clamp(max=cols - 2)
         fx, fy = gx - x0, gy - y0
-        i = x0.long() * cols + y0.long()  # flat index of the quad's first corner: gathers from one dimension
+        i = (x0.long() * cols + y0.long()).view(-1)  # flat index of the quad's first corner: gathers from one dimension
+        # index_select, not h[i]: 8x faster on CPU for the scan's 190,000 points
+        gather = lambda table, k: torch.index_select(table, 0, k).view(x.shape)  # noqa: E731
         if self.boxed is None:
-            h = self.heights.to(xy.device).view(-1)
-            h00, h10, h01, h11 = h[i], h[i + cols], h[i + 1], h[i + cols + 1]
+            h = self.heights.to(x.device).view(-1)
+            h00, h10, h01, h11 = (gather(h, k) for k in (i, i + cols, i + 1, i + cols + 1))
         else:
-            c = self._cells.to(xy.device).view(-1).view(torch.int64)  # a cell's pair as one 8-byte item
-            c00, c10, c01, c11 = (c[k].unsqueeze(-1).view(torch.float32) for k in (i, i + cols, i + 1, i + cols + 1))
+            c = self._cells.to(x.device).view(-1).view(torch.int64)  # a cell's pair as one 8-byte item
+            c00, c10, c01, c11 = (gather(c, k).unsqueeze(-1).view(torch.float32) for k in (i, i + cols, i + 1, i + cols + 1))
             h00, h10, h01, h11 = c00[..., 0], c10[..., 0], c01[..., 0], c11[..., 0]
         out = (h00 * (1 - fx) + h10 * fx) * (1 - fy) + (h01 * (1 - fx) + h11 * fx) * fy
         if self.boxed is not None:
@@ -216,7 +227,7 @@ class HeightMap:
             box = torch.where(fx >= 0.5, torch.where(up, b11, b10), torch.where(up, b01, b00))
             field = torch.minimum(torch.minimum(b00, b10), torch.minimum(b01, b11)) == -torch.inf  # a corner is no box
             out = torch.where(field, torch.maximum(box, out), box)
-        return out.to(xy.dtype)
+        return out.to(dtype)
 
 
 class TerrainGrid:
@@ -252,6 +263,9 @@ class TerrainGrid:
 
     def height(self, xy: torch.Tensor) -> torch.Tensor:
         return self.map.height(xy)
+
+    def height_at(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        return self.map.height_at(x, y)
 
 
 # --- explicit layouts: evaluation tasks and courses ------------------------------------------------
@@ -345,3 +359,6 @@ class Layout:
 
     def height(self, xy: torch.Tensor) -> torch.Tensor:
         return self.map.height(xy)
+
+    def height_at(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        return self.map.height_at(x, y)

@@ -290,7 +290,8 @@ def test_scan_points_are_the_offsets_turned_by_the_yaw_alone():
         quats.append([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
                       cr * cp * sy - sr * sp * cy])
     base = rng.uniform(-20, 20, (5, 3))
-    got = scan_points(torch.tensor(base, dtype=torch.float32), torch.tensor(quats, dtype=torch.float32)).numpy()
+    got = torch.stack(scan_points(torch.tensor(base, dtype=torch.float32), torch.tensor(quats, dtype=torch.float32)),
+                      -1).numpy()
     offsets = SCAN_POINTS.numpy().astype(np.float64)
     for k in range(5):
         c, s = math.cos(yaw[k]), math.sin(yaw[k])

@@ -462,7 +462,7 @@ class MujicaEnv(VecEnv):
         rest = {"commands": at(self.commands), "actions": at(self.actions), "skill_indicator": at(self.zeta)}
         policy = observations.policy_observation(o, **noisy, **rest)
         base_pos = at(self.base_pos)
-        ground = self.terrain.height(observations.scan_points(base_pos, at(self.base_quat)))
+        ground = self.terrain.height_at(*observations.scan_points(base_pos, at(self.base_quat)))
         critic = observations.privileged_observation(
             o, observations.policy_observation(o, **exact, **rest, clip=False), lin_vel=at(self.base_lin_vel_b),
             contact=at(self.contact), wheel_distance=at(self.wheel_ground_distance), base_height=base_pos[:, 2],

@@ -69,15 +69,16 @@ def policy_observation(cfg: ObsConfig, *, ang_vel: torch.Tensor, gravity: torch.
     return obs.clamp(-cfg.clip, cfg.clip) if clip else obs
 
 
-def scan_points(base_pos: torch.Tensor, base_quat: torch.Tensor) -> torch.Tensor:
-    """World (x, y) of the scan points, (N, 187, 2), rotated by the base's yaw only."""
+def scan_points(base_pos: torch.Tensor, base_quat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """World x and y (N, 187) each of the scan points, rotated by the base's yaw only. Two contiguous
+    tensors, not one (N, 187, 2): interleaving them costs more than computing them (at 1,024 robots)."""
     offsets = SCAN_POINTS.to(base_pos.device)
     heading = rotations.yaw(base_quat)
-    cos, sin = torch.cos(heading), torch.sin(heading)
-    # one batched product of the offsets (row vectors) with each robot's transposed yaw rotation:
-    # 2.4x faster than the per-coordinate sums at 1,024 robots, the same points within float rounding
-    rotation_t = torch.stack([torch.stack([cos, sin], 1), torch.stack([-sin, cos], 1)], 1)
-    return torch.matmul(offsets, rotation_t) + base_pos[:, None, :2]
+    cos, sin = torch.cos(heading)[:, None], torch.sin(heading)[:, None]
+    px, py = offsets[:, 0].contiguous(), offsets[:, 1].contiguous()  # strided columns take torch's slow path
+    x = base_pos[:, None, 0] + cos * px - sin * py
+    y = base_pos[:, None, 1] + sin * px + cos * py
+    return x, y
 
 
 def privileged_observation(cfg: ObsConfig, exact_policy_obs: torch.Tensor, *, lin_vel: torch.Tensor,
