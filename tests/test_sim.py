@@ -100,6 +100,19 @@ def test_diverging_env_is_reported_alone(sim):
     assert not bool(sim.take_failed().any())  # flags are cleared once taken
 
 
+@pytest.mark.parametrize("where, value, caught", [
+    ("base_lin", 25.0, True), ("base_lin", 15.0, False),  # MAX_BASE_SPEED 20 m/s
+    ("base_ang", 120.0, True), ("base_ang", 80.0, False),  # MAX_BASE_SPIN 100 rad/s
+    ("joint", 1.5e3, True), ("joint", 500.0, False),  # MAX_JOINT_SPEED 1e3 rad/s
+])
+def test_a_finite_runaway_is_a_divergence(sim, where, value, caught):
+    """A contact blow-up can launch a robot far faster than anything physical while every value stays
+    finite and MuJoCo warns of nothing: speeds past the bounds count as diverged, only in that robot."""
+    columns = {"base_lin": [2], "base_ang": [3], "joint": [6 + 2]}[where]  # qvel: free joint (lin, ang), joints
+    sim._qvel[1, columns] = value
+    assert sim.take_failed().tolist() == [False, caught, False, False]
+
+
 def test_divergence_after_a_reset_is_caught_again(sim):
     for _ in range(2):
         sim._qvel[1, 8] = float("nan")

@@ -162,6 +162,10 @@ def test_reset_and_failure_stay_in_their_world(flat_model):
     a.step(torque)
     assert b.take_failed().tolist() == [False, True, False] and b.diverged_total == 1
     assert not bool(b.take_failed().any())  # cleared once taken
+    b._qvel[2, 2] = 25.0  # finite, but a trunk at 25 m/s: the same bound as on CPU (mujica/sim/base.py)
+    assert b.take_failed().tolist() == [False, False, True]
+    b.reset(torch.tensor([2]), standing(1, z=0.6))
+    a.reset(torch.tensor([2]), standing(1, z=0.6))
     b.reset(torch.tensor([1]), standing(1, z=0.6))
     assert torch.allclose(b.base_pos[1], torch.tensor([0.0, 0.0, 0.6]))
     assert not bool(b.contact[1].any())  # derived fields follow the reset at once

@@ -13,6 +13,22 @@ from typing import Protocol
 
 import torch
 
+# Bounds beyond which a simulation is treated as diverged (reset and counted), on both backends.
+# MuJoCo's own warnings catch only non-finite or ~1e10 values; a contact blow-up can launch a robot
+# at hundreds of m/s without either (seen in training as single episodes with lin_vel_z terms of
+# -50 per second), while the fastest real motion is a 1 m drop (4.4 m/s) or a driven wheel
+MAX_JOINT_SPEED = 1e3  # rad/s, any joint (the wheels' no-load speed is ~45)
+MAX_BASE_SPEED = 20.0  # m/s, the trunk's linear speed: 4x anything the robot can do
+MAX_BASE_SPIN = 100.0  # rad/s, the trunk's angular speed: a tumbling fall turns at ~10
+
+
+def runaway(base_lin_vel, base_ang_vel, joint_vel):
+    """(N,) bool: speeds beyond the bounds (torch tensors or numpy arrays alike; NaN is not caught
+    here, check finiteness separately)."""
+    lin = (base_lin_vel**2).sum(-1) > MAX_BASE_SPEED**2
+    spin = (base_ang_vel**2).sum(-1) > MAX_BASE_SPIN**2
+    return lin | spin | (abs(joint_vel) > MAX_JOINT_SPEED).any(-1)
+
 
 @dataclass
 class ResetState:

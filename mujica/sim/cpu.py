@@ -16,7 +16,7 @@ from mujoco import batch as mjbatch
 
 from mujica import robot
 from mujica import rotations
-from mujica.sim.base import ResetState
+from mujica.sim.base import ResetState, runaway
 from mujica.sim.layout import layout
 
 # MuJoCo resets a simulation by itself on these warnings: we treat them as failures too.
@@ -25,7 +25,6 @@ _DIVERGENCE_WARNINGS = (
     int(mujoco.mjtWarning.mjWARN_BADQVEL),
     int(mujoco.mjtWarning.mjWARN_BADQACC),
 )
-MAX_JOINT_SPEED = 1e3  # rad/s; beyond this a state is treated as diverged
 
 
 def _view(array: np.ndarray) -> torch.Tensor:
@@ -153,9 +152,11 @@ class BatchSimulator:
         count = self._warnings[:, _DIVERGENCE_WARNINGS, 1].sum(axis=1)
         failed = self._failed | torch.from_numpy(count > self._warning_count)
         self._warning_count = count.copy()
-        qpos, qvel = self._qpos, self._qvel
-        failed |= ~torch.isfinite(qpos).all(1) | ~torch.isfinite(qvel).all(1)
-        failed |= (qvel.abs() > MAX_JOINT_SPEED).any(1)
+        qpos, qvel = self._qpos.numpy(), self._qvel.numpy()  # numpy: 20x faster than torch on these strided rows
+        bad = ~np.isfinite(qpos).all(1) | ~np.isfinite(qvel).all(1)
+        with np.errstate(invalid="ignore", over="ignore"):  # NaN and inf are caught as non-finite above
+            bad |= runaway(qvel[:, 0:3], qvel[:, 3:6], qvel[:, 6:])
+        failed |= torch.from_numpy(bad)
         self._failed = torch.zeros_like(self._failed)
         self.diverged_total += int(failed.sum())
         return failed

@@ -25,10 +25,9 @@ import warp as wp
 
 from mujica import robot
 from mujica import rotations
-from mujica.sim.base import ResetState
+from mujica.sim.base import ResetState, runaway
 from mujica.sim.layout import layout
 
-MAX_JOINT_SPEED = 1e3  # rad/s; beyond this a state is treated as diverged (as on CPU)
 MAX_ACCELERATION = 1e10  # MuJoCo's mjMAXVAL: its CPU BADQACC check, applied per world here
 
 # Model fields with one copy per world. The first three are what set_params writes; the others are
@@ -245,7 +244,7 @@ class WarpSimulator:
         njmax (the world dropped some, its physics is wrong): all per world, on the device."""
         qpos, qvel, qacc = self._qpos, self._qvel, self._qacc
         failed = self._failed | ~torch.isfinite(qpos).all(1) | ~torch.isfinite(qvel).all(1)
-        failed |= (qvel.abs() > MAX_JOINT_SPEED).any(1) | ~(qacc.abs() <= MAX_ACCELERATION).all(1)
+        failed |= runaway(qvel[:, 0:3], qvel[:, 3:6], qvel[:, 6:]) | ~(qacc.abs() <= MAX_ACCELERATION).all(1)
         failed |= (self._overflow & int(mjw.OverflowType.NEFC)) != 0
         self._overflow.zero_()  # pool-wide overflows (contacts) are flagged in every world: not a failure
         # a failed world keeps its non-finite state until the caller resets it: report it once
