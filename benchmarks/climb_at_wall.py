@@ -7,8 +7,9 @@ The platform_climbing task of `mujica eval` (robots 0.6 m from a wall as high as
 that level, commanded towards it at 1 m/s) run once with each indicator (moving's zeta, climbing's):
 every 0.2 s the median over robots of the distance driven (dx), the rise of the base (dz), the forward
 speed (body frame) and the share of robots whose head or base touches something, then the share of
-robots that were on the platform at some step. It told a climbing skill that stops at the wall (vx ~0 from 0.8 s on) from
-one that climbs (dz rising): docs/decisions.md, "The skills, learnable and measured".
+robots that were on the platform at some step. It told a climbing skill that stops at the wall (vx
+~0 from 0.8 s on) from one that climbs (dz rising): docs/decisions.md, "The skills, learnable and
+measured".
 """
 
 from __future__ import annotations

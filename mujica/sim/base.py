@@ -16,10 +16,11 @@ import torch
 # Bounds beyond which a simulation is treated as diverged (reset and counted), on both backends.
 # MuJoCo's own warnings catch only non-finite or ~1e10 values; a contact blow-up can launch a robot
 # at hundreds of m/s without either (seen in training as single episodes with lin_vel_z terms of
-# -50 per second), while the fastest real motion is a 1 m drop (4.4 m/s) or a driven wheel
-MAX_JOINT_SPEED = 1e3  # rad/s, any joint (the wheels' no-load speed is ~45)
-MAX_BASE_SPEED = 20.0  # m/s, the trunk's linear speed: 4x anything the robot can do
-MAX_BASE_SPIN = 100.0  # rad/s, the trunk's angular speed: a tumbling fall turns at ~10
+# -50 per second). In 1.5 M robot-steps of a trained policy on the grid (sampled actions, drops
+# included) the fastest trunk moved at 4.4 m/s and turned at 25 rad/s, the fastest joint at 66 rad/s
+MAX_JOINT_SPEED = 1e3  # rad/s, any joint
+MAX_BASE_SPEED = 20.0  # m/s, the trunk's linear speed: 4.5x the fastest seen
+MAX_BASE_SPIN = 100.0  # rad/s, the trunk's angular speed: 4x the fastest seen
 
 
 def runaway(base_lin_vel, base_ang_vel, joint_vel):
