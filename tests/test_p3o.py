@@ -126,6 +126,39 @@ def test_cost_gae_matches_reward_gae_for_the_same_numbers():
     assert s.advantages.abs().sum() > 0
 
 
+@pytest.mark.parametrize("groups", ["batch", "skill"])
+def test_advantages_are_normalized_over_the_batch_or_within_each_skill(groups):
+    """Robots 0-1 (skill 0) earn rewards 100x robots 2-3's (skill 1): over the batch the small skill's
+    advantages shrink to ~0; per skill each group's are centred and of unit spread."""
+    agent = make_agent(advantage_groups=groups)
+    g = torch.Generator().manual_seed(2)
+    for _ in range(3):
+        obs = torch.randn(4, 5, generator=g)
+        agent.act(obs[:, :3], obs)
+        r = torch.randn(4, generator=g) * torch.tensor([100.0, 100.0, 1.0, 1.0])
+        agent.process_env_step(r, r[:, None], torch.zeros(4), torch.zeros(4))
+    skills = torch.tensor([0, 0, 1, 1])
+    agent.compute_returns(torch.randn(4, 5, generator=g), groups=skills)
+    small = agent.storage.advantages[:, 2:]
+    if groups == "skill":
+        for mine in (slice(0, 2), slice(2, 4)):
+            a = agent.storage.advantages[:, mine].flatten()
+            assert abs(float(a.mean())) < 1e-5 and float(a.std()) == pytest.approx(1.0, rel=1e-4)
+    else:
+        assert float(small.std()) < 0.1
+        assert float(agent.storage.advantages.flatten().std()) == pytest.approx(1.0, rel=1e-4)
+
+
+def test_per_skill_advantages_need_the_groups():
+    agent = make_agent(advantage_groups="skill")
+    obs = torch.randn(4, 5)
+    for _ in range(3):
+        agent.act(obs[:, :3], obs)
+        agent.process_env_step(torch.ones(4), torch.ones(4, 1), torch.zeros(4), torch.zeros(4))
+    with pytest.raises(ValueError, match="group"):
+        agent.compute_returns(obs)
+
+
 def test_time_outs_bootstrap_reward_and_costs_with_gamma_times_value():
     agent = make_agent(num_costs=2)
     obs = torch.randn(4, 5)

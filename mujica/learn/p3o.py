@@ -82,6 +82,10 @@ class P3OConfig(PPOConfig):
             "default targets alone costs 0.18) and 0.05 leg contacts per step (docs/decisions.md)",
     )
     normalize_advantage: bool = param(True, doc="centre and scale the reward advantages over the batch")
+    advantage_groups: str = param("batch", choices=("batch", "skill"),
+                                  doc="what the reward advantages are normalized over: the whole batch (rsl_rl's), "
+                                      "or each skill's robots apart, so a skill with smaller rewards keeps its "
+                                      "share of the gradient (PopArt's per-task idea, Hessel et al. 2019)")
 
 
 def gae(rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor, last_values: torch.Tensor,
@@ -269,8 +273,10 @@ class P3O:
         s.step += 1
 
     @torch.no_grad()
-    def compute_returns(self, last_critic_obs: torch.Tensor) -> None:
-        """GAE for the reward and each cost, bootstrapped from the values after the last step."""
+    def compute_returns(self, last_critic_obs: torch.Tensor, groups: torch.Tensor | None = None) -> None:
+        """GAE for the reward and each cost, bootstrapped from the values after the last step.
+        `groups` (N,) ints, each robot's skill: with `advantage_groups` "skill" the reward advantages
+        are normalized within each group's robots."""
         s, cfg = self.storage, self.cfg
         if s.step != s.num_steps:
             raise RuntimeError(f"rollout holds {s.step} of {s.num_steps} steps")
@@ -280,7 +286,14 @@ class P3O:
             s.cost_returns[..., i], s.cost_advantages[..., i] = gae(
                 s.costs[..., i], s.cost_values[..., i], s.dones, last_cost_values[:, i], cfg.gamma, cfg.lam
             )
-        if cfg.normalize_advantage:
+        if cfg.normalize_advantage and cfg.advantage_groups == "skill":
+            if groups is None:
+                raise ValueError("advantage_groups 'skill' needs each robot's group")
+            groups = groups.to(self.device)
+            for g in groups.unique():
+                mine = groups == g
+                s.advantages[:, mine] = _normalize(s.advantages[:, mine])
+        elif cfg.normalize_advantage:
             s.advantages = _normalize(s.advantages)
         centred = s.cost_advantages - s.cost_advantages.flatten(0, 1).mean(0)
         s.cost_advantages = _normalize(s.cost_advantages) if cfg.cost_advantage == "scaled" else centred

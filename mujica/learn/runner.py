@@ -114,7 +114,7 @@ class P3ORunner:
                 logs[key].append(float(value))
         if bool(all_failed):
             self._diverged("every robot's simulation failed in one step of the rollout")
-        alg.compute_returns(obs["critic"])
+        alg.compute_returns(obs["critic"], groups=env.skill)
         out = {key: sum(v) / len(v) for key, v in logs.items()}
         steps = self.cfg.num_steps_per_env
         out["/violation/dc_motor"] = float(violations[0]) / steps  # fraction of joint-steps at the limit
