@@ -10,7 +10,8 @@ geoms, the others (slopes, rough ground) as height fields. The map marks which c
 its queries follow the physics either way.
 
 Level formulas (paper, Sec. V-A), l in [1, 20]:
-  stairs    step width 0.3 m, step height 0.05 + 0.18 l/20 m, up (pyramid) or down (pit of steps)
+  stairs    step width 0.3 m, step height 0.05 + 0.18 l/20 m, up (pyramid) or down (pit of steps);
+            training may start lower (`TerrainConfig.stairs_first_rise`), the evaluation does not
   slope     grade 0.5 l/20 (up to 50 %), up or down
   discrete  30 rectangular bumps 1-2 m wide, height 0.05 + 0.17 l/20 m
   rough     heights uniform in [0, a], a from 0.04 m at l = 1 to 0.12 m at l = 20 (the paper gives the
@@ -35,8 +36,13 @@ PIT_SIZE = (2.0, 4.0)  # length (x) x width (y), m
 BOXABLE_TERRAINS = ("stairs_up", "stairs_down", "discrete", "pit")  # flat-topped cells only
 
 
-def stairs_step_height(level: float) -> float:
-    return 0.05 + 0.18 * level / NUM_TRAIN_LEVELS
+STAIRS_FIRST_RISE, STAIRS_LAST_RISE = 0.05, 0.23  # m, step heights at levels 0 and NUM_TRAIN_LEVELS
+
+
+def stairs_step_height(level: float, first: float = STAIRS_FIRST_RISE) -> float:
+    """Step height at `level`; the evaluation's stairs always start at STAIRS_FIRST_RISE, the training
+    grid's from `TerrainConfig.stairs_first_rise`."""
+    return first + (STAIRS_LAST_RISE - first) * level / NUM_TRAIN_LEVELS
 
 
 def slope_grade(level: float) -> float:
@@ -92,6 +98,10 @@ class TerrainConfig(Config):
         (), doc="terrains (and then the border) built from box geoms, e.g. BOXABLE_TERRAINS; the others are height "
         "fields. Boxes give exact risers and cheaper contacts per robot, but the grid's 7,300 boxes cost every "
         "simulation every step: 2.2x the CPU physics of the all-height-field grid (benchmarks/terrain_geoms.py)")
+    stairs_first_rise: float = param(STAIRS_FIRST_RISE, gt=0, lt=STAIRS_LAST_RISE,
+                                     doc="m, the training grid's level-0 step height (the top level's stays 0.23); "
+                                         "a 0.086 m wheel rolls up ~0.02 m, not 0.05 (docs/decisions.md); the "
+                                         "evaluation's stairs keep 0.05")
     seed: int = param(0, ge=0)
 
     def validate(self) -> None:
@@ -137,7 +147,7 @@ def tile_heights(terrain: str, level: float, cfg: TerrainConfig, rng: np.random.
         steps = np.floor(np.maximum(ring - spawn, 0.0) / STEP_WIDTH + 1e-9)
         steps = np.where(ring <= spawn, 0.0, steps + 1.0)
         top = steps.max()
-        rise = stairs_step_height(level)
+        rise = stairs_step_height(level, cfg.stairs_first_rise)
         # up: the spawn platform is the top of a pyramid of steps; down: the bottom of a stepped pit
         heights = (top - steps) * rise if terrain == "stairs_up" else -(top - steps) * rise
     elif terrain in ("slope_up", "slope_down"):

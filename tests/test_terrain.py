@@ -174,3 +174,23 @@ def test_grid_boxes_the_flat_topped_terrains():
     assert T.TerrainGrid(T.TerrainConfig(**{**cfg.to_dict(), "box_terrains": ()})).map.boxed is None  # the default
     with pytest.raises(ConfigError, match="box_terrains"):
         T.TerrainConfig(box_terrains=("rough",))
+
+
+def test_the_training_stairs_can_start_lower_while_the_evaluations_stay():
+    """`stairs_first_rise` moves the grid's level-0 riser (a wheel can roll up 0.02 m, not 0.05) and
+    keeps the top level's; the evaluation's stairs do not read it."""
+    from mujica.terrain import STAIRS_LAST_RISE, Feature, NUM_TRAIN_LEVELS, TerrainConfig, tile_heights
+
+    def riser(level: float, cfg: TerrainConfig) -> float:
+        h = tile_heights("stairs_up", level, cfg, np.random.default_rng(0))
+        steps = np.unique(np.round(h, 6))
+        return float(np.diff(steps).max())
+
+    low = TerrainConfig(stairs_first_rise=0.02)
+    assert riser(0, TerrainConfig()) == pytest.approx(0.05, abs=1e-6)
+    assert riser(0, low) == pytest.approx(0.02, abs=1e-6)
+    assert riser(10, low) == pytest.approx(0.02 + (STAIRS_LAST_RISE - 0.02) / 2, abs=1e-6)
+    assert riser(NUM_TRAIN_LEVELS, low) == pytest.approx(riser(NUM_TRAIN_LEVELS, TerrainConfig()), abs=1e-6)
+    assert Feature("stairs_up", 0.9, level=0).rise == pytest.approx(3 * 0.05)  # 3 treads of the evaluation's 0.05
+    with pytest.raises(ConfigError, match="stairs_first_rise"):
+        TerrainConfig(stairs_first_rise=0.3)
