@@ -5,9 +5,9 @@ progress towards and up the wall over time.
 
 The platform_climbing task of `mujica eval` (robots 0.6 m from a wall as high as the training pit of
 that level, commanded towards it at 1 m/s) run once with each indicator (moving's zeta, climbing's):
-every 0.2 s the median over robots of the distance driven (dx), the rise of the base (dz), the forward
-speed (body frame) and the share of robots whose head or base touches something, then the share of
-robots that were on the platform at some step. It told a climbing skill that stops at the wall (vx
+every 0.2 s the median over robots still in their first episode of the distance driven (dx), the rise
+of the base (dz), the forward speed (body frame) and the share whose head or base touches something,
+then the share of robots that were on the platform at some step of their first episode. It told a climbing skill that stops at the wall (vx
 ~0 from 0.8 s on) from one that climbs (dz rising): docs/decisions.md, "The skills, learnable and
 measured".
 """
@@ -32,16 +32,20 @@ def run(path: str, level: int, robots: int, zeta: float) -> dict:
     policy = load_policy(path, num_envs=env.num_envs)
     start = env.base_pos.clone()
     reached = torch.zeros(env.num_envs, dtype=torch.bool)
+    first = torch.ones(env.num_envs, dtype=torch.bool)  # robots still in their first episode: the ones measured
     trace = []
     for t in range(env.max_episode_length):
-        obs, _, _, _ = env.step(policy(obs, skill_indicator=zeta))
-        reached |= on_platform(env).cpu()
-        if t % 10 == 9:
-            moved = env.base_pos - start
+        obs, _, _, extras = env.step(policy(obs, skill_indicator=zeta))
+        reached |= on_platform(env).cpu() & first
+        first[extras["terminal_ids"].cpu()] = False  # ended (a fall): its respawn is another start
+        policy.reset(extras["terminal_ids"])
+        if t % 10 == 9 and first.any():
+            moved = (env.base_pos - start).cpu()[first]
             trace.append({"t": round(env.dt * (t + 1), 2), "dx": round(float(moved[:, 0].median()), 3),
                           "dz": round(float(moved[:, 2].median()), 3),
-                          "vx": round(float(env.base_lin_vel_b[:, 0].median()), 3),
-                          "head_or_base_contact": round(float(env.contact[:, :3].any(1).float().mean()), 3)})
+                          "vx": round(float(env.base_lin_vel_b.cpu()[first][:, 0].median()), 3),
+                          "head_or_base_contact": round(float(env.contact.cpu()[first][:, :2].any(1).float().mean()), 3),
+                          "robots": int(first.sum())})
     return {"zeta": zeta, "ever_on_platform": round(float(reached.float().mean()), 3), "trace": trace}
 
 

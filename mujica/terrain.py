@@ -211,8 +211,8 @@ class HeightMap:
         return self.height_at(xy[..., 0], xy[..., 1])
 
     def height_at(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-        """`height` of points given as separate coordinate tensors of one shape: contiguous ones
-        skip torch's slow strided path (the height scan's 187 points per robot)."""
+        """`height` of points given as separate coordinate tensors (broadcast together): contiguous
+        ones skip torch's slow strided path (the height scan's 187 points per robot)."""
         dtype, origin = x.dtype, self.origin.to(x.device)
         rows, cols = self.heights.shape
         gx = ((x.to(torch.float32) - origin[0]) / self.scale).clamp(0.0, rows - 1.0)
@@ -220,9 +220,10 @@ class HeightMap:
         x0 = gx.floor().clamp(max=rows - 2)
         y0 = gy.floor().clamp(max=cols - 2)
         fx, fy = gx - x0, gy - y0
-        i = (x0.long() * cols + y0.long()).view(-1)  # flat index of the quad's first corner: gathers from one dimension
+        i = x0.long() * cols + y0.long()  # flat index of the quad's first corner: gathers from one dimension
+        shape, i = i.shape, i.reshape(-1)  # x and y may broadcast: the points' shape is the index's
         # index_select, not h[i]: 8x faster on CPU for the scan's 190,000 points
-        gather = lambda table, k: torch.index_select(table, 0, k).view(x.shape)  # noqa: E731
+        gather = lambda table, k: torch.index_select(table, 0, k).view(shape)  # noqa: E731
         if self.boxed is None:
             h = self.heights.to(x.device).view(-1)
             h00, h10, h01, h11 = (gather(h, k) for k in (i, i + cols, i + 1, i + cols + 1))

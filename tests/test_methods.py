@@ -240,17 +240,17 @@ def test_dreamwaq_estimator_learns_its_targets_and_its_kl_is_the_gaussians():
     from mujica.learn.estimator import ContextEstimator
 
     cfg = preset("dreamwaq-p3o").estimator
-    trained = {}
+    first, trained = {}, {}
     for beta in (cfg.kl_weight, 100.0):  # the KL term acts: a large beta squeezes the latent, and o_{t+1} with it
         torch.manual_seed(0)
         learner = EstimatorLearner(12, dataclasses.replace(cfg, kl_weight=beta), generator=torch.Generator().manual_seed(0))
         batch = _vae_batch()
-        first = learner.update(**batch)
+        first[beta] = learner.update(**batch)
         for _ in range(150):
             trained[beta] = learner.update(**batch)
-        assert trained[beta]["velocity_loss"] < 0.2 * first["velocity_loss"]
+        assert trained[beta]["velocity_loss"] < 0.2 * first[beta]["velocity_loss"]
     ours, squeezed = trained[cfg.kl_weight], trained[100.0]
-    assert ours["reconstruction_loss"] < 0.2 * first["reconstruction_loss"]
+    assert ours["reconstruction_loss"] < 0.2 * first[cfg.kl_weight]["reconstruction_loss"]
     assert ours["velocity_error"] < 0.2 * ours["zero_velocity_error"]
     assert squeezed["kl_loss"] < 0.2 * ours["kl_loss"] and squeezed["reconstruction_loss"] > 3 * ours["reconstruction_loss"]
     # the KL term is D_KL(N(mu, sigma^2) || N(0, I)), in nats per sample, weighted beta / num_obs
@@ -263,12 +263,17 @@ def test_dreamwaq_estimator_learns_its_targets_and_its_kl_is_the_gaussians():
 
 
 def test_dreamwaq_updates_are_reproducible_from_their_generator():
+    """z is drawn from the learner's generator alone: the global RNG's state neither changes the update
+    nor is consumed by it."""
     cfg = preset("dreamwaq-p3o").estimator
     stats = []
-    for seed in (0, 0, 1):
-        torch.manual_seed(0)  # same initial weights; only the learner's generator differs
+    for seed, draws in ((0, 0), (0, 5), (1, 0)):
+        torch.manual_seed(0)  # same initial weights
         learner = EstimatorLearner(12, cfg, generator=torch.Generator().manual_seed(seed))
+        torch.randn(draws)  # the global stream moved on, or not
+        before = torch.get_rng_state()
         stats.append(learner.update(**_vae_batch())["reconstruction_loss"])
+        assert torch.equal(torch.get_rng_state(), before)
     assert stats[0] == stats[1] != stats[2]
 
 

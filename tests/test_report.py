@@ -180,22 +180,26 @@ def test_training_seeds_of_a_method_become_one_line_with_their_spread(tmp_path):
     """`mujica bench methods` labels "<method> seed <k>": the report adds one line per method, the mean of
     its seeds' success rates with their std across seeds, beside the per-policy lines."""
     folders = [_folder(tmp_path, f"{m}-{k}", _results(f"{m} seed {k}", "p3o", 1, base, False))
-               for m, bases in (("mujica", (1.0, 0.8)), ("vanilla-ppo", (0.5, 0.5))) for k, base in enumerate(bases)]
+               for m, bases in (("mujica", (1.0, 0.8)), ("vanilla-ppo", (0.5, 0.5)), ("solo", (0.5,)))
+               for k, base in enumerate(bases)]
     out = tmp_path / "report"
     text = open(report.write_report(folders, str(out))).read()
     assert _is_png(out / "success_vs_level_by_method.png")
     assert "](success_vs_level_by_method.png)" in text and "| mujica seed 1 |" in text  # per policy too
     # slope_recovery, level k: max(0, base - 0.08 k); seeds 1.0 and 0.8 -> means over the 10 levels
     per_seed = [np.mean([max(0.0, b - 0.08 * k) for k in range(1, 11)]) for b in (1.0, 0.8)]
-    row = f"| mujica | 2 | {np.mean(per_seed):.2f} ± {np.std(per_seed):.2f} |"
+    row = f"| mujica | 2 | {np.mean(per_seed):.2f} ± {np.std(per_seed, ddof=1):.2f} |"
     assert any(line.startswith(row) for line in text.splitlines()), row
     assert "| vanilla-ppo | 2 | 0.13 ± 0.00 |" in text  # equal seeds (0.5 - 0.08 k over levels 1-6): no spread
+    assert "| solo | 1 | 0.13 | 0.13 |" in text  # one seed: no spread to show
     evals = [report._load(f) for f in folders[:2]]
     report._assign_labels(evals)
     cells = report._method_cells(evals, "slope_recovery")
-    assert cells[0] == {"level": 1, "success": pytest.approx(0.82), "success_std": pytest.approx(0.1), "seeds": 2}
+    # level 1: seeds 0.92 and 0.72; sample std of two values = |a - b| / sqrt(2)
+    assert cells[0] == {"level": 1, "success": pytest.approx(0.82), "success_std": pytest.approx(0.2 / 2**0.5),
+                        "seeds": 2}
     # one seed per method: nothing to pool, no such section
-    single = open(report.write_report(folders[::2], str(tmp_path / "single"))).read()
+    single = open(report.write_report([folders[0], folders[2], folders[4]], str(tmp_path / "single"))).read()
     assert "## Success by method" not in single and not (tmp_path / "single" / "success_vs_level_by_method.png").exists()
 
 

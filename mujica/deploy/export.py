@@ -54,7 +54,7 @@ class _ExportedPolicy(nn.Module):
         super().__init__()
         self.actor, self.normalizer, self.estimator = policy.actor, policy.normalizer, policy.estimator
         carried = policy.estimator is not None and policy.estimator.cfg.memory == "carried"
-        self.hidden_size = policy.estimator.cfg.gru_hidden if carried else None
+        self.hidden_size = (policy.estimator.hidden_size or None) if carried else None
         # trained with zeta held at 0: the graph zeroes it, so no deploy loop can feed it one
         self.mask = None
         if not observes_indicator(policy.spec):

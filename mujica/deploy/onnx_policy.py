@@ -68,8 +68,9 @@ class OnnxPolicy:
     """One robot's policy: observation (58,) -> mean actions (16,), with its observation window and,
     where the export has a "hidden" input, the estimator's GRU state `hidden` (1, G).
 
-    `last_estimate` holds the estimator's parts (velocity, collision_logits, wheel_distance, latent)
-    after each call, or None for a policy without an estimator (PPO)."""
+    `last_estimate` holds the estimator's parts as the metadata names them (ours velocity,
+    collision_logits, wheel_distance, latent; DreamWaQ's velocity, latent, latent_log_var) after each
+    call, or None for a policy without an estimator (PPO)."""
 
     def __init__(self, path: str, threads: int = 1):
         self.path = path

@@ -299,30 +299,38 @@ def _by_method(evals: list[Evaluation]) -> dict[str, list[Evaluation]]:
     return groups if any(len(g) > 1 for g in groups.values()) else {}
 
 
+def _seed_std(values: list[float]) -> float:
+    """Sample standard deviation across training seeds (as the evaluation's across its seeds); 0 for one."""
+    return float(np.std(values, ddof=1)) if len(values) > 1 else 0.0
+
+
 def _method_cells(group: list[Evaluation], task: str) -> list[dict]:
     """Per level evaluated for every seed of the group: the mean of the seeds' success rates and
     their standard deviation across the training seeds."""
     by_seed = [{c["level"]: c["success"] for c in _cells(ev, task)} for ev in group]
     levels = sorted(set.intersection(*(set(d) for d in by_seed)))
     return [{"level": lvl, "success": float(np.mean([d[lvl] for d in by_seed])),
-             "success_std": float(np.std([d[lvl] for d in by_seed])), "seeds": len(group)} for lvl in levels]
+             "success_std": _seed_std([d[lvl] for d in by_seed]), "seeds": len(group)} for lvl in levels]
 
 
 def _method_section(groups: dict[str, list[Evaluation]], tasks: list[str]) -> str:
     parts = ["## Success by method, over its training seeds (Fig. 6)",
              "One line per method: the mean over its training seeds of each seed's success rate, the band ± "
-             "their standard deviation across seeds (the spread training gives, not the evaluation's).",
+             "their sample standard deviation across seeds (the spread training gives, not the evaluation's).",
              "![Success rate per task and evaluation level, one line per method](success_vs_level_by_method.png)"]
     header = ["Method", "Seeds", *(t.replace("_", " ") for t in tasks)]
     rows = []
     for method, group in groups.items():
         row = [method, len(group)]
         for task in tasks:
-            per_seed = [_mean(c["success"] for c in _cells(ev, task)) for ev in group]
-            per_seed = [v for v in per_seed if v is not None]
-            row.append(f"{np.mean(per_seed):.2f} ± {np.std(per_seed):.2f}" if per_seed else DASH)
+            by_seed = [{c["level"]: c["success"] for c in _cells(ev, task)} for ev in group]
+            shared = set.intersection(*(set(d) for d in by_seed))  # the levels of the figure's line
+            per_seed = [float(np.mean([d[lvl] for lvl in shared])) for d in by_seed] if shared else []
+            spread = f" ± {_seed_std(per_seed):.2f}" if len(per_seed) > 1 else ""
+            row.append(f"{np.mean(per_seed):.2f}{spread}" if per_seed else DASH)
         rows.append(row)
-    parts += ["Mean success over the evaluated levels, mean ± std over training seeds:", _table(header, rows)]
+    parts += ["Mean success over the levels every seed was evaluated at, mean ± sample std over training seeds:",
+              _table(header, rows)]
     return "\n\n".join(parts)
 
 

@@ -72,7 +72,8 @@ class EstimatorConfig(Config):
                                          "velocity's scale")
     swav_weight: float = param(1.0, ge=0, doc="weight of the SwAV loss")
     decoder_dims: tuple[int, ...] = param((64, 128), ge=1, nonempty=True,
-                                          doc="dreamwaq only: the decoder MLP, the encoder's mirror")
+                                          doc="dreamwaq only: the decoder MLP (the dreamwaq-p3o preset's encoder, "
+                                              "frame_dims, is (128, 64): mirrored)")
     reconstruction_weight: float = param(1.0, ge=0, doc="dreamwaq only: weight of the o_{t+1} reconstruction MSE")
     kl_weight: float = param(0.1, ge=0, doc="dreamwaq only: beta of the beta-VAE, in the per-sample sum convention "
                              "(DreamWaQ gives no value); 1 let the latent carry 0.6 nats where 3 hidden values set "
@@ -185,7 +186,7 @@ class StateEstimator(nn.Module):
         return self.head(h[-1]), h[-1]
 
     def sequence(self, history: torch.Tensor, hidden: torch.Tensor, starts: torch.Tensor) -> torch.Tensor:
-        """A rollout's outputs (T, B, num_features) from its windows (T, B, H, num_obs), h before its
+        """A rollout's outputs (T, B, num_outputs) from its windows (T, B, H, num_obs), h before its
         first step (B, gru_hidden) and the episode starts (T, B), where h restarts from zero. Carried:
         step by step as the policy ran, so gradients flow through h across the T steps."""
         if self.cfg.memory == "window":  # no state between steps: one batched call
@@ -325,7 +326,8 @@ def make_estimator(num_obs: int, cfg: EstimatorConfig, num_segments: int = 18,
 
 
 class EstimatorLearner:
-    """Owns a `StateEstimator` and its Adam optimizer (separate from the policy's)."""
+    """Owns the estimator `cfg.model` names (`make_estimator`) and its Adam optimizer (separate from the
+    policy's)."""
 
     def __init__(self, num_obs: int, cfg: EstimatorConfig | None = None, *, num_segments: int = 18,
                  num_wheels: int = 4, generator: torch.Generator | None = None, device: str = "cpu"):

@@ -81,7 +81,7 @@ class P3OConfig(PPOConfig):
             "half the shipped policy's 1 % floor, under the paper's < 3.5 %; standing up from a fall on the "
             "default targets alone costs 0.18) and 0.05 leg contacts per step (docs/decisions.md)",
     )
-    normalize_advantage: bool = param(True, doc="centre and scale the reward advantages over the batch")
+    normalize_advantage: bool = param(True, doc="centre and scale the reward advantages (over what: advantage_groups)")
     advantage_groups: str = param("batch", choices=("batch", "skill"),
                                   doc="what the reward advantages are normalized over: the whole batch (rsl_rl's), "
                                       "or each skill's robots apart, so a skill with smaller rewards keeps its "

@@ -44,8 +44,8 @@ class Policy:
     state `hidden` (N, estimator.hidden_size: the GRU's; none for DreamWaQ's), carried from call to
     call, and its features f_t go to the actor beside o_t; `reset(ids)` marks robots whose episodes
     restart, so their window refills with their next observation and their state restarts from zero.
-    `last_estimate` holds the estimator's parts (velocity, collision logits, wheel distances, latent)
-    after each call."""
+    `last_estimate` holds the estimator's parts after each call (`estimator.parts`: ours velocity,
+    collision logits, wheel distances, latent; DreamWaQ's velocity, latent mean and log variance)."""
 
     def __init__(self, actor: torch.nn.Module, normalizer: torch.nn.Module,
                  estimator: StateEstimator | ContextEstimator | None = None, num_envs: int = 1,
