@@ -156,9 +156,13 @@ def _curves(args) -> None:
     from mujica.evaluate.tasks import check_tasks
 
     check_output_file(args.out, "--out", (".png",))
-    check_tasks(args.tasks, args.levels)
+    if not args.tasks and not args.tags:
+        raise ConfigError("mujica curves needs --tasks to score checkpoints, --tags to plot, or both")
+    if args.tasks:
+        check_tasks(args.tasks, args.levels)
     runs = parse_runs(args.runs)
-    curves = learning_curves(runs, args.tasks, args.levels, args.robots, args.tags, args.out, args.every)
+    curves = learning_curves(runs, args.tasks, args.levels, args.robots, args.tags, args.out, args.every,
+                             args.until, args.smooth)
     print(json.dumps({"out": args.out, "checkpoints": len(curves["scores"])}))
 
 
@@ -446,11 +450,16 @@ def main(argv: list[str] | None = None) -> None:
 
     p = sub.add_parser("curves", help="learning curves by the evaluation protocol: every checkpoint of runs, scored")
     p.add_argument("runs", nargs="+", metavar="[LABEL=]RUN_DIR", help="runs sharing a label are seeds of one curve")
-    p.add_argument("--tasks", nargs="+", required=True, metavar="TASK", help="evaluation tasks, e.g. slope_recovery")
+    p.add_argument("--tasks", nargs="+", default=[], metavar="TASK",
+                   help="evaluation tasks to score every checkpoint on, e.g. slope_recovery (none: the tags alone)")
     p.add_argument("--levels", nargs="+", type=int, default=[1], metavar="L", help="evaluation levels (default 1)")
     p.add_argument("--robots", type=positive_int, default=32, help="robots per task and level (default 32)")
     p.add_argument("--tags", nargs="*", default=[], help="training scalars beside them; * averages the matches")
     p.add_argument("--every", type=positive_int, default=1, help="score every N-th checkpoint (and the last)")
+    p.add_argument("--until", type=positive_int, default=None, metavar="N",
+                   help="only iterations up to N: runs of different lengths compared at equal iterations")
+    p.add_argument("--smooth", type=positive_int, default=1, metavar="K",
+                   help="plot the tags as trailing means over K iterations")
     p.add_argument("--out", default="curves.png", help="the plot; .json and .csv beside it")
     p.set_defaults(func=_curves)
 

@@ -55,3 +55,29 @@ def test_a_stage2_run_is_scored_with_its_selector_choosing(tiny_selector, tmp_pa
     assert len(score["success"]) == 1
     assert score["fall_response"] is None or 0.0 <= score["fall_response"] <= 1.0
     assert os.path.getsize(out) > 10_000
+
+
+def test_tags_alone_up_to_an_iteration_and_smoothed(tiny_runs, tmp_path):
+    """No tasks: nothing is scored, the training scalars are plotted; `until` cuts every run at one
+    iteration (runs of different lengths compared alike) and `smooth` is a trailing mean."""
+    import numpy as np
+
+    from mujica.evaluate.curves import smoothed
+
+    run = tiny_runs["p3o"].log_dir
+    out = str(tmp_path / "tags.png")
+    curves = learning_curves(parse_runs([f"a={run}"]), [], [1], robots=1, tags=["p3o/kl"], out=out, until=0)
+    assert curves["scores"] == [] and os.path.getsize(out) > 5_000
+    (series,) = curves["tags"]["p3o/kl"]
+    assert series["steps"] == [16 * 8]  # iteration 0 only
+    assert [it for it, _ in checkpoints(run, until=1)] == [1]
+    np.testing.assert_allclose(smoothed(np.array([1.0, 3.0, 5.0, 7.0]), 2), [1.0, 2.0, 4.0, 6.0])
+    np.testing.assert_allclose(smoothed(np.array([1.0, 3.0]), 1), [1.0, 3.0])
+
+
+def test_curves_needs_something_to_show(tiny_runs, tmp_path):
+    from mujica import cli
+
+    with pytest.raises(SystemExit, match="needs --tasks to score checkpoints, --tags to plot, or both"):
+        cli.main(["curves", tiny_runs["p3o"].log_dir, "--out", str(tmp_path / "c.png")])
+    assert not (tmp_path / "c.png").exists()

@@ -62,10 +62,20 @@ def parse_runs(items: list[str]) -> dict[str, list[str]]:
     return runs
 
 
-def checkpoints(folder: str, every: int = 1) -> list[tuple[int, str]]:
-    """(iteration, path) of a run's checkpoints, oldest first, every `every`-th one and the last."""
-    found = checkpoint_files(folder)
+def checkpoints(folder: str, every: int = 1, until: int | None = None) -> list[tuple[int, str]]:
+    """(iteration, path) of a run's checkpoints up to iteration `until`, oldest first, every
+    `every`-th one and the last."""
+    found = [c for c in checkpoint_files(folder) if until is None or c[0] <= until]
     return [c for k, c in enumerate(found) if k % every == 0 or k == len(found) - 1]
+
+
+def smoothed(values: np.ndarray, window: int) -> np.ndarray:
+    """Trailing mean over `window` points (fewer at the start): noisy training scalars made readable."""
+    if window <= 1 or len(values) == 0:
+        return values
+    sums = np.cumsum(np.insert(np.asarray(values, dtype=float), 0, 0.0))
+    counts = np.minimum(np.arange(1, len(values) + 1), window)
+    return (sums[1:] - sums[np.arange(1, len(values) + 1) - counts]) / counts
 
 
 def score_checkpoint(path: str, tasks: list[str], levels: list[int], robots: int) -> dict:
@@ -95,17 +105,19 @@ def score_checkpoint(path: str, tasks: list[str], levels: list[int], robots: int
 
 
 def learning_curves(runs: dict[str, list[str]], tasks: list[str], levels: list[int], robots: int,
-                    tags: list[str], out: str, every: int = 1) -> dict:
-    """Score every checkpoint, plot success per task (one panel per task and level) and the tags
-    against environment steps; writes `out` (.png), and beside it .json and .csv with the numbers."""
+                    tags: list[str], out: str, every: int = 1, until: int | None = None, smooth: int = 1) -> dict:
+    """Score every checkpoint (none without tasks), plot success per task (one panel per task and
+    level) and the tags (trailing mean over `smooth` iterations) against environment steps, up to
+    iteration `until`; writes `out` (.png), and beside it .json and .csv with the numbers."""
     from tqdm import tqdm
 
     todo = [(label, folder, it, path) for label, folders in runs.items() for folder in folders
-            for it, path in checkpoints(folder, every)]
+            for it, path in (checkpoints(folder, every, until) if tasks else [])]
     scores = []
     for label, folder, it, path in tqdm(todo, desc="checkpoints", unit="ckpt"):
         scores.append({"label": label, "run": folder, "iteration": it, **score_checkpoint(path, tasks, levels, robots)})
-    curves = {"tasks": tasks, "levels": levels, "robots": robots, "scores": scores, "tags": {}}
+    curves = {"tasks": tasks, "levels": levels, "robots": robots, "scores": scores, "tags": {},
+              "labels": list(runs), "until": until, "smooth": smooth}
     for label, folders in runs.items():
         for folder in folders:
             scalars = read_scalars(folder)
@@ -113,9 +125,10 @@ def learning_curves(runs: dict[str, list[str]], tasks: list[str], levels: list[i
             for tag in tags:
                 series = scalar(scalars, tag)
                 if series is not None:
+                    keep = series[0] <= until if until is not None else np.ones(len(series[0]), dtype=bool)
                     curves["tags"].setdefault(tag, []).append(
-                        {"label": label, "run": folder, "steps": ((series[0] + 1) * steps).tolist(),
-                         "values": series[1].tolist()})
+                        {"label": label, "run": folder, "steps": ((series[0][keep] + 1) * steps).tolist(),
+                         "values": smoothed(series[1][keep], smooth).tolist()})
     _plot(curves, out)
     stem = os.path.splitext(out)[0]
     with open(f"{stem}.json", "w") as f:
@@ -164,7 +177,7 @@ def _plot(curves: dict, out: str) -> None:
     rows = -(-len(panels) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 3.6 * rows), squeeze=False)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    labels = list(dict.fromkeys(s["label"] for s in curves["scores"]))
+    labels = curves["labels"]
     for ax, panel in zip(axes.flat, panels):
         for label, colour in zip(labels, colours):
             if isinstance(panel, tuple):
@@ -182,7 +195,7 @@ def _plot(curves: dict, out: str) -> None:
             else:
                 series = [(np.array(r["steps"]), np.array(r["values"])) for r in curves["tags"][panel]
                           if r["label"] == label]
-                ax.set_title(panel)
+                ax.set_title(panel if curves.get("smooth", 1) <= 1 else f"{panel} (mean of {curves['smooth']} iterations)")
             if series:
                 _band(ax, series, label, colour)
         ax.set_xlabel("environment steps")
