@@ -195,7 +195,8 @@ def _plot(curves: dict, out: str) -> None:
             else:
                 series = [(np.array(r["steps"]), np.array(r["values"])) for r in curves["tags"][panel]
                           if r["label"] == label]
-                ax.set_title(panel if curves.get("smooth", 1) <= 1 else f"{panel} (mean of {curves['smooth']} iterations)")
+                ax.set_title(panel if curves.get("smooth", 1) <= 1 else f"{panel} (mean of {curves['smooth']} iterations)",
+                             fontsize=9)
             if series:
                 _band(ax, series, label, colour)
         ax.set_xlabel("environment steps")
