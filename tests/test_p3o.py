@@ -149,14 +149,24 @@ def test_advantages_are_normalized_over_the_batch_or_within_each_skill(groups):
         assert float(agent.storage.advantages.flatten().std()) == pytest.approx(1.0, rel=1e-4)
 
 
-def test_per_skill_advantages_need_the_groups():
-    agent = make_agent(advantage_groups="skill")
-    obs = torch.randn(4, 5)
-    for _ in range(3):
-        agent.act(obs[:, :3], obs)
-        agent.process_env_step(torch.ones(4), torch.ones(4, 1), torch.zeros(4), torch.zeros(4))
-    with pytest.raises(ValueError, match="group"):
-        agent.compute_returns(obs)
+def test_per_skill_advantages_without_groups_are_the_batchs_and_old_configs_read_as_batch():
+    """No groups (one-skill callers): one group, exactly the batch normalization. A config saved before
+    the field normalized over the batch, and reads so."""
+    results = []
+    for groups in ("skill", "batch"):
+        agent = make_agent(advantage_groups=groups)
+        g = torch.Generator().manual_seed(3)
+        for _ in range(3):
+            obs = torch.randn(4, 5, generator=g)
+            agent.act(obs[:, :3], obs)
+            agent.process_env_step(torch.randn(4, generator=g), torch.ones(4, 1), torch.zeros(4), torch.zeros(4))
+        agent.compute_returns(torch.randn(4, 5, generator=g))
+        results.append(agent.storage.advantages.clone())
+    assert torch.equal(results[0], results[1])
+    saved = P3OConfig().to_dict()
+    assert saved["advantage_groups"] == "skill"
+    del saved["advantage_groups"]
+    assert P3OConfig.from_dict(saved).advantage_groups == "batch"
 
 
 def test_time_outs_bootstrap_reward_and_costs_with_gamma_times_value():

@@ -82,10 +82,19 @@ class P3OConfig(PPOConfig):
             "default targets alone costs 0.18) and 0.05 leg contacts per step (docs/decisions.md)",
     )
     normalize_advantage: bool = param(True, doc="centre and scale the reward advantages (over what: advantage_groups)")
-    advantage_groups: str = param("batch", choices=("batch", "skill"),
-                                  doc="what the reward advantages are normalized over: the whole batch (rsl_rl's), "
-                                      "or each skill's robots apart, so a skill with smaller rewards keeps its "
-                                      "share of the gradient (PopArt's per-task idea, Hessel et al. 2019)")
+    advantage_groups: str = param("skill", choices=("batch", "skill"),
+                                  doc="what the reward advantages are normalized over: each skill's robots apart, so "
+                                      "a skill with smaller rewards keeps its share of the gradient (PopArt's "
+                                      "per-task idea, Hessel et al. 2019): joint cpu preset, platform climbing at "
+                                      "level 1 0.45 vs 0.14 over iterations 200-350, recovery equal "
+                                      "(docs/decisions.md); or the whole batch (rsl_rl's)")
+
+    @classmethod
+    def from_dict(cls, data: dict, prefix: str = "") -> "P3OConfig":
+        # saved before `advantage_groups` existed: those runs normalized over the batch
+        if isinstance(data, dict) and "advantage_groups" not in data:
+            data = {**data, "advantage_groups": "batch"}
+        return super().from_dict(data, prefix)
 
 
 def gae(rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor, last_values: torch.Tensor,
@@ -276,7 +285,7 @@ class P3O:
     def compute_returns(self, last_critic_obs: torch.Tensor, groups: torch.Tensor | None = None) -> None:
         """GAE for the reward and each cost, bootstrapped from the values after the last step.
         `groups` (N,) ints, each robot's skill: with `advantage_groups` "skill" the reward advantages
-        are normalized within each group's robots."""
+        are normalized within each group's robots (None: all robots one group, as "batch")."""
         s, cfg = self.storage, self.cfg
         if s.step != s.num_steps:
             raise RuntimeError(f"rollout holds {s.step} of {s.num_steps} steps")
@@ -286,9 +295,7 @@ class P3O:
             s.cost_returns[..., i], s.cost_advantages[..., i] = gae(
                 s.costs[..., i], s.cost_values[..., i], s.dones, last_cost_values[:, i], cfg.gamma, cfg.lam
             )
-        if cfg.normalize_advantage and cfg.advantage_groups == "skill":
-            if groups is None:
-                raise ValueError("advantage_groups 'skill' needs each robot's group")
+        if cfg.normalize_advantage and cfg.advantage_groups == "skill" and groups is not None:
             groups = groups.to(self.device)
             for g in groups.unique():
                 mine = groups == g
