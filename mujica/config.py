@@ -31,13 +31,19 @@ def check_device_name(name: str, field: str) -> None:
         raise ConfigError(f"config field '{field}' = {name!r}: not a device (auto, cpu, cuda or cuda:N)")
 
 
+_UNSET = object()
+
+
 def param(default: Any, *, ge=None, gt=None, le=None, lt=None, choices=None, nonempty: bool = False,
-          doc: str = "") -> Any:
+          doc: str = "", absent: Any = _UNSET) -> Any:
     """A config field with bounds (for a tuple: on each value; `nonempty`: at least one value),
-    checked when the config is built."""
+    checked when the config is built. `absent`: the value a saved config without the field means
+    (it was written before the field existed and trained that way), where that is not the default."""
     meta = {k: v for k, v in dict(ge=ge, gt=gt, le=le, lt=lt, choices=choices, doc=doc).items() if v is not None}
     if nonempty:
         meta["nonempty"] = True
+    if absent is not _UNSET:
+        meta["absent"] = absent
     if isinstance(default, (list, dict, set)):
         raise TypeError("use a tuple or a nested Config for container defaults")
     if isinstance(default, Config):
@@ -117,7 +123,9 @@ class Config:
             raise ConfigError(
                 f"unknown config field '{prefix}{unknown[0]}' (known in {cls.__name__}: {', '.join(sorted(names))})"
             )
-        kwargs = {}
+        # fields a saved config predates: the value they had then, where the default has changed since
+        kwargs = {f.name: f.metadata["absent"] for f in dataclasses.fields(cls)
+                  if "absent" in f.metadata and f.name not in data}
         for key, value in data.items():
             hint = hints[key]
             if isinstance(hint, type) and issubclass(hint, Config):

@@ -222,7 +222,7 @@ class HeightMap:
         fx, fy = gx - x0, gy - y0
         i = x0.long() * cols + y0.long()  # flat index of the quad's first corner: gathers from one dimension
         shape, i = i.shape, i.reshape(-1)  # x and y may broadcast: the points' shape is the index's
-        # index_select, not h[i]: 8x faster on CPU for the scan's 190,000 points
+        # index_select, not h[i]: 0.4 vs 3.0 ms per gather of the scan's 190,000 points on CPU
         gather = lambda table, k: torch.index_select(table, 0, k).view(shape)  # noqa: E731
         if self.boxed is None:
             h = self.heights.to(x.device).view(-1)

@@ -53,7 +53,8 @@ class EstimatorConfig(Config):
                                    "w/o ablation of it (the latent and the other heads stay)")
     memory: str = param("carried", choices=("carried", "window"),
                         doc="carried: the GRU state goes from step to step, as Eq. 5 carries f_{t-1}; window: "
-                            "the earlier stateless variant, the GRU re-run over the window from zero")
+                            "the earlier stateless variant, the GRU re-run over the window from zero",
+                        absent="window")  # checkpoints, policy files and config.json saved before it: window-trained
     frame_dims: tuple[int, ...] = param((64,), ge=1, nonempty=True,
                                         doc="the MLP NN before the GRU (per frame in window mode); small, HIM-like")
     gru_hidden: int = param(64, ge=1, doc="GRU width: 64 keeps the rollout and update cheap on 2 cores "
@@ -81,13 +82,6 @@ class EstimatorConfig(Config):
     num_epochs: int = param(1, ge=1, doc="passes over a rollout; one keeps the update cheap")
     num_mini_batches: int = param(4, ge=1, doc="as PPO's minibatches of the same rollout (split by robot: "
                                   "each keeps its whole sequence)")
-
-    @classmethod
-    def from_dict(cls, data: dict, prefix: str = "") -> "EstimatorConfig":
-        # saved before `memory` existed (checkpoints, policy files, config.json): trained with the window
-        if isinstance(data, dict) and "memory" not in data:
-            data = {**data, "memory": "window"}
-        return super().from_dict(data, prefix)
 
     def validate(self) -> None:
         unknown = [h for h in self.heads if h not in HEADS]
@@ -136,7 +130,29 @@ def swav_loss(online: torch.Tensor, target: torch.Tensor, prototypes: torch.Tens
     return -cross.mean() / 2
 
 
-class StateEstimator(nn.Module):
+class _Estimator(nn.Module):
+    """What both estimators share: an output made of named parts (`parts`, per subclass) and the
+    window's shape check."""
+
+    num_obs: int
+    parts: tuple[tuple[str, int], ...]
+
+    @property
+    def num_outputs(self) -> int:
+        """Size of `forward`'s output (the ONNX export's "estimate")."""
+        return sum(size for _, size in self.parts)
+
+    def split(self, out: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The output's parts by name."""
+        names, sizes = zip(*self.parts)
+        return dict(zip(names, out.split(sizes, dim=-1)))
+
+    def _check_window(self, history: torch.Tensor) -> None:
+        if history.dim() != 3 or history.shape[-1] != self.num_obs:
+            raise ValueError(f"history must be (B, H, {self.num_obs}), got {tuple(history.shape)}")
+
+
+class StateEstimator(_Estimator):
     """Online encoder (MLP + GRU + linear head), reference encoder and SwAV prototypes."""
 
     def __init__(self, num_obs: int, cfg: EstimatorConfig | None = None, num_segments: int = 18, num_wheels: int = 4):
@@ -159,11 +175,6 @@ class StateEstimator(nn.Module):
         return heads + (("latent", self.cfg.latent_dim),)
 
     @property
-    def num_outputs(self) -> int:
-        """Size of `forward`'s output (the ONNX export's "estimate")."""
-        return sum(size for _, size in self.parts)
-
-    @property
     def num_features(self) -> int:
         """Size of what the actor reads (`to_features`): all of the output."""
         return self.num_outputs
@@ -177,8 +188,7 @@ class StateEstimator(nn.Module):
         """(B, H, num_obs), newest frame last, and h_{t-1} (B, gru_hidden) (None: zeros, an episode's
         start) -> (B, num_outputs), the collision part logits, and h_t. In window mode h_{t-1} is not
         read: the GRU starts from zero over the window."""
-        if history.dim() != 3 or history.shape[-1] != self.num_obs:
-            raise ValueError(f"history must be (B, H, {self.num_obs}), got {tuple(history.shape)}")
+        self._check_window(history)
         if self.cfg.memory == "window":
             _, h = self.gru(self.frame(history))
         else:
@@ -196,11 +206,6 @@ class StateEstimator(nn.Module):
             out, hidden = self(window, torch.where(start[:, None], 0.0, hidden))
             outs.append(out)
         return torch.stack(outs)
-
-    def split(self, out: torch.Tensor) -> dict[str, torch.Tensor]:
-        """The output's parts by name (only the configured heads', and the latent)."""
-        names, sizes = zip(*self.parts)
-        return dict(zip(names, out.split(sizes, dim=-1)))
 
     def to_features(self, out: torch.Tensor) -> torch.Tensor:
         """What the actor consumes, from an output of `forward`: [v_hat, collision probabilities, u_hat,
@@ -236,7 +241,7 @@ class StateEstimator(nn.Module):
         return weighted
 
 
-class ContextEstimator(nn.Module):
+class ContextEstimator(_Estimator):
     """DreamWaQ's context-aided estimator network, CENet (Nahrendra, Yu and Myung, "DreamWaQ: Learning
     Robust Quadrupedal Locomotion With Implicit Terrain Imagination via Deep Reinforcement Learning",
     ICRA 2023, Sec. III-C), written from the paper's description.
@@ -267,10 +272,6 @@ class ContextEstimator(nn.Module):
         return (("velocity", 3), ("latent", self.cfg.latent_dim), ("latent_log_var", self.cfg.latent_dim))
 
     @property
-    def num_outputs(self) -> int:
-        return sum(size for _, size in self.parts)
-
-    @property
     def num_features(self) -> int:
         return 3 + self.cfg.latent_dim  # v_hat and mu: the log variance only trains the VAE
 
@@ -281,17 +282,12 @@ class ContextEstimator(nn.Module):
     def forward(self, history: torch.Tensor, hidden: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, H, num_obs), newest frame last -> (B, num_outputs) and an empty state (B, 0); `hidden`
         is not read."""
-        if history.dim() != 3 or history.shape[-1] != self.num_obs:
-            raise ValueError(f"history must be (B, H, {self.num_obs}), got {tuple(history.shape)}")
+        self._check_window(history)
         return self.head(self.encoder(history.flatten(1))), history.new_zeros(len(history), 0)
 
     def sequence(self, history: torch.Tensor, hidden: torch.Tensor, starts: torch.Tensor) -> torch.Tensor:
         """A rollout's outputs (T, B, num_outputs) from its windows (T, B, H, num_obs): one batched call."""
         return self(history.flatten(0, 1))[0].unflatten(0, starts.shape)
-
-    def split(self, out: torch.Tensor) -> dict[str, torch.Tensor]:
-        names, sizes = zip(*self.parts)
-        return dict(zip(names, out.split(sizes, dim=-1)))
 
     def to_features(self, out: torch.Tensor) -> torch.Tensor:
         """[v_hat, mu] from an output of `forward` (not detached: the caller decides)."""

@@ -87,14 +87,8 @@ class P3OConfig(PPOConfig):
                                       "a skill with smaller rewards keeps its share of the gradient (PopArt's "
                                       "per-task idea, Hessel et al. 2019): joint cpu preset, platform climbing at "
                                       "level 1 0.45 vs 0.14 over iterations 200-350, recovery equal "
-                                      "(docs/decisions.md); or the whole batch (rsl_rl's)")
-
-    @classmethod
-    def from_dict(cls, data: dict, prefix: str = "") -> "P3OConfig":
-        # saved before `advantage_groups` existed: those runs normalized over the batch
-        if isinstance(data, dict) and "advantage_groups" not in data:
-            data = {**data, "advantage_groups": "batch"}
-        return super().from_dict(data, prefix)
+                                      "(docs/decisions.md); or the whole batch (rsl_rl's)",
+                                  absent="batch")  # runs saved before the field normalized over the batch
 
 
 def gae(rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor, last_values: torch.Tensor,
