@@ -12,16 +12,19 @@ import sys
 from mujica.config import ConfigError, check_output_file
 
 
-def _positive(kind):
+def _positive(kind, zero: bool = False):
     def parse(text: str):
         try:
             value = kind(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-        if not value > 0 or value != value or value == float("inf"):
-            raise argparse.ArgumentTypeError(f"must be > 0 and finite, got {text}")
+        if not (value >= 0 if zero else value > 0) or value != value or value == float("inf"):
+            raise argparse.ArgumentTypeError(f"must be {'>=' if zero else '>'} 0 and finite, got {text}")
         return value
     return parse
+
+
+nonnegative_int = _positive(int, zero=True)
 
 
 # flags of `mujica train` that a resume may not change: the run's own configuration is used
@@ -162,7 +165,7 @@ def _curves(args) -> None:
         check_tasks(args.tasks, args.levels)
     runs = parse_runs(args.runs)
     curves = learning_curves(runs, args.tasks, args.levels, args.robots, args.tags, args.out, args.every,
-                             args.until, args.smooth)
+                             args.until, args.smooth, args.seed)
     print(json.dumps({"out": args.out, "checkpoints": len(curves["scores"])}))
 
 
@@ -460,6 +463,9 @@ def main(argv: list[str] | None = None) -> None:
                    help="only iterations up to N: runs of different lengths compared at equal iterations")
     p.add_argument("--smooth", type=positive_int, default=1, metavar="K",
                    help="plot the tags as trailing means over K iterations")
+    p.add_argument("--seed", type=nonnegative_int, default=0,
+                   help="evaluation seed the checkpoints are scored on (default 0; mujica eval --seeds N uses "
+                        "0..N-1, so pick a checkpoint on another, e.g. 100)")
     p.add_argument("--out", default="curves.png", help="the plot; .json and .csv beside it")
     p.set_defaults(func=_curves)
 

@@ -10,7 +10,7 @@ from mujica.config import ConfigError
 from mujica.evaluate.curves import checkpoints, learning_curves, parse_runs, read_scalars, scalar
 
 
-def test_checkpoints_scored_by_the_protocol_and_plotted(tiny_runs, tmp_path):
+def test_checkpoints_scored_by_the_protocol_and_plotted(tiny_runs, tmp_path, monkeypatch):
     source = tiny_runs["p3o"].log_dir
     assert [it for it, _ in checkpoints(source)] == [1, 2]
     assert [it for it, _ in checkpoints(source, every=5)] == [1, 2]  # the first, every 5th, and the last
@@ -20,7 +20,12 @@ def test_checkpoints_scored_by_the_protocol_and_plotted(tiny_runs, tmp_path):
     runs = parse_runs([f"tiny={run}"])
     assert runs == {"tiny": [run]}
     out = str(tmp_path / "curves.png")
-    curves = learning_curves(runs, ["slope_recovery"], [1], robots=1, tags=["p3o/mean_cost_*"], out=out)
+    import mujica.evaluate.run as evaluate_run
+    seeds, real = [], evaluate_run.run_task
+    monkeypatch.setattr(evaluate_run, "run_task", lambda *a, seed, **k: seeds.append(seed) or real(*a, seed=seed, **k))
+    # scored on a seed the final evaluation does not use: choosing a checkpoint does not peek at the report's episodes
+    curves = learning_curves(runs, ["slope_recovery"], [1], robots=1, tags=["p3o/mean_cost_*"], out=out, seed=100)
+    assert seeds == [100] and curves["seed"] == 100
     assert os.path.getsize(out) > 10_000
     assert [(s["iteration"], s["steps"]) for s in curves["scores"]] == [(2, 2 * 16 * 8)]  # its own budget
     success = curves["scores"][0]["slope_recovery"]["success"]

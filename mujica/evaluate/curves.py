@@ -78,9 +78,10 @@ def smoothed(values: np.ndarray, window: int) -> np.ndarray:
     return (sums[1:] - sums[np.arange(1, len(values) + 1) - counts]) / counts
 
 
-def score_checkpoint(path: str, tasks: list[str], levels: list[int], robots: int) -> dict:
-    """{task: {"success": [per level], "violation_rate": [...], "fall_rate": [...]}} and the budget; a
-    stage-2 checkpoint's tasks also hold "fall_response" (its share within 0.5 s, all levels pooled)."""
+def score_checkpoint(path: str, tasks: list[str], levels: list[int], robots: int, seed: int = 0) -> dict:
+    """{task: {"success": [per level], "violation_rate": [...], "fall_rate": [...]}} and the budget, on
+    evaluation seed `seed`; a stage-2 checkpoint's tasks also hold "fall_response" (its share within
+    0.5 s, all levels pooled)."""
     from mujica.evaluate.run import EvalConfig, run_task, summarize_cells
     from mujica.evaluate.tasks import TASK
     from mujica.learn.checkpoint import load_checkpoint
@@ -96,7 +97,7 @@ def score_checkpoint(path: str, tasks: list[str], levels: list[int], robots: int
     policy = load_policy(policy_path)
     out = {"steps": header["budget"].get("env_steps"), "wall_s": header["budget"].get("wall_s")}
     for name in tasks:
-        run = run_task(policy_path, policy.spec, TASK[name], cfg, seed=0)
+        run = run_task(policy_path, policy.spec, TASK[name], cfg, seed=seed)
         cells = summarize_cells(name, levels, [run])
         out[name] = {k: [c[k] for c in cells] for k in ("success", "violation_rate", "fall_rate")}
         if run.get("switching") is not None:
@@ -105,19 +106,22 @@ def score_checkpoint(path: str, tasks: list[str], levels: list[int], robots: int
 
 
 def learning_curves(runs: dict[str, list[str]], tasks: list[str], levels: list[int], robots: int,
-                    tags: list[str], out: str, every: int = 1, until: int | None = None, smooth: int = 1) -> dict:
-    """Score every checkpoint (none without tasks), plot success per task (one panel per task and
-    level) and the tags (trailing mean over `smooth` iterations) against environment steps, up to
-    iteration `until`; writes `out` (.png), and beside it .json and .csv with the numbers."""
+                    tags: list[str], out: str, every: int = 1, until: int | None = None, smooth: int = 1,
+                    seed: int = 0) -> dict:
+    """Score every checkpoint (none without tasks) on evaluation seed `seed`, plot success per task
+    (one panel per task and level) and the tags (trailing mean over `smooth` iterations) against
+    environment steps, up to iteration `until`; writes `out` (.png), and beside it .json and .csv with
+    the numbers. A checkpoint chosen by these scores is then evaluated on other seeds: `mujica eval
+    --seeds N` uses 0..N-1, so choosing on seed 0 would choose on the report's own episodes."""
     from tqdm import tqdm
 
     todo = [(label, folder, it, path) for label, folders in runs.items() for folder in folders
             for it, path in (checkpoints(folder, every, until) if tasks else [])]
     scores = []
     for label, folder, it, path in tqdm(todo, desc="checkpoints", unit="ckpt"):
-        scores.append({"label": label, "run": folder, "iteration": it, **score_checkpoint(path, tasks, levels, robots)})
+        scores.append({"label": label, "run": folder, "iteration": it, **score_checkpoint(path, tasks, levels, robots, seed)})
     curves = {"tasks": tasks, "levels": levels, "robots": robots, "scores": scores, "tags": {},
-              "labels": list(runs), "until": until, "smooth": smooth}
+              "labels": list(runs), "until": until, "smooth": smooth, "seed": seed}
     for label, folders in runs.items():
         for folder in folders:
             scalars = read_scalars(folder)
