@@ -209,7 +209,7 @@ def _eval(args) -> None:
     result = evaluate_policy(args.policy, out, cfg, label=args.label)
     for cell in result["cells"]:
         print(f"{cell['task']:<18} level {cell['level']:>2}  success {cell['success']:.2f} +- {cell['success_std']:.2f}  "
-              f"falls {cell['fall_rate']:.2f}  violations {cell['violation_rate']:.4f}")
+              f"falls {cell['fall_rate']:.2f}  left lane {cell['off_lane_rate']:.2f}  violations {cell['violation_rate']:.4f}")
     for task, summary in (result["selector"] or {}).get("tasks", {}).items():
         print(f"{task:<18} {describe(summary)}")
     print(json.dumps({"out": os.path.abspath(out), "time_s": result["time_s"], "cells": len(result["cells"])}))

@@ -326,7 +326,7 @@ class Layout:
     Lane k spans y in [border + k w, border + (k + 1) w) with w = lane_width; its features start at
     x = border, at height 0, and after the last one the lane stays at its end height to the map's
     end. Robots run along a lane's centre line (`point`). Neighbouring lanes may differ in height:
-    a robot that leaves its lane meets a wall or a drop, which is its own failure."""
+    a robot that leaves its lane (`off_lane`) has failed, and the evaluation counts it so."""
 
     def __init__(self, lanes: list[list[Feature]], lane_width: float = 4.0, horizontal_scale: float = 0.1,
                  border: float = 2.0, tail: float = 2.0):
@@ -363,6 +363,12 @@ class Layout:
         distance = torch.as_tensor(distance, dtype=torch.float32)
         lane, distance = torch.broadcast_tensors(lane, distance)
         return torch.stack([self.border + distance, self.border + (lane + 0.5) * self.lane_width], -1)
+
+    def off_lane(self, lane: torch.Tensor, xy: torch.Tensor) -> torch.Tensor:
+        """(N,) bool: (x, y) (N, 2) outside lane `lane` (N,) sideways: past its edge, on a neighbour's
+        terrain or the border (and beyond the border there is no ground)."""
+        centre = self.border + (lane.to(xy.dtype) + 0.5) * self.lane_width
+        return (xy[:, 1] - centre).abs() > 0.5 * self.lane_width
 
     def feature_start(self, lane: int, index: int) -> float:
         """Distance along lane `lane` at which its feature `index` begins."""

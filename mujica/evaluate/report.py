@@ -33,7 +33,8 @@ MODES = {"oracle": "oracle indicator", "selector": "with skill selector (ours)",
 MEANING = """\
 **What each number means.** *Success*: share of episodes that succeed at the task, as defined in
 `mujica/env/success.py`, mean ± standard deviation over the evaluation seeds. *Fall rate*: share
-of episodes ended by a base collision. *Violation rate*: share of joint-steps at the DC-motor limit
+of episodes ended by a base collision. *Left lane*: share of episodes in which the robot left its
+lane sideways (failed; one that then drives off the layout's edge is not a diverged simulation). *Violation rate*: share of joint-steps at the DC-motor limit
 (the PD torque at or beyond the torque-speed envelope). *Tracking error*: mean speed error after
 the first second of an episode, m/s. Fall, violation and tracking columns are means over the
 evaluation levels. *Outside envelope*: share of thigh-joint samples whose torque lies outside the
@@ -341,9 +342,10 @@ def _safety_section(evals: list[Evaluation]) -> str:
             cells = _cells(ev, task)
             if cells:
                 rows.append([task, ev.label, _pct(_mean(c.get("fall_rate") for c in cells)),
+                             _pct(_mean(c.get("off_lane_rate") for c in cells)),
                              _pct(_mean(c.get("violation_rate") for c in cells)),
                              _num(_mean(c.get("tracking_error") for c in cells))])
-    header = ["Task", "Policy", "Fall rate", "DC-motor violation rate", "Tracking error (m/s)"]
+    header = ["Task", "Policy", "Fall rate", "Left lane", "DC-motor violation rate", "Tracking error (m/s)"]
     return "## Falls, DC-motor violations and tracking (mean over levels)\n\n" + _table(header, rows)
 
 

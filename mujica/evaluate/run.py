@@ -141,7 +141,9 @@ def run_task(policy_path: str, spec: dict, task, cfg: EvalConfig, seed: int, pro
     estimates = _Estimates(n) if policy.estimator is not None else None
     samples = {k: [] for k in ("q", "qd", "tau", "desired")}
     thighs = list(robot.THIGH_IDS)
+    left_lane = torch.zeros(n, dtype=torch.bool)  # left its lane sideways during its first episode: failed
     for t in range(env.max_episode_length):
+        left_lane |= ~recorded & env.terrain.off_lane(lane, env.base_pos[:, :2].cpu())
         first = (~recorded).to(env.device)
         motors_on = first & (env.episode_length_buf >= env.passive_steps)  # this step's, for the state obs came from
         if selector is not None:
@@ -166,7 +168,7 @@ def run_task(policy_path: str, spec: dict, task, cfg: EvalConfig, seed: int, pro
         episodes = extras["episodes"]
         ids = episodes["env_ids"].cpu()
         new = ~recorded[ids]
-        for key, value in episodes.items():
+        for key, value in _off_lane_counted(episodes, left_lane[ids]).items():
             if key != "env_ids":
                 records.setdefault(key, torch.zeros(n, dtype=value.dtype))[ids[new]] = value.cpu()[new]
         recorded[ids] = True
@@ -180,6 +182,15 @@ def run_task(policy_path: str, spec: dict, task, cfg: EvalConfig, seed: int, pro
             "samples": {k: torch.cat(v).numpy() if v else np.zeros((0, 4), np.float32) for k, v in samples.items()},
             "diverged_total": env.sim.diverged_total,
             "switching": choices.measure(env.dt) if selector is not None else None}
+
+
+def _off_lane_counted(episodes: dict, left_lane: torch.Tensor) -> dict:
+    """The ended episodes' records with `off_lane`: a robot that left its lane sideways failed (its
+    tracking error alone may not say so: 2 m in 20 s is 0.1 m/s), and one that then fell off the
+    layout's edge into free fall (stopped by the runaway bound) did not diverge: it left the course."""
+    left = left_lane.to(episodes["success"].device)
+    return {**episodes, "success": episodes["success"] & ~left, "diverged": episodes["diverged"] & ~left,
+            "off_lane": left}
 
 
 def _mean(values: torch.Tensor) -> float | None:
@@ -212,6 +223,7 @@ def summarize_cells(task: str, levels: list[int], runs: list[dict]) -> list[dict
             "success_std": round(float(np.std(per_seed, ddof=1)) if len(per_seed) > 1 else 0.0, 6),
             "success_per_seed": [round(s, 6) for s in per_seed],
             "fall_rate": round(float(pooled["fall"].float().mean()), 6),
+            "off_lane_rate": round(float(pooled["off_lane"].float().mean()), 6),
             "violation_rate": round(float(pooled["violation_rate"].mean()), 7),
             "tracking_error": _mean(pooled["tracking_error"]) if moving else None,
             "estimator": None if est["count"] == 0 else {
@@ -317,7 +329,7 @@ def _label(path: str) -> str:
     return os.path.basename(folder) if name in ("policy.pt",) or name.startswith("model_") else os.path.splitext(name)[0]
 
 
-CSV_FIELDS = ("task", "level", "success", "success_std", "fall_rate", "violation_rate", "tracking_error",
+CSV_FIELDS = ("task", "level", "success", "success_std", "fall_rate", "off_lane_rate", "violation_rate", "tracking_error",
               "velocity_error", "collision_accuracy", "wheel_distance_error", "episodes", "diverged")
 
 
