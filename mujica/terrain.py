@@ -326,7 +326,7 @@ class Layout:
     Lane k spans y in [border + k w, border + (k + 1) w) with w = lane_width; its features start at
     x = border, at height 0, and after the last one the lane stays at its end height to the map's
     end. Robots run along a lane's centre line (`point`). Neighbouring lanes may differ in height:
-    a robot that leaves its lane (`off_lane`) has failed, and the evaluation counts it so."""
+    a robot that leaves its lane (`off_lane`) is counted by the evaluation."""
 
     def __init__(self, lanes: list[list[Feature]], lane_width: float = 4.0, horizontal_scale: float = 0.1,
                  border: float = 2.0, tail: float = 2.0):

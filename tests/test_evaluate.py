@@ -242,20 +242,20 @@ def test_a_robot_that_leaves_its_lane_sideways_is_off_lane():
     assert layout.off_lane(lane, xy).tolist() == [False, False, False, True, True]  # the last: on lane 0's side
 
 
-def test_leaving_the_lane_fails_the_episode_and_is_not_a_divergence(policies, tmp_path):
+def test_leaving_the_lane_is_counted_and_is_not_a_divergence(policies, tmp_path):
     from mujica.evaluate.run import _off_lane_counted
 
     ended = {"env_ids": torch.arange(3), "success": torch.tensor([True, True, False]),
              "diverged": torch.tensor([False, False, True])}
     counted = _off_lane_counted(ended, torch.tensor([False, True, True]))
-    assert counted["success"].tolist() == [True, False, False]
+    assert counted["success"].tolist() == [True, True, False]  # the paper's success: velocity tracking
     assert counted["diverged"].tolist() == [False, False, False]  # fell off the layout's edge after leaving
     assert counted["off_lane"].tolist() == [False, True, True]
     # wired through the evaluation: on a 2 cm wide lane every dropped robot leaves it while it falls
     task = TaskConfig(lane_width=0.02, drop_lateral=0.0)
     cfg = EvalConfig(tasks=("slope_recovery",), levels=(1,), seeds=1, robots=2, num_threads=1, task=task)
     cell = evaluate_policy(policies["p3o"], str(tmp_path / "narrow"), cfg, quiet=True)["cells"][0]
-    assert cell["off_lane_rate"] == 1.0 and cell["success"] == 0.0
+    assert cell["off_lane_rate"] == 1.0
     wide = EvalConfig(tasks=("slope_recovery",), levels=(1,), seeds=1, robots=2, num_threads=1)
     assert evaluate_policy(policies["p3o"], str(tmp_path / "wide"), wide, quiet=True)["cells"][0]["off_lane_rate"] == 0.0
 

@@ -34,7 +34,8 @@ MEANING = """\
 **What each number means.** *Success*: share of episodes that succeed at the task, as defined in
 `mujica/env/success.py`, mean ± standard deviation over the evaluation seeds. *Fall rate*: share
 of episodes ended by a base collision. *Left lane*: share of episodes in which the robot left its
-lane sideways (failed; one that then drives off the layout's edge is not a diverged simulation). *Violation rate*: share of joint-steps at the DC-motor limit
+lane sideways (success stays the paper's velocity tracking, which a slow drift can meet; one that
+drives off the layout's edge is not counted as a diverged simulation). *Violation rate*: share of joint-steps at the DC-motor limit
 (the PD torque at or beyond the torque-speed envelope). *Tracking error*: mean speed error after
 the first second of an episode, m/s. Fall, violation and tracking columns are means over the
 evaluation levels. *Outside envelope*: share of thigh-joint samples whose torque lies outside the

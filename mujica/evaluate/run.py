@@ -185,12 +185,12 @@ def run_task(policy_path: str, spec: dict, task, cfg: EvalConfig, seed: int, pro
 
 
 def _off_lane_counted(episodes: dict, left_lane: torch.Tensor) -> dict:
-    """The ended episodes' records with `off_lane`: a robot that left its lane sideways failed (its
-    tracking error alone may not say so: 2 m in 20 s is 0.1 m/s), and one that then fell off the
-    layout's edge into free fall (stopped by the runaway bound) did not diverge: it left the course."""
-    left = left_lane.to(episodes["success"].device)
-    return {**episodes, "success": episodes["success"] & ~left, "diverged": episodes["diverged"] & ~left,
-            "off_lane": left}
+    """The ended episodes' records with `off_lane`, the robots that left their lane sideways. Success
+    stays the paper's (velocity tracking: a 2 m drift in 20 s is 0.1 m/s of error, within the
+    tolerance), so `off_lane` is reported beside it; a robot that drove off the layout's edge into free
+    fall (ended by the runaway bound) did not diverge: it left the course."""
+    left = left_lane.to(episodes["diverged"].device)
+    return {**episodes, "diverged": episodes["diverged"] & ~left, "off_lane": left}
 
 
 def _mean(values: torch.Tensor) -> float | None:

@@ -51,8 +51,8 @@ class TaskConfig(Config):
                                         "front wheels) then starts ~0.2 m from it")
     climb_episode_s: float = param(5.0, gt=0, doc="s: the 3 s to climb, the 1 s hold, and a second of margin")
     drop_lateral: float = param(0.5, ge=0, doc="m: recovery drops uniform across the lane's centre line +- this")
-    lane_width: float = param(4.0, gt=0, doc="m: a robot that drifts 2 m sideways has failed (the evaluation "
-                              "counts it off_lane), though 2 m in 20 s is only 0.1 m/s of tracking error")
+    lane_width: float = param(4.0, gt=0, doc="m: a robot 2 m off its lane's centre line is counted off_lane (2 m in "
+                              "20 s is only 0.1 m/s of tracking error, so success does not say it)")
 
 
 @dataclasses.dataclass(frozen=True)
