@@ -19,12 +19,9 @@ import json
 import torch
 
 from mujica.evaluate.run import EvalConfig, make_task_env
-from mujica.evaluate.tasks import LEAD, TASK, training_level
+from mujica.evaluate.tasks import TASK, training_level
 from mujica.learn.policy import load_policy, resolve_policy
 from mujica.terrain import STEP_WIDTH, stairs_step_height
-
-FLIGHT_TREADS = 8
-CYCLE = 2 * FLIGHT_TREADS * STEP_WIDTH + 2 * 1.5  # up, landing, down, landing (mujica/evaluate/tasks.py)
 
 
 def run(path: str, level: int, robots: int) -> dict:
@@ -34,26 +31,30 @@ def run(path: str, level: int, robots: int) -> dict:
     policy = load_policy(path, num_envs=env.num_envs)
     zeta = spec["skill_indicators"]["move"]
     rise = stairs_step_height(training_level(level))
+    layout = env.terrain
+    flights = [k for k, f in enumerate(layout.lanes[0]) if f.kind == "stairs_up"]
+    flight_treads = round(layout.lanes[0][flights[0]].length / STEP_WIDTH)
+    second_flight_x = float(layout.point(0, layout.feature_start(0, flights[1]))[0])  # world x where it begins
     start = env.base_pos.clone().cpu()
-    start_ground = env.terrain.height(env.base_pos[:, :2]).cpu()
+    start_ground = layout.height(env.base_pos[:, :2]).cpu()
     first = torch.ones(env.num_envs, dtype=torch.bool)  # robots still in their first episode: the ones measured
     fell = torch.zeros(env.num_envs, dtype=torch.bool)
     best = torch.zeros(env.num_envs)  # the highest tread under the base so far
     second = torch.zeros(env.num_envs, dtype=torch.bool)  # on the second flight up
-    left = torch.zeros(env.num_envs, dtype=torch.bool)  # left the lane sideways (mujica eval: off_lane, failed)
+    left = torch.zeros(env.num_envs, dtype=torch.bool)  # left the lane sideways (mujica eval: off_lane)
     trace = []
     steps_per_s = round(1.0 / env.dt)
     for t in range(env.max_episode_length):
-        left |= first & env.terrain.off_lane(lane, env.base_pos[:, :2].cpu())
+        left |= first & layout.off_lane(lane, env.base_pos[:, :2].cpu())
         obs, _, _, extras = env.step(policy(obs, skill_indicator=zeta))
         ended = extras["terminal_ids"].cpu()
         episodes = extras["episodes"]  # the ended episodes' records, as `mujica eval` counts them
         ids = episodes["env_ids"].cpu()
         fell[ids] |= first[ids] & episodes["fall"].cpu()
-        treads = (env.terrain.height(env.base_pos[:, :2]).cpu() - start_ground) / rise
+        treads = (layout.height(env.base_pos[:, :2]).cpu() - start_ground) / rise
         dx = (env.base_pos.cpu() - start)[:, 0]
         best = torch.where(first, torch.maximum(best, treads), best)
-        second |= first & (dx + start[:, 0] > LEAD + CYCLE)
+        second |= first & (env.base_pos[:, 0].cpu() > second_flight_x)
         first[ended] = False  # ended: its respawn is another start
         policy.reset(extras["terminal_ids"])
         if (t + 1) % steps_per_s == 0:
@@ -68,7 +69,7 @@ def run(path: str, level: int, robots: int) -> dict:
     return {"level": level, "riser_m": round(rise, 4), "robots": env.num_envs,
             "highest_tread_median": float(reached.median()),
             "reached_first_tread": round(float((reached >= 1).float().mean()), 3),
-            "reached_flight_top": round(float((reached >= FLIGHT_TREADS).float().mean()), 3),
+            "reached_flight_top": round(float((reached >= flight_treads).float().mean()), 3),
             "reached_second_flight": round(float(second.float().mean()), 3),
             "fallen": round(float(fell.float().mean()), 3), "left_lane": round(float(left.float().mean()), 3),
             "trace": trace}

@@ -24,8 +24,6 @@ def _positive(kind, zero: bool = False):
     return parse
 
 
-nonnegative_int = _positive(int, zero=True)
-
 
 # flags of `mujica train` that a resume may not change: the run's own configuration is used
 _FIXED_ON_RESUME = {"preset": "--preset", "config": "--config", "num_envs": "--num-envs", "backend": "--backend",
@@ -321,7 +319,7 @@ def _resolve_names(args) -> None:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="mujica", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
-    positive_int, positive_float = _positive(int), _positive(float)
+    positive_int, positive_float, nonnegative_int = _positive(int), _positive(float), _positive(int, zero=True)
 
     p = sub.add_parser("train", help="train the stage-1 policy")
     p.add_argument("--preset", help="a named configuration (mujica presets lists them; default cpu)")

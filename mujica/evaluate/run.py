@@ -141,10 +141,11 @@ def run_task(policy_path: str, spec: dict, task, cfg: EvalConfig, seed: int, pro
     estimates = _Estimates(n) if policy.estimator is not None else None
     samples = {k: [] for k in ("q", "qd", "tau", "desired")}
     thighs = list(robot.THIGH_IDS)
-    left_lane = torch.zeros(n, dtype=torch.bool)  # left its lane sideways during its first episode: failed
+    lane_on_device = lane.to(env.device)
+    left_lane = torch.zeros(n, dtype=torch.bool, device=env.device)  # left its lane sideways in its first episode
     for t in range(env.max_episode_length):
-        left_lane |= ~recorded & env.terrain.off_lane(lane, env.base_pos[:, :2].cpu())
         first = (~recorded).to(env.device)
+        left_lane |= first & env.terrain.off_lane(lane_on_device, env.base_pos[:, :2])
         motors_on = first & (env.episode_length_buf >= env.passive_steps)  # this step's, for the state obs came from
         if selector is not None:
             skill = selector(obs)
@@ -168,7 +169,7 @@ def run_task(policy_path: str, spec: dict, task, cfg: EvalConfig, seed: int, pro
         episodes = extras["episodes"]
         ids = episodes["env_ids"].cpu()
         new = ~recorded[ids]
-        for key, value in _off_lane_counted(episodes, left_lane[ids]).items():
+        for key, value in _off_lane_counted(episodes, left_lane[episodes["env_ids"]]).items():
             if key != "env_ids":
                 records.setdefault(key, torch.zeros(n, dtype=value.dtype))[ids[new]] = value.cpu()[new]
         recorded[ids] = True
@@ -189,8 +190,7 @@ def _off_lane_counted(episodes: dict, left_lane: torch.Tensor) -> dict:
     stays the paper's (velocity tracking: a 2 m drift in 20 s is 0.1 m/s of error, within the
     tolerance), so `off_lane` is reported beside it; a robot that drove off the layout's edge into free
     fall (ended by the runaway bound) did not diverge: it left the course."""
-    left = left_lane.to(episodes["diverged"].device)
-    return {**episodes, "diverged": episodes["diverged"] & ~left, "off_lane": left}
+    return {**episodes, "diverged": episodes["diverged"] & ~left_lane, "off_lane": left_lane}
 
 
 def _mean(values: torch.Tensor) -> float | None:
