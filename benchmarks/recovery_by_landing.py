@@ -6,7 +6,7 @@ side and feet?
 
 POLICY is a policy file, a checkpoint (model_N.pt) or a shipped name. The `mujica eval` recovery task
 (robots dropped with motors off for the 2 s fall, then 4 s with the mean action) once per policy, the
-same drops for each; a robot's landing is its tilt 0.1 s after the fall ends: "on its back" above
+same drops for each; a robot's landing is its tilt as the fall ends (the same for every policy): "on its back" above
 2 rad (115 deg), "on its side" 1-2 rad, "near upright" below 1. For each group: the share that is
 ever upright (tilt below the success rule's 0.35 rad) and the share that meets the success rule
 (mujica/env/success.py, read from the episode record). Found that v2 (and every earlier recovery
@@ -34,7 +34,7 @@ def run(path: str, task: str, level: int, robots: int, seed: int) -> dict:
     env, _, obs = make_task_env(spec, TASK[task], cfg, seed)
     policy = load_policy(path, num_envs=env.num_envs)
     upright_angle = env.cfg.rewards.upright_angle
-    landing_step = round(env.cfg.skills.recover.free_fall_s / env.dt) + 5  # 0.1 s after the motors come on
+    landing_step = round(env.cfg.skills.recover.free_fall_s / env.dt)  # the fall's last step: no policy had a say yet
     n = env.num_envs
     landed = torch.full((n,), float("nan"))
     ever_upright = torch.zeros(n, dtype=torch.bool)

@@ -242,6 +242,20 @@ def test_kappa_ramps_from_its_start_to_its_final_value():
     assert _agent(kappa_ramp_iterations=0).kappa == 1.0  # no ramp: the full weight from the first update
 
 
+def test_kappa_holds_at_its_start_before_the_ramp():
+    agent = _agent(kappa=1.0, kappa_start=0.0, kappa_hold_iterations=3, kappa_ramp_iterations=2)
+    seen = []
+    for _ in range(7):
+        _rollout(agent, torch.ones(4, 2))
+        seen.append(agent.update()["kappa"])
+    assert seen == pytest.approx([0.0, 0.0, 0.0, 0.0, 0.5, 1.0, 1.0])
+    held = _agent(kappa=1.0, kappa_start=0.0, kappa_hold_iterations=3, kappa_ramp_iterations=0)
+    for _ in range(3):
+        _rollout(held, torch.ones(4, 2))
+        assert held.update()["kappa"] == 0.0
+    assert held.kappa == 1.0  # no ramp after the hold: the full weight at once
+
+
 # --- recovery's goal is reachable: the standing pose's own sag, the curriculum under exploration noise ---------
 def test_a_robot_standing_on_the_default_targets_meets_the_standing_test(small_cfg):
     """PD at Kp 40 sags under the robot's weight: the default pose's targets leave the legs 0.57 rad

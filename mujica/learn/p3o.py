@@ -20,8 +20,8 @@ Choices the paper leaves open:
   centred, so L_Ci is zero at the old policy and at the start of an update the gate opens exactly
   when the batch's cost rate is over its limit. Dividing A_C by its std (`cost_advantage="scaled"`,
   the earlier choice) puts L_Ci and the excess in different units. kappa is the penalty weight;
-  it can ramp up from `kappa_start` over `kappa_ramp_iterations` (NP3O's schedule): a skill that
-  needs peak torque is found first and made safe after.
+  it can ramp up from `kappa_start` over `kappa_ramp_iterations` (NP3O's schedule), after
+  `kappa_hold_iterations` at its start: a skill that needs peak torque is found first and made safe after.
 - The cost critics' value loss is not clipped: clip_param bounds a change of the normalized reward
   value, while raw cost returns are O(10) early on.
 - Observations are normalized when collected (the normalizers learn in `act` only) and stored
@@ -73,6 +73,9 @@ class P3OConfig(PPOConfig):
                                "recovery alone, 45 min: more upright and stand reward than kappa 1 throughout "
                                "(docs/decisions.md)")
     kappa_ramp_iterations: int = param(200, ge=0, doc="iterations of the ramp; 0: kappa from the first iteration")
+    kappa_hold_iterations: int = param(0, ge=0, doc="iterations kappa stays at kappa_start before its ramp begins: "
+                                       "flipping over from the back is found only with the DC-motor penalty off "
+                                       "(recovery alone: from ~350 iterations, docs/decisions.md)")
     cost_advantage: str = param("centred", choices=("centred", "scaled"),
                                 doc="centred: Eq. 10's units; scaled: also divided by the batch std (earlier)")
     cost_limits: tuple[float, ...] = param(
@@ -384,11 +387,15 @@ class P3O:
 
     @property
     def kappa(self) -> float:
-        """The penalty weight of the next update: kappa_start ramped linearly to kappa."""
+        """The penalty weight of the next update: kappa_start for kappa_hold_iterations, then ramped
+        linearly to kappa."""
         cfg = self.cfg
-        if self.updates >= cfg.kappa_ramp_iterations:
+        ramped = self.updates - cfg.kappa_hold_iterations
+        if ramped < 0:
+            return cfg.kappa_start
+        if ramped >= cfg.kappa_ramp_iterations:
             return cfg.kappa
-        return cfg.kappa_start + (cfg.kappa - cfg.kappa_start) * self.updates / cfg.kappa_ramp_iterations
+        return cfg.kappa_start + (cfg.kappa - cfg.kappa_start) * ramped / cfg.kappa_ramp_iterations
 
     # --- inference and checkpoints -------------------------------------------------------------
 
