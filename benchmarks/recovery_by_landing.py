@@ -3,8 +3,10 @@ side and feet?
 
     OMP_NUM_THREADS=1 python benchmarks/recovery_by_landing.py POLICY [POLICY ...] [--task slope_recovery]
         [--level 1 --robots 64 --seed 0]
+    OMP_NUM_THREADS=1 python benchmarks/recovery_by_landing.py --curve OUT.png LABEL=RUN_DIR [...] [--every 2]
 
-POLICY is a policy file, a checkpoint (model_N.pt) or a shipped name. The `mujica eval` recovery task
+POLICY is a policy file, a checkpoint (model_N.pt) or a shipped name; with --curve, every `--every`-th
+checkpoint of each run is scored and plotted against environment steps (OUT.json beside it). The `mujica eval` recovery task
 (robots dropped with motors off for the 2 s fall, then 4 s with the mean action) once per policy, the
 same drops for each; a robot's landing is its tilt as the fall ends (the same for every policy): "on its back" above
 2 rad (115 deg), "on its side" 1-2 rad, "near upright" below 1. For each group: the share that is
@@ -21,6 +23,7 @@ import json
 import torch
 
 from mujica.env.rewards import tilt
+from mujica.evaluate.curves import checkpoints, steps_per_iteration
 from mujica.evaluate.run import EvalConfig, make_task_env
 from mujica.evaluate.tasks import TASK
 from mujica.learn.policy import load_policy, resolve_policy
@@ -65,14 +68,52 @@ def run(path: str, task: str, level: int, robots: int, seed: int) -> dict:
     return out
 
 
+def curve(runs: list[str], out: str, every: int, **kw) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scores = []
+    for arg in runs:
+        label, _, folder = arg.rpartition("=")
+        for iteration, path in checkpoints(folder, every):
+            row = run(path, **kw)
+            row.update(label=label or folder, iteration=iteration, steps=(iteration + 1) * steps_per_iteration(folder))
+            print(json.dumps(row), flush=True)
+            scores.append(row)
+    with open(out.rsplit(".", 1)[0] + ".json", "w") as f:
+        json.dump(scores, f, indent=1)
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4), sharey=True)
+    for ax, (group, _, _) in zip(axes, LANDINGS):
+        for label in dict.fromkeys(r["label"] for r in scores):
+            rows = [r for r in scores if r["label"] == label and r[group]["robots"]]
+            steps = [r["steps"] / 1e6 for r in rows]
+            line, = ax.plot(steps, [r[group]["ever_upright"] for r in rows], "-o", label=f"{label}: ever upright")
+            ax.plot(steps, [r[group]["success"] for r in rows], "--", color=line.get_color(), label=f"{label}: success")
+        ax.set_title(f"landed {group.replace('_', ' ')}")
+        ax.set_xlabel("environment steps (M)")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel(f"share of robots ({kw['task']}, level {kw['level']}, mean action)")
+    axes[-1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("policies", nargs="+", help="policy files, checkpoints or shipped names")
+    parser.add_argument("policies", nargs="+", help="policy files, checkpoints or shipped names (--curve: "
+                        "[LABEL=]RUN_DIR)")
+    parser.add_argument("--curve", metavar="OUT.png", help="score the runs' checkpoints and plot them")
+    parser.add_argument("--every", type=int, default=1, help="--curve: every N-th checkpoint (and the last)")
     parser.add_argument("--task", default="slope_recovery", choices=("slope_recovery", "stairs_recovery"))
     parser.add_argument("--level", type=int, default=1, help="evaluation level 1-10")
     parser.add_argument("--robots", type=int, default=64)
     parser.add_argument("--seed", type=int, default=0, help="evaluation seed: the same drops for every policy")
     args = parser.parse_args()
+    if args.curve:
+        curve(args.policies, args.curve, args.every, task=args.task, level=args.level, robots=args.robots,
+              seed=args.seed)
+        return
     for policy in args.policies:
         print(json.dumps(run(resolve_policy(policy), args.task, args.level, args.robots, args.seed)))
 
