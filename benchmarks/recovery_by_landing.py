@@ -23,7 +23,7 @@ import json
 import torch
 
 from mujica.env.rewards import tilt
-from mujica.evaluate.curves import checkpoints, steps_per_iteration
+from mujica.evaluate.curves import checkpoints, parse_runs, steps_per_iteration
 from mujica.evaluate.run import EvalConfig, make_task_env
 from mujica.evaluate.tasks import TASK
 from mujica.learn.policy import load_policy, resolve_policy
@@ -74,13 +74,13 @@ def curve(runs: list[str], out: str, every: int, **kw) -> None:
     import matplotlib.pyplot as plt
 
     scores = []
-    for arg in runs:
-        label, _, folder = arg.rpartition("=")
-        for iteration, path in checkpoints(folder, every):
-            row = run(path, **kw)
-            row.update(label=label or folder, iteration=iteration, steps=(iteration + 1) * steps_per_iteration(folder))
-            print(json.dumps(row), flush=True)
-            scores.append(row)
+    for label, folders in parse_runs(runs).items():  # every folder checked before any scoring
+        for k, folder in enumerate(folders):
+            for iteration, path in checkpoints(folder, every):
+                row = run(path, **kw)
+                row.update(label=label if len(folders) == 1 else f"{label} ({k + 1})", iteration=iteration, steps=(iteration + 1) * steps_per_iteration(folder))
+                print(json.dumps(row), flush=True)
+                scores.append(row)
     with open(out.rsplit(".", 1)[0] + ".json", "w") as f:
         json.dump(scores, f, indent=1)
     fig, axes = plt.subplots(1, 3, figsize=(15, 4), sharey=True)
