@@ -162,3 +162,35 @@ def test_bench_env_on_grid_compares_with_flat():
     small = TerrainConfig(move_rows=(1, 0, 0, 0, 0, 0), recover_rows=(0,) * 6, climb_rows=1, num_levels=2)
     result = bench.bench_env(8, seconds=0.3, terrain="grid", terrain_cfg=small)
     assert result["terrain"] == "grid" and result["grid_vs_flat"] > 0 and result["flat_env_steps_per_s"] > 0
+
+
+def test_a_warm_started_run_begins_with_its_sources_weights_and_a_fresh_clock(tmp_path):
+    source = train(tiny(tmp_path, iterations=2, run_name="source"))
+    path = source.last_checkpoint
+    # other rewards and terrains may change; the networks are the source's, the rest starts anew
+    cfg = tiny(tmp_path, iterations=1, run_name="warm", init_from=path).override("env.rewards.gravity_sigma_sq=3.0")
+    runner, log_dir, _ = prepare(cfg)
+    a, b = all_parameters(source), all_parameters(runner)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert runner.iteration == 0 and runner.alg.updates == 0 and runner.alg.kappa == cfg.p3o.kappa_start
+    assert not runner.alg.optimizer.state  # Adam's moments are not carried
+    runner.learn(1)
+    assert runner.budget()["init_from"]["checkpoint"] == os.path.abspath(path)
+    assert runner.budget()["init_from"]["budget"]["iterations"] == 2
+    runner.save(os.path.join(log_dir, "model_1.pt"))
+    assert load_policy(os.path.join(log_dir, "model_1.pt")).budget["init_from"]["iteration"] == 2
+    scratch, _, _ = prepare(tiny(tmp_path, iterations=1, run_name="scratch"))
+    c = all_parameters(scratch)
+    assert not all(torch.equal(a[k], c[k]) for k in a)  # the test can fail: a fresh run differs
+
+
+def test_a_warm_start_from_other_networks_or_no_file_is_refused_before_any_folder(tmp_path):
+    path = train(tiny(tmp_path, iterations=1, run_name="source")).last_checkpoint
+    before = sorted(os.listdir(tmp_path))
+    with pytest.raises(ConfigError, match="init_from .* other networks than this run: actor_hidden_dims"):
+        prepare(tiny(tmp_path, init_from=path, actor_hidden_dims=(32, 32)))
+    with pytest.raises(ConfigError, match="no checkpoint file"):
+        prepare(tiny(tmp_path, init_from=str(tmp_path / "missing.pt")))
+    assert sorted(os.listdir(tmp_path)) == before
+    with pytest.raises(ConfigError, match="warm starts are for algo='p3o'"):
+        tiny(tmp_path, init_from=path, algo="ppo")

@@ -71,12 +71,38 @@ def machine() -> dict:
             "gpu": gpu, "torch": torch.__version__, "python": platform.python_version()}
 
 
-def budget(iterations: int, env_steps: int, wall_s: float) -> dict:
-    """The training budget a checkpoint or policy file records."""
+def budget(iterations: int, env_steps: int, wall_s: float, init_from: dict | None = None) -> dict:
+    """The training budget a checkpoint or policy file records; a warm-started run's also holds its
+    source's (`init_from`: checkpoint and budget), so a policy's whole cost stays on its card."""
     from mujica import __version__
 
-    return {"iterations": int(iterations), "env_steps": int(env_steps), "wall_s": round(float(wall_s), 1),
-            "machine": machine(), "code_revision": code_revision(), "mujica_version": __version__}
+    out = {"iterations": int(iterations), "env_steps": int(env_steps), "wall_s": round(float(wall_s), 1),
+           "machine": machine(), "code_revision": code_revision(), "mujica_version": __version__}
+    if init_from is not None:
+        out["init_from"] = init_from
+    return out
+
+
+# what a warm start's source must share with the new run: the networks' shapes and what their
+# inputs and outputs mean (the rest of the config, rewards and terrains included, may change)
+WARM_START_FIELDS = ("actor_hidden_dims", "critic_hidden_dims", "cost_critic_hidden_dims", "constraints",
+                     "estimator.model", "estimator.history", "estimator.heads", "estimator.memory",
+                     "estimator.frame_dims", "estimator.gru_hidden", "estimator.latent_dim",
+                     "estimator.reference_dims", "estimator.num_prototypes")
+
+
+def load_warm_start(path: str, current: dict) -> tuple[dict, dict]:
+    """(state, header) of the P3O checkpoint a fresh run starts from (TrainConfig.init_from);
+    CheckpointError in one line when it is not one or its networks do not fit `current`."""
+    state, header = load_checkpoint(path)
+    if header["algo"] != "p3o":
+        raise CheckpointError(f"init_from '{path}' was trained with algo={header['algo']}, not p3o")
+    saved = TrainConfig.from_dict(header["config"]).to_dict()
+    changed = [f for f in WARM_START_FIELDS if _get(saved, f) != _get(current, f)]
+    if changed:
+        shown = ", ".join(f"{f}={_get(saved, f)!r} -> {_get(current, f)!r}" for f in changed[:3])
+        raise CheckpointError(f"init_from '{path}' has other networks than this run: {shown}")
+    return state, header
 
 
 def save_checkpoint(path: str, state: dict, *, algo: str, config: dict, iteration: int, budget: dict) -> None:

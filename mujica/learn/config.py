@@ -38,6 +38,10 @@ class TrainConfig(Config):
     log_root: str = param("runs", doc="run folders are made under it")
     run_name: str = param("", doc="appended to the run folder's time stamp")
     device: str = param("auto", doc="learner device: auto = cuda when available")
+    init_from: str = param("", doc="a P3O checkpoint whose learned weights (actor, critics, normalizers, estimator) "
+                                   "this fresh run starts from, everything else (optimizer, kappa clock, "
+                                   "curriculum, counters) anew: a skill learned alone joins the joint run "
+                                   "without relearning it; '' trains from scratch")
 
     def validate(self) -> None:
         check_device_name(self.device, "TrainConfig.device")
@@ -45,6 +49,9 @@ class TrainConfig(Config):
             raise ConfigError("config field 'TrainConfig.log_root' must name a folder")
         if "/" in self.run_name or self.run_name in (".", ".."):
             raise ConfigError(f"config field 'TrainConfig.run_name' = {self.run_name!r}: a name, not a path")
+        if self.init_from and self.algo != "p3o":
+            raise ConfigError(f"config field 'TrainConfig.init_from' = {self.init_from!r}: warm starts are for "
+                              f"algo='p3o', not {self.algo!r}")
         if any(c not in COSTS for c in self.constraints) or len(set(self.constraints)) != len(self.constraints):
             raise ConfigError(f"config field 'TrainConfig.constraints' = {self.constraints}: each of "
                               f"{', '.join(COSTS)} at most once")

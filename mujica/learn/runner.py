@@ -77,6 +77,7 @@ class P3ORunner:
         self.writer: SummaryWriter | None = None  # made when training starts: a refused run writes nothing
         self.wall_s = 0.0  # training time over all sessions of this run, for the budget
         self.last_checkpoint: str | None = None
+        self.init_from: dict | None = None  # the warm start's source: its checkpoint and budget
         env.spread_episode_starts()  # resets spread over the episode length; a resume restores the real ones
 
     # --- one iteration ----------------------------------------------------------------------------
@@ -224,11 +225,27 @@ class P3ORunner:
             "episodes": (list(self.episode_returns), list(self.episode_lengths), self._return.clone(),
                          self._length.clone()),
             "torch_rng": torch.get_rng_state(),
+            "init_from": self.init_from,
         }
 
     def budget(self) -> dict:
         steps = self.iteration * self.cfg.num_steps_per_env * self.env.num_envs
-        return checkpoint.budget(self.iteration, steps, self.wall_s)
+        return checkpoint.budget(self.iteration, steps, self.wall_s, self.init_from)
+
+    def warm_start(self, path: str) -> None:
+        """Start this fresh run from the learned weights of checkpoint `path`: actor, reward and cost
+        critics, the std, both observation normalizers and the estimator's networks. The optimizers,
+        learning rate, kappa clock, environment and counters stay new (checkpoint.load_warm_start
+        checks the networks fit)."""
+        state, header = checkpoint.load_warm_start(path, self.cfg.to_dict())
+        try:
+            self.alg.model.load_state_dict(state["p3o"]["model"])
+            self.estimator.estimator.load_state_dict(state["estimator"]["estimator"])
+        except RuntimeError as err:  # e.g. another observation size: the env config differs
+            first = str(err).strip().splitlines()[-1].strip()
+            raise checkpoint.CheckpointError(f"init_from '{path}' does not fit this run's networks ({first})") from err
+        self.init_from = {"checkpoint": os.path.abspath(path), "iteration": header["iteration"],
+                          "budget": header["budget"]}
 
     def save(self, path: str) -> None:
         state = {**self.state_dict(), "wall_s": self.wall_s}
@@ -255,6 +272,7 @@ class P3ORunner:
         self.episode_lengths.clear(), self.episode_lengths.extend(lengths)
         torch.set_rng_state(state["torch_rng"])
         self.wall_s = state["wall_s"]
+        self.init_from = state.get("init_from")  # checkpoints before warm starts had none
         self.last_checkpoint = path
 
     def get_inference_policy(self, num_envs: int | None = None, sampled: bool = False, seed: int = 0) -> Policy:
