@@ -54,6 +54,31 @@ def _flat_kappa0() -> TrainConfig:
     return cfg.override("p3o.kappa=0.0")
 
 
+# recovery's rewards for getting up from the back: R_gravity's sigma^2 1 -> 3 (the paper's form; its
+# slope on the back 0.043 -> 0.117 per rad) and the smoothness penalties a fifth, which on the back
+# outweighed what a small roll earns (docs/decisions.md, "Recovery from the back")
+GETUP_REWARDS = ("env.rewards.gravity_sigma_sq=3.0", "env.rewards.recover.action_rate=-0.002",
+                 "env.rewards.recover.joint_torques=-2e-5", "env.rewards.recover.joint_acc=-5e-8")
+
+
+def _with(cfg: TrainConfig, *assignments: str) -> TrainConfig:
+    for assignment in assignments:
+        cfg = cfg.override(assignment)
+    return cfg
+
+
+def _cpu_recovery() -> TrainConfig:
+    # recovery alone on its 8 rows; the DC-motor penalty held off until the flip is found (~350
+    # iterations alone), then ramped in over 150
+    return _with(_cpu(), *GETUP_REWARDS, "env.num_envs=512", "env.terrain.move_rows=(0, 0, 0, 0, 0, 0)",
+                 "env.terrain.recover_rows=(1, 1, 1, 1, 2, 2)", "env.terrain.climb_rows=0",
+                 "p3o.kappa_start=0.0", "p3o.kappa_hold_iterations=350", "p3o.kappa_ramp_iterations=150")
+
+
+def _cpu_joint_warm() -> TrainConfig:
+    return _with(_cpu(), *GETUP_REWARDS)
+
+
 def _ppo() -> TrainConfig:
     return _cpu().override("algo='ppo'")
 
@@ -102,6 +127,11 @@ PRESETS = {p.name: p for p in (
                     "for a GPU", _paper),
     Preset("ppo", "rsl_rl's PPO and runner, unmodified, on the cpu preset's grid: the paper's vanilla "
                   "baseline (actor on o_t, critic on the privileged state)", _ppo),
+    Preset("cpu-recovery", "stage 1, first part of the two-part cpu recipe: recovery alone (512 robots, its 8 "
+                           "rows) with the get-up rewards, the DC-motor penalty held off 350 iterations and "
+                           "ramped in over 150", _cpu_recovery),
+    Preset("cpu-joint-warm", "stage 1, second part: the cpu preset with the get-up rewards, started from a "
+                             "cpu-recovery checkpoint (--set \"init_from='RUN/model_N.pt'\")", _cpu_joint_warm),
     Preset("flat", "P3O + state estimator, omnidirectional moving only, on flat ground (bench learn, "
                    "bench constraint)", _flat()),
     Preset("flat-ppo", "rsl_rl's PPO on flat-ground moving (the baseline of bench learn, compare, "

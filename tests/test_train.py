@@ -194,3 +194,18 @@ def test_a_warm_start_from_other_networks_or_no_file_is_refused_before_any_folde
     assert sorted(os.listdir(tmp_path)) == before
     with pytest.raises(ConfigError, match="warm starts are for algo='p3o'"):
         tiny(tmp_path, init_from=path, algo="ppo")
+
+
+def test_the_two_part_cpu_recipe_differs_from_the_cpu_preset_in_its_named_fields_only():
+    from mujica.learn.checkpoint import config_differences
+
+    cpu = preset("cpu").to_dict()
+    getup = {"env.rewards.gravity_sigma_sq", "env.rewards.recover.action_rate", "env.rewards.recover.joint_torques",
+             "env.rewards.recover.joint_acc"}
+    assert set(config_differences(cpu, preset("cpu-joint-warm").to_dict())) == getup
+    alone = preset("cpu-recovery")
+    assert set(config_differences(cpu, alone.to_dict())) == getup | {
+        "env.num_envs", "env.terrain.move_rows", "env.terrain.climb_rows",
+        "p3o.kappa_start", "p3o.kappa_hold_iterations", "p3o.kappa_ramp_iterations"}
+    assert sum(alone.env.terrain.move_rows) == alone.env.terrain.climb_rows == 0 and alone.p3o.kappa_start == 0.0
+    assert preset("cpu-joint-warm").env.rewards.gravity_sigma_sq == 3.0
