@@ -68,10 +68,10 @@ def _with(cfg: TrainConfig, *assignments: str) -> TrainConfig:
 
 
 def _cpu_recovery() -> TrainConfig:
-    # recovery alone on its 8 rows; the DC-motor penalty held off until the flip is found (~350
-    # iterations alone), then ramped in over 150
+    # recovery alone on its 8 rows (the grid's default); the DC-motor penalty held off until the flip
+    # is found (~350 iterations alone), then ramped in over 150
     return _with(_cpu(), *GETUP_REWARDS, "env.num_envs=512", "env.terrain.move_rows=(0, 0, 0, 0, 0, 0)",
-                 "env.terrain.recover_rows=(1, 1, 1, 1, 2, 2)", "env.terrain.climb_rows=0",
+                 "env.terrain.climb_rows=0",
                  "p3o.kappa_start=0.0", "p3o.kappa_hold_iterations=350", "p3o.kappa_ramp_iterations=150")
 
 

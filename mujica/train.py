@@ -108,12 +108,13 @@ def prepare(cfg: TrainConfig | SelectorConfig | None = None, resume: str | None 
         if iterations is not None:
             cfg = cfg.override(f"iterations={iterations}")
         check_runnable(cfg)
-        if isinstance(cfg, TrainConfig) and cfg.init_from:  # its checks before the environment is built
-            checkpoint.load_warm_start(cfg.init_from, cfg.to_dict())
+        warm = None
+        if isinstance(cfg, TrainConfig) and cfg.init_from:  # read and checked before the environment is built
+            warm = checkpoint.load_warm_start(cfg.init_from, cfg.to_dict())
         log_dir = _new_run_dir(cfg)
         runner = _make_runner(cfg, log_dir)
-        if isinstance(cfg, TrainConfig) and cfg.init_from:
-            runner.warm_start(cfg.init_from)
+        if warm is not None:
+            runner.warm_start(cfg.init_from, *warm)
         os.makedirs(log_dir)
         _write_json(os.path.join(log_dir, "config.json"), cfg.to_dict())
         return runner, log_dir, None

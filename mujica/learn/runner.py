@@ -232,12 +232,11 @@ class P3ORunner:
         steps = self.iteration * self.cfg.num_steps_per_env * self.env.num_envs
         return checkpoint.budget(self.iteration, steps, self.wall_s, self.init_from)
 
-    def warm_start(self, path: str) -> None:
-        """Start this fresh run from the learned weights of checkpoint `path`: actor, reward and cost
-        critics, the std, both observation normalizers and the estimator's networks. The optimizers,
-        learning rate, kappa clock, environment and counters stay new (checkpoint.load_warm_start
-        checks the networks fit)."""
-        state, header = checkpoint.load_warm_start(path, self.cfg.to_dict())
+    def warm_start(self, path: str, state: dict, header: dict) -> None:
+        """Start this fresh run from the learned weights of checkpoint `path` (its `state` and `header`
+        as checkpoint.load_warm_start read and checked them): actor, reward and cost critics, the std,
+        both observation normalizers and the estimator's networks. The optimizers, learning rate,
+        kappa clock, environment and counters stay new."""
         try:
             self.alg.model.load_state_dict(state["p3o"]["model"])
             self.estimator.estimator.load_state_dict(state["estimator"]["estimator"])
