@@ -63,3 +63,16 @@ def test_log_per_skill_and_terrain():
     log = cur.log()
     assert log["/curriculum/move_stairs_up/at_top"] == 0.5  # robots 0 and 3 are on that row
     assert log["/curriculum/climb_pit/mean_level"] == 6.0
+
+
+def test_rehearsal_sends_a_share_of_moving_robots_below_their_level_and_no_other_skill():
+    cur = Curriculum(CurriculumConfig(rehearse_fraction=0.25), ["move", "climb", "recover"], ["slope", "pit", "rough"],
+                     3000, 20, torch.Generator().manual_seed(0), [False, False, True])
+    cur.levels[:] = 10
+    outcome(cur, list(range(3000)), distance=5.0, commanded=10.0, survived=1.0, recovered=True)  # all promoted
+    move, others = cur.levels[0::3], torch.cat([cur.levels[1::3], cur.levels[2::3]])
+    assert torch.all(others == 11)
+    lowered = move < 11
+    assert 0.2 < lowered.float().mean() < 0.3  # 1/12 of the draws land on 11 itself
+    assert int(move.min()) == 0 and int(move.max()) == 11
+    assert torch.equal(make().rehearses, torch.tensor([True, False, False] * 2))

@@ -10,7 +10,9 @@ turned by the robot's heading every step), not the path length, which is longer 
 yaw-rate commands draw and would demote half of the perfect trackers.
 Rows whose skill is promoted by its goal (recovery: mujica/env/skills.py `standing`, upright near the
 standing posture) go up when the episode ended at the goal, and down otherwise. Past the top level a robot goes to a random level, as Isaac Lab does, so the hardest
-tiles stay populated without everything piling up there.
+tiles stay populated without everything piling up there. A fraction `rehearse_fraction` of the moving
+robots' episode ends sends the robot to a random level at or below its new one, so the easy tiles the
+evaluation's level 1 is cut from keep being driven at full speed.
 """
 
 from __future__ import annotations
@@ -29,6 +31,11 @@ class CurriculumConfig(Config):
     promote_distance: float = param(0.5, gt=0, doc="fraction of the tile size covered (legged_gym: half)")
     promote_time: float = param(0.8, gt=0, le=1, doc="fraction of the episode survived")
     demote_ratio: float = param(0.5, gt=0, le=1, doc="legged_gym: below half the commanded distance")
+    rehearse_fraction: float = param(0.0, ge=0, le=1, doc="moving rows: the share of episode ends sent to a random "
+                                     "level at or below the robot's own. Without it the moving robots sit at level "
+                                     "~6 of 20, drive below 0.6 m/s there, and the velocity estimate never sees the "
+                                     "1.2 m/s they reach on level 1's slopes: it reads 0.85, so they overshoot "
+                                     "(docs/decisions.md)")
 
 
 def commanded_displacement(yaw: torch.Tensor, commands: torch.Tensor, dt: float) -> torch.Tensor:
@@ -51,6 +58,7 @@ class Curriculum:
         top = min(cfg.max_init_level, num_levels) if cfg.enabled else num_levels
         self.levels = torch.randint(0, top, (num_envs,), generator=generator)
         self.by_goal = torch.tensor(row_by_goal)[self.rows]  # promoted by ending at the goal, not by distance
+        self.rehearses = torch.tensor([s == "move" for s in row_skills])[self.rows]
 
     def update(self, env_ids: torch.Tensor, distance: torch.Tensor, commanded_distance: torch.Tensor,
                survived_fraction: torch.Tensor, tile_size: float, at_goal: torch.Tensor) -> None:
@@ -66,7 +74,13 @@ class Curriculum:
         levels = self.levels[env_ids] + up.long() - down.long()
         past_top = levels >= self.num_levels
         random_levels = torch.randint(0, self.num_levels, (len(env_ids),), generator=self.generator)
-        self.levels[env_ids] = torch.where(past_top, random_levels, levels.clamp(min=0))
+        levels = torch.where(past_top, random_levels, levels.clamp(min=0))
+        if c.rehearse_fraction > 0:
+            draw = torch.rand(len(env_ids), generator=self.generator)
+            rehearse = self.rehearses[env_ids] & (draw < c.rehearse_fraction)
+            lower = (torch.rand(len(env_ids), generator=self.generator) * (levels + 1)).long()
+            levels = torch.where(rehearse, lower, levels)
+        self.levels[env_ids] = levels
 
     def log(self) -> dict[str, float]:
         """Mean level (1-based) and the fraction at the top level, per skill and terrain."""
