@@ -1,0 +1,91 @@
+"""Does a policy overshoot the commanded speed, and does its velocity estimate say why?
+
+    OMP_NUM_THREADS=1 python benchmarks/moving_speed_estimate.py POLICY [POLICY ...] [--task slope_moving]
+        [--robots 32 --steps 300] [--train-robots 256 --train-steps 400]
+
+POLICY is a policy file, a checkpoint (model_N.pt) or a shipped name. Two measurements per policy, the
+policy's mean action throughout:
+- on the `mujica eval` task at level 1 (1 m/s forward): the mean body-frame velocity, the estimator's
+  velocity and the estimate's error, over the steps after the first second;
+- in training's own environment (the cpu grid, every skill, the curriculum's starting levels): the
+  moving robots binned by commanded speed, their speed, the estimate's speed and the tracking error.
+Found that v3's estimate reads 0.85 m/s at a true 1.27 on level 1's slopes while it is unbiased at the
+0.5 m/s the robots drive on training's tiles: docs/decisions.md, "Why moving overshoots".
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import torch
+
+from mujica.env import MujicaEnv
+from mujica.env.config import EnvConfig
+from mujica.evaluate.run import EvalConfig, make_task_env
+from mujica.evaluate.tasks import TASK
+from mujica.learn.policy import load_policy, policy_env_config, resolve_policy
+
+SPEED_BINS = ((0.0, 0.2), (0.2, 0.5), (0.5, 0.8), (0.8, 0.95), (0.95, 1.01))
+
+
+def on_task(path: str, task: str, robots: int, steps: int) -> dict:
+    spec = load_policy(path).spec
+    env, _, obs = make_task_env(spec, TASK[task], EvalConfig(tasks=(task,), levels=(1,), seeds=1, robots=robots,
+                                                             num_threads=1), 0)
+    policy = load_policy(path, num_envs=env.num_envs)
+    settle = round(1.0 / env.dt)
+    speed, estimate, error = [], [], []
+    for t in range(steps):
+        obs, _, _, extras = env.step(policy(obs))
+        policy.reset(extras["terminal_ids"])
+        if t >= settle:
+            v, e = env.base_lin_vel_b, policy.last_estimate["velocity"]
+            speed.append(v[:, 0].mean()), estimate.append(e[:, 0].mean()), error.append((e - v).norm(dim=1).mean())
+    return {name: float(torch.stack(x).mean()) for name, x in
+            (("vx", speed), ("vx_estimate", estimate), ("estimate_error", error))}
+
+
+def in_training(path: str, robots: int, steps: int) -> list[tuple]:
+    spec = load_policy(path).spec
+    env = MujicaEnv(policy_env_config(spec, EnvConfig(num_envs=robots, ground="grid", num_threads=1, seed=7)))
+    policy = load_policy(path, num_envs=env.num_envs)
+    obs = env.restart()
+    rows = []
+    for t in range(steps):
+        obs, _, _, extras = env.step(policy(obs))
+        policy.reset(extras["terminal_ids"])
+        if t >= 50:  # past the first episodes' start
+            m = env.is_skill["move"]
+            v, e, c = env.base_lin_vel_b[m, :2], policy.last_estimate["velocity"][m, :2], env.commands[m, :2]
+            rows.append(torch.stack([c.norm(dim=1), v.norm(dim=1), e.norm(dim=1), (v - c).norm(dim=1)], 1))
+    r = torch.cat(rows)
+    out = []
+    for lo, hi in SPEED_BINS:
+        s = r[(r[:, 0] >= lo) & (r[:, 0] < hi)]
+        if len(s):
+            out.append((lo, hi, len(s), *(float(x) for x in s.mean(0))))
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("policies", nargs="+")
+    parser.add_argument("--task", default="slope_moving", choices=("slope_moving", "stairs_moving"))
+    parser.add_argument("--robots", type=int, default=32)
+    parser.add_argument("--steps", type=int, default=300)
+    parser.add_argument("--train-robots", type=int, default=256)
+    parser.add_argument("--train-steps", type=int, default=400, help="0 skips the training-environment part")
+    args = parser.parse_args()
+    for name in args.policies:
+        path = resolve_policy(name)
+        task = on_task(path, args.task, args.robots, args.steps)
+        print(f"{name}: {args.task} level 1, commanded 1 m/s: vx {task['vx']:.2f}, estimate "
+              f"{task['vx_estimate']:.2f}, estimate error {task['estimate_error']:.3f} m/s")
+        if args.train_steps:
+            for lo, hi, n, cmd, v, e, err in in_training(path, args.train_robots, args.train_steps):
+                print(f"  training env, |cmd| {lo:.2f}-{hi:.2f} ({n} robot-steps): |cmd| {cmd:.2f}, |v| {v:.2f}, "
+                      f"|estimate| {e:.2f}, tracking error {err:.2f}")
+
+
+if __name__ == "__main__":
+    main()
