@@ -8,14 +8,18 @@ policy's mean action throughout:
 - on the `mujica eval` task at level 1 (1 m/s forward): the mean body-frame velocity, the estimator's
   velocity and the estimate's error, over the steps after the first second;
 - in training's own environment (the cpu grid, every skill, the curriculum's starting levels): the
-  moving robots binned by commanded speed, their speed, the estimate's speed and the tracking error.
+  moving robots binned by commanded speed (their speed, the estimate's speed, the tracking error), and
+  those commanded above 0.6 m/s binned by the command's direction in the body frame (the command, the
+  body velocity, the error, the yaw rate commanded and followed): is the skill omnidirectional?
 Found that v3's estimate reads 0.85 m/s at a true 1.27 on level 1's slopes while it is unbiased at the
-0.5 m/s the robots drive on training's tiles: docs/decisions.md, "Why moving overshoots".
+0.5 m/s the robots drive on training's tiles, and that v2 and v3 follow no lateral command (body vy ~0 at
+every direction): docs/decisions.md, "Why moving overshoots".
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 
 import torch
 
@@ -26,6 +30,8 @@ from mujica.evaluate.tasks import TASK
 from mujica.learn.policy import load_policy, policy_env_config, resolve_policy
 
 SPEED_BINS = ((0.0, 0.2), (0.2, 0.5), (0.5, 0.8), (0.8, 0.95), (0.95, 1.01))
+DIRECTION_BINS = ((-30, 30), (30, 60), (60, 120), (120, 150), (150, 181), (-181, -150), (-150, -120), (-120, -60),
+                  (-60, -30))  # degrees from straight ahead, counter-clockwise positive
 
 
 def on_task(path: str, task: str, robots: int, steps: int) -> dict:
@@ -45,26 +51,38 @@ def on_task(path: str, task: str, robots: int, steps: int) -> dict:
             (("vx", speed), ("vx_estimate", estimate), ("estimate_error", error))}
 
 
-def in_training(path: str, robots: int, steps: int) -> list[tuple]:
+def in_training(path: str, robots: int, steps: int) -> tuple[list[tuple], list[tuple]]:
+    """(by commanded speed, by commanded direction) tables of the moving robots in training's environment."""
     spec = load_policy(path).spec
     env = MujicaEnv(policy_env_config(spec, EnvConfig(num_envs=robots, ground="grid", num_threads=1, seed=7)))
     policy = load_policy(path, num_envs=env.num_envs)
     obs = env.restart()
-    rows = []
+    rows = []  # per moving robot-step: command (vx, vy, wz), body velocity (vx, vy), estimate (vx, vy), yaw rate
     for t in range(steps):
         obs, _, _, extras = env.step(policy(obs))
         policy.reset(extras["terminal_ids"])
         if t >= 50:  # past the first episodes' start
             m = env.is_skill["move"]
-            v, e, c = env.base_lin_vel_b[m, :2], policy.last_estimate["velocity"][m, :2], env.commands[m, :2]
-            rows.append(torch.stack([c.norm(dim=1), v.norm(dim=1), e.norm(dim=1), (v - c).norm(dim=1)], 1))
+            rows.append(torch.cat([env.commands[m, :3], env.base_lin_vel_b[m, :2],
+                                   policy.last_estimate["velocity"][m, :2], env.base_ang_vel_b[m, 2:3]], 1))
     r = torch.cat(rows)
-    out = []
+    cmd, v, est, wz = r[:, 0:2], r[:, 3:5], r[:, 5:7], r[:, 7]
+    speed, error = cmd.norm(dim=1), (v - cmd).norm(dim=1)
+    by_speed = []
     for lo, hi in SPEED_BINS:
-        s = r[(r[:, 0] >= lo) & (r[:, 0] < hi)]
-        if len(s):
-            out.append((lo, hi, len(s), *(float(x) for x in s.mean(0))))
-    return out
+        m = (speed >= lo) & (speed < hi)
+        if m.any():
+            by_speed.append((lo, hi, int(m.sum()), *(float(x[m].mean()) for x in
+                                                      (speed, v.norm(dim=1), est.norm(dim=1), error))))
+    angle = torch.atan2(cmd[:, 1], cmd[:, 0]) * 180 / math.pi
+    by_direction = []
+    for lo, hi in DIRECTION_BINS:
+        m = (angle >= lo) & (angle < hi) & (speed > 0.6)
+        if m.any():
+            by_direction.append((lo, hi, int(m.sum()), *(float(x) for x in cmd[m].mean(0)),
+                                 *(float(x) for x in v[m].mean(0)), float(error[m].mean()),
+                                 float(r[m, 2].abs().mean()), float((wz[m] * r[m, 2].sign()).mean())))
+    return by_speed, by_direction
 
 
 def main() -> None:
@@ -82,9 +100,13 @@ def main() -> None:
         print(f"{name}: {args.task} level 1, commanded 1 m/s: vx {task['vx']:.2f}, estimate "
               f"{task['vx_estimate']:.2f}, estimate error {task['estimate_error']:.3f} m/s")
         if args.train_steps:
-            for lo, hi, n, cmd, v, e, err in in_training(path, args.train_robots, args.train_steps):
+            by_speed, by_direction = in_training(path, args.train_robots, args.train_steps)
+            for lo, hi, n, cmd, v, e, err in by_speed:
                 print(f"  training env, |cmd| {lo:.2f}-{hi:.2f} ({n} robot-steps): |cmd| {cmd:.2f}, |v| {v:.2f}, "
                       f"|estimate| {e:.2f}, tracking error {err:.2f}")
+            for lo, hi, n, cx, cy, vx, vy, err, wz_cmd, wz in by_direction:
+                print(f"  training env, command {lo:+d}..{hi:+d} deg ({n} robot-steps): cmd ({cx:+.2f}, {cy:+.2f}), "
+                      f"v ({vx:+.2f}, {vy:+.2f}), error {err:.2f}; |wz| commanded {wz_cmd:.2f}, followed {wz:+.2f}")
 
 
 if __name__ == "__main__":
