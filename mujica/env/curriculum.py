@@ -32,10 +32,9 @@ class CurriculumConfig(Config):
     promote_time: float = param(0.8, gt=0, le=1, doc="fraction of the episode survived")
     demote_ratio: float = param(0.5, gt=0, le=1, doc="legged_gym: below half the commanded distance")
     rehearse_fraction: float = param(0.0, ge=0, le=1, doc="moving rows: the share of episode ends sent to a random "
-                                     "level at or below the robot's own. Without it the moving robots sit at level "
-                                     "~6 of 20, drive below 0.6 m/s there, and the velocity estimate never sees the "
-                                     "1.2 m/s they reach on level 1's slopes: it reads 0.85, so they overshoot "
-                                     "(docs/decisions.md)")
+                                     "level at or below the robot's own, so the easy tiles keep being driven at full "
+                                     "speed. 0: tried at 0.25 and 0.5 against moving's overshoot on level 1, it did "
+                                     "not remove it in 290 iterations (docs/decisions.md, session 9)")
 
 
 def commanded_displacement(yaw: torch.Tensor, commands: torch.Tensor, dt: float) -> torch.Tensor:
