@@ -26,7 +26,7 @@ import torch
 from mujica.config import ConfigError, check_output_dir
 from mujica.learn import checkpoint
 from mujica.learn.config import TrainConfig, learner_device
-from mujica.learn.policy import load_policy, resolve_policy, save_policy
+from mujica.learn.policy import load_policy, read_warm_start, resolve_policy, save_policy
 from mujica.learn.selector import SELECTOR_ALGO, SelectorConfig, load_selector, save_selector
 
 
@@ -110,11 +110,12 @@ def prepare(cfg: TrainConfig | SelectorConfig | None = None, resume: str | None 
         check_runnable(cfg)
         warm = None
         if isinstance(cfg, TrainConfig) and cfg.init_from:  # read and checked before the environment is built
-            warm = checkpoint.load_warm_start(cfg.init_from, cfg.to_dict())
+            source = resolve_policy(cfg.init_from)  # a path, or a shipped policy's name
+            warm = read_warm_start(source, cfg.to_dict())
         log_dir = _new_run_dir(cfg)
         runner = _make_runner(cfg, log_dir)
         if warm is not None:
-            runner.warm_start(cfg.init_from, *warm)
+            runner.warm_start(source, *warm)
         os.makedirs(log_dir)
         _write_json(os.path.join(log_dir, "config.json"), cfg.to_dict())
         return runner, log_dir, None

@@ -32,8 +32,9 @@ def tiny(tmp_path, **over) -> TrainConfig:
 
 
 def all_parameters(runner) -> dict:
-    return {**{f"p3o.{k}": v for k, v in runner.alg.model.state_dict().items()},
-            **{f"est.{k}": v for k, v in runner.estimator.estimator.state_dict().items()}}
+    """Copies: a state_dict's tensors are the live weights, which later updates change."""
+    return {**{f"p3o.{k}": v.clone() for k, v in runner.alg.model.state_dict().items()},
+            **{f"est.{k}": v.clone() for k, v in runner.estimator.estimator.state_dict().items()}}
 
 
 def test_p3o_resume_gives_the_same_next_iteration_as_an_uninterrupted_run(tmp_path):
@@ -189,11 +190,59 @@ def test_a_warm_start_from_other_networks_or_no_file_is_refused_before_any_folde
     before = sorted(os.listdir(tmp_path))
     with pytest.raises(ConfigError, match="init_from .* other networks than this run: actor_hidden_dims"):
         prepare(tiny(tmp_path, init_from=path, actor_hidden_dims=(32, 32)))
-    with pytest.raises(ConfigError, match="no checkpoint file"):
+    with pytest.raises(ConfigError, match="no checkpoint or policy file"):
         prepare(tiny(tmp_path, init_from=str(tmp_path / "missing.pt")))
     assert sorted(os.listdir(tmp_path)) == before
     with pytest.raises(ConfigError, match="warm starts are for algo='p3o'"):
         tiny(tmp_path, init_from=path, algo="ppo")
+
+
+def test_a_warm_start_from_a_policy_file_takes_its_policy_and_fits_fresh_critics_before_the_actor_moves(tmp_path):
+    source = train(tiny(tmp_path, iterations=2, run_name="source"))
+    policy_file = os.path.join(source.log_dir, "policy.pt")
+    cfg = tiny(tmp_path, iterations=2, run_name="warm", init_from=policy_file, **{"p3o.critic_warmup_iterations": 1})
+    runner, _, _ = prepare(cfg)
+    a, b = all_parameters(source), all_parameters(runner)
+    policy_keys = [k for k in a if k.startswith(("p3o.actor.", "p3o.log_std", "p3o.actor_obs_normalizer.", "est."))]
+    critic_keys = [k for k in a if k.startswith(("p3o.critic.", "p3o.cost_critics."))]
+    assert policy_keys and critic_keys and all(torch.allclose(a[k], b[k], atol=1e-6) for k in policy_keys)
+    assert not all(torch.equal(a[k], b[k]) for k in critic_keys)  # a policy file holds no critics
+    assert runner.budget()["init_from"]["budget"]["iterations"] == 2
+    runner.learn(1)  # the warm-up update: critics only
+    c = all_parameters(runner)
+    actor = [k for k in policy_keys if k.startswith(("p3o.actor.", "p3o.log_std"))]
+    assert all(torch.equal(b[k], c[k]) for k in actor)
+    assert not all(torch.equal(b[k], c[k]) for k in critic_keys)
+    runner.learn(2)  # after it the actor learns
+    d = all_parameters(runner)
+    assert not all(torch.equal(c[k], d[k]) for k in actor)
+
+
+def test_a_policy_file_for_other_networks_or_inputs_is_refused_as_a_warm_start(tmp_path):
+    source = train(tiny(tmp_path, iterations=1, run_name="source"))
+    policy_file = os.path.join(source.log_dir, "policy.pt")
+    with pytest.raises(ConfigError, match="policy for other networks or inputs than this run: actor_hidden_dims"):
+        prepare(tiny(tmp_path, init_from=policy_file, actor_hidden_dims=(32, 32)))
+    with pytest.raises(ConfigError, match="observation differ"):
+        prepare(tiny(tmp_path, init_from=policy_file, **{"env.obs.lin_vel_scale": 1.0}))
+
+
+def test_a_constraint_scoped_to_skills_covers_those_skills_robots_only(tmp_path):
+    cfg = tiny(tmp_path, constraints=("dc_motor@recover", "dc_motor@move+climb", "collision"),
+               num_steps_per_env=150, **{"p3o.cost_limits": (0.1, 0.05, 0.05)})  # 3 s: past the 2 s passive fall
+    runner, _, _ = prepare(cfg)
+    runner._collect()
+    applies = runner.alg.storage.cost_applies.bool()  # (T, N, K)
+    recover = runner.env.is_skill["recover"]
+    assert recover.any() and (~recover).any()
+    assert not applies[:, ~recover, 0].any() and applies[:, recover, 0].any()
+    assert not applies[:, recover, 1].any() and applies[:, ~recover, 1].any()
+    assert not applies[:, recover, 2].any()  # the skill registry: recovery pays no collision cost
+    assert not runner.alg.storage.raw_costs[:, ~recover, 0].any()
+    for bad, why in ((("dc_motor@fly",), "not a cost of"), (("dc_motor", "dc_motor@recover"), "already does"),
+                     (("dc_motor@",), "not a cost of")):
+        with pytest.raises(ConfigError, match=why):
+            tiny(tmp_path, constraints=bad, **{"p3o.cost_limits": (0.1,) * len(bad)})
 
 
 def test_the_two_part_cpu_recipe_differs_from_the_cpu_preset_in_its_named_fields_only():

@@ -10,6 +10,7 @@ import torch
 from mujica.config import Config, ConfigError, check_device_name, nested, param
 from mujica.env.config import EnvConfig
 from mujica.env.rewards import COSTS
+from mujica.env.skills import SKILLS
 from mujica.learn.estimator import EstimatorConfig
 from mujica.learn.p3o import P3OConfig, PPOConfig
 
@@ -22,7 +23,9 @@ class TrainConfig(Config):
                                          doc="the environment's costs P3O constrains, p3o.cost_limits holding one "
                                              "limit each in this order (P3O checks, so --set can change one, then "
                                              "the other); the env computes and logs every cost whatever this says "
-                                             "(no-dc-constraint leaves dc_motor out)")
+                                             "(no-dc-constraint leaves dc_motor out). 'cost@skill+skill' constrains "
+                                             "the cost over those skills' robots only, with its own critic and "
+                                             "limit: one skill then cannot spend the headroom another leaves")
     estimator: EstimatorConfig = nested(EstimatorConfig)
     ppo: PPOConfig = nested(PPOConfig)
     iterations: int = param(1500, ge=1)
@@ -41,7 +44,10 @@ class TrainConfig(Config):
     init_from: str = param("", doc="a P3O checkpoint whose learned weights (actor, critics, normalizers, estimator) "
                                    "this fresh run starts from, everything else (optimizer, kappa clock, "
                                    "curriculum, counters) anew: a skill learned alone joins the joint run "
-                                   "without relearning it; '' trains from scratch")
+                                   "without relearning it; or a policy file (a shipped policy), which brings "
+                                   "actor, std, normalizer and estimator but no critics: give "
+                                   "p3o.critic_warmup_iterations so they fit before the actor moves; "
+                                   "'' trains from scratch")
 
     def validate(self) -> None:
         check_device_name(self.device, "TrainConfig.device")
@@ -52,9 +58,17 @@ class TrainConfig(Config):
         if self.init_from and self.algo != "p3o":
             raise ConfigError(f"config field 'TrainConfig.init_from' = {self.init_from!r}: warm starts are for "
                               f"algo='p3o', not {self.algo!r}")
-        if any(c not in COSTS for c in self.constraints) or len(set(self.constraints)) != len(self.constraints):
-            raise ConfigError(f"config field 'TrainConfig.constraints' = {self.constraints}: each of "
-                              f"{', '.join(COSTS)} at most once")
+        covered: set[tuple[str, str]] = set()
+        for constraint in self.constraints:
+            cost, skills = constraint_scope(constraint)
+            if cost not in COSTS or not skills or any(s not in SKILLS for s in skills):
+                raise ConfigError(f"config field 'TrainConfig.constraints' = {self.constraints}: {constraint!r} is "
+                                  f"not a cost of {', '.join(COSTS)}, alone or as 'cost@skill+skill' with skills "
+                                  f"of {', '.join(SKILLS)}")
+            if covered & {(cost, s) for s in skills}:
+                raise ConfigError(f"config field 'TrainConfig.constraints' = {self.constraints}: {constraint!r} "
+                                  f"constrains {cost} on a skill another entry already does")
+            covered |= {(cost, s) for s in skills}
 
     def rsl_rl_dict(self) -> dict:
         """The train_cfg of rsl_rl's OnPolicyRunner for the PPO baseline."""
@@ -77,3 +91,10 @@ def learner_device(cfg: TrainConfig) -> str:
     if cfg.device == "auto":
         return "cuda" if torch.cuda.is_available() else "cpu"
     return cfg.device
+
+
+def constraint_scope(constraint: str) -> tuple[str, tuple[str, ...]]:
+    """(cost, skills) of a TrainConfig.constraints entry: 'dc_motor' is every skill's, 'dc_motor@recover'
+    the recovery robots' only, 'dc_motor@move+climb' those two skills'."""
+    cost, scoped, skills = constraint.partition("@")
+    return cost, tuple(skills.split("+")) if scoped else SKILLS

@@ -76,6 +76,9 @@ class P3OConfig(PPOConfig):
     kappa_hold_iterations: int = param(0, ge=0, doc="iterations kappa stays at kappa_start before its ramp begins: "
                                        "flipping over from the back is found only with the DC-motor penalty off "
                                        "(recovery alone: from ~350 iterations, docs/decisions.md)")
+    critic_warmup_iterations: int = param(0, ge=0, doc="updates at a run's start in which only the critics learn, "
+                                          "the actor and its std frozen: a warm start from a policy file brings "
+                                          "no critics, and their first random advantages would undo the policy")
     cost_advantage: str = param("centred", choices=("centred", "scaled"),
                                 doc="centred: Eq. 10's units; scaled: also divided by the batch std (earlier)")
     cost_limits: tuple[float, ...] = param(
@@ -332,6 +335,7 @@ class P3O:
         # fixed for the whole update: J_C of this rollout, over the robot-steps each cost applies to
         mean_costs = s.raw_costs.flatten(0, 1).sum(0) / s.cost_applies.flatten(0, 1).sum(0).clamp(min=1.0)
         kappa = self.kappa
+        warming_up = self.updates < cfg.critic_warmup_iterations  # critics only: the actor's grads stay None
         size = batch["values"].shape[0]
         mini = size // cfg.num_mini_batches
         sums: dict[str, float] = defaultdict(float)
@@ -345,15 +349,16 @@ class P3O:
                 values, cost_values = self.model.values(mb["critic_obs"])
                 with torch.no_grad():
                     kl = kl_divergence(Normal(mb["means"], mb["stds"]), dist).sum(-1).mean()
-                if cfg.schedule == "adaptive":
+                if cfg.schedule == "adaptive" and not warming_up:  # a frozen actor's KL is 0
                     self._adapt_learning_rate(kl)
 
                 policy_loss, info = p3o_loss(log_probs, mb["log_probs"], mb["advantages"], mb["cost_advantages"],
                                              mean_costs, kappa, cfg.gamma, cfg.cost_limits, cfg.clip_param)
                 value_loss = self._value_loss(values, mb["values"], mb["returns"], cfg.use_clipped_value_loss)
                 cost_value_loss = self._value_loss(cost_values, mb["cost_values"], mb["cost_returns"], False).sum()
-                loss = (policy_loss + cfg.value_loss_coef * value_loss
-                        + cfg.cost_value_loss_coef * cost_value_loss - cfg.entropy_coef * entropy)
+                loss = cfg.value_loss_coef * value_loss + cfg.cost_value_loss_coef * cost_value_loss
+                if not warming_up:
+                    loss = loss + policy_loss - cfg.entropy_coef * entropy
                 if not torch.isfinite(loss):  # stop before the step: NaN weights would poison every later update
                     parts = {"surrogate": info["surrogate"], "penalty": info["penalty"], "value_loss": value_loss,
                              "cost_value_loss": cost_value_loss, "entropy": entropy}

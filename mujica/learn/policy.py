@@ -20,7 +20,8 @@ from mujica import robot
 from mujica.config import ConfigError
 from mujica.env import observations
 from mujica.env.config import EnvConfig, ObsConfig, RandomizationConfig
-from mujica.learn.checkpoint import SELECTOR_FORMAT, CheckpointError, atomic_save, load_checkpoint, read_file
+from mujica.learn.checkpoint import (SELECTOR_FORMAT, CheckpointError, atomic_save, load_checkpoint, load_warm_start,
+                                     read_file)
 from mujica.learn.estimator import ContextEstimator, EstimatorConfig, ObservationHistory, StateEstimator, make_estimator
 from mujica.motor import MotorConfig
 
@@ -240,6 +241,46 @@ def resolve_policy(name_or_path: str, suffix: str = ".pt") -> str:
     names = sorted({f.removesuffix(suffix) for d in SHIPPED_DIRS if os.path.isdir(d) for f in os.listdir(d)
                     if f.endswith(suffix)})
     raise CheckpointError(f"no policy file or shipped policy '{name_or_path}' (shipped: {', '.join(names) or 'none'})")
+
+
+def read_warm_start(path: str, current: dict) -> tuple[dict, dict]:
+    """(state, header) a fresh run with TrainConfig `current` (as a dict) starts from: a P3O checkpoint's
+    (checkpoint.load_warm_start), or a policy file's actor, std, normalizer and estimator in a
+    checkpoint's layout with no critics (header `critics`: False). CheckpointError in one line when
+    the policy's networks or what its inputs and actions mean differ from `current`'s."""
+    from mujica.learn.config import TrainConfig
+
+    state = read_file(path, "checkpoint or policy")
+    if not (isinstance(state, dict) and state.get("format") == POLICY_FORMAT):
+        return load_warm_start(path, current)
+    cfg = TrainConfig.from_dict(current)
+    if cfg.algo != "p3o" or state["spec"]["algo"] != "p3o":
+        raise CheckpointError(f"init_from '{path}' is a {state['spec']['algo']} policy: warm starts are P3O's")
+    ours = policy_spec(cfg.env, algo="p3o", actor_hidden_dims=cfg.actor_hidden_dims, estimator=cfg.estimator)
+    theirs = state["spec"]
+    # what the networks' inputs and outputs mean: the randomization and the estimator's learning settings may change
+    fields = ("observation", "action", "motor", "control_dt", "skill_indicators", "actor_hidden_dims")
+    changed = [f for f in fields if _plain(theirs[f]) != _plain(ours[f])]
+    est_fields = ("model", "history", "heads", "memory", "frame_dims", "gru_hidden", "latent_dim", "reference_dims",
+                  "num_prototypes")
+    changed += [f"estimator.{f}" for f in est_fields if _plain(theirs["estimator"][f]) != _plain(ours["estimator"][f])]
+    if changed:
+        raise CheckpointError(f"init_from '{path}' is a policy for other networks or inputs than this run: "
+                              f"{', '.join(changed[:4])} differ")
+    model = {**{f"actor.{k}": v for k, v in state["actor"].items()},
+             **{f"actor_obs_normalizer.{k}": v for k, v in state["normalizer"].items()},
+             "log_std": state["noise_std"].log()}
+    header = {"iteration": state["budget"]["iterations"], "budget": state["budget"], "critics": False}
+    return {"p3o": {"model": model}, "estimator": {"estimator": state["estimator"]}}, header
+
+
+def _plain(value):
+    """Tuples as lists, so a spec from a file compares equal to one built now."""
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
 
 
 def load_policy(path: str, num_envs: int = 1, device: str = "cpu", sampled: bool = False, seed: int = 0) -> Policy:

@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 from mujica import robot
 from mujica.learn import checkpoint
-from mujica.learn.config import TrainConfig
+from mujica.learn.config import TrainConfig, constraint_scope
 from mujica.learn.estimator import EstimatorLearner
 from mujica.learn.p3o import P3O
 from mujica.learn.policy import Policy, policy_spec
@@ -45,8 +45,11 @@ class P3ORunner:
         n, steps = env.num_envs, cfg.num_steps_per_env
         obs = env.get_observations()
         num_obs, num_critic_obs = obs["policy"].shape[1], obs["critic"].shape[1]
-        # P3O sees the configured constraints only, as columns of the env's costs (which it logs in full)
-        self.constraint_ids = [env.cost_names.index(c) for c in cfg.constraints]
+        # P3O sees the configured constraints only, as columns of the env's costs (which it logs in full),
+        # each over the skills it names
+        scopes = [constraint_scope(c) for c in cfg.constraints]
+        self.constraint_ids = [env.cost_names.index(cost) for cost, _ in scopes]
+        self.constraint_skills = [skills for _, skills in scopes]
         self.num_costs = len(self.constraint_ids)
         # one generator per consumer, seeded from the run's seed: streams that do not disturb each other
         seed = cfg.env.seed
@@ -100,9 +103,9 @@ class P3ORunner:
             all_failed |= extras["diverged"].all()  # read once after the rollout: no sync per step
             obs = obs.to(self.device)
             ids, terminal = extras["terminal_ids"], extras["terminal_obs"]
-            keep = self.constraint_ids
-            alg.process_env_step(rewards, extras["costs"][:, keep], dones, extras["time_outs"], terminal["critic"],
-                                 ids, extras["cost_applies"][:, keep])
+            keep, scoped = self.constraint_ids, self._constraint_robots()
+            alg.process_env_step(rewards, extras["costs"][:, keep] * scoped, dones, extras["time_outs"],
+                                 terminal["critic"], ids, extras["cost_applies"][:, keep] & scoped)
             # o_{t+1} of an ending episode is its own last observation, not the next episode's first
             next_obs = obs["policy"].clone()
             next_obs[ids] = terminal["policy"].to(self.device)
@@ -121,6 +124,11 @@ class P3ORunner:
         out["/violation/dc_motor"] = float(violations[0]) / steps  # fraction of joint-steps at the limit
         out["/violation/collision"] = float(violations[1]) / steps  # fraction of robot-steps with a leg contact
         return out
+
+    def _constraint_robots(self) -> torch.Tensor:
+        """(N, K) bool: which robots each constraint covers, from their skills now."""
+        is_skill = self.env.is_skill
+        return torch.stack([sum(is_skill[s] for s in skills).bool() for skills in self.constraint_skills], 1)
 
     def _track_episodes(self, rewards: torch.Tensor, dones: torch.Tensor) -> None:
         self._return += rewards
@@ -233,16 +241,20 @@ class P3ORunner:
         return checkpoint.budget(self.iteration, steps, self.wall_s, self.init_from)
 
     def warm_start(self, path: str, state: dict, header: dict) -> None:
-        """Start this fresh run from the learned weights of checkpoint `path` (its `state` and `header`
-        as checkpoint.load_warm_start read and checked them): actor, reward and cost critics, the std,
-        both observation normalizers and the estimator's networks. The optimizers, learning rate,
-        kappa clock, environment and counters stay new."""
+        """Start this fresh run from the learned weights of `path` (its `state` and `header` as
+        policy.read_warm_start read and checked them): actor, the std, the actor's normalizer and the
+        estimator's networks, and from a checkpoint also the reward and cost critics and their
+        normalizer. The optimizers, learning rate, kappa clock, environment and counters stay new."""
+        with_critics = header.get("critics", True)
         try:
-            self.alg.model.load_state_dict(state["p3o"]["model"])
+            missing, _ = self.alg.model.load_state_dict(state["p3o"]["model"], strict=with_critics)
             self.estimator.estimator.load_state_dict(state["estimator"]["estimator"])
         except RuntimeError as err:  # e.g. another observation size: the env config differs
             first = str(err).strip().splitlines()[-1].strip()
             raise checkpoint.CheckpointError(f"init_from '{path}' does not fit this run's networks ({first})") from err
+        fresh = [k for k in missing if not k.startswith(("critic.", "cost_critics.", "critic_obs_normalizer."))]
+        if fresh:  # a policy file lacks the critics only
+            raise checkpoint.CheckpointError(f"init_from '{path}' lacks {', '.join(fresh[:3])}")
         self.init_from = {"checkpoint": os.path.abspath(path), "iteration": header["iteration"],
                           "budget": header["budget"]}
 
