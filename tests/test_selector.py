@@ -196,6 +196,22 @@ def test_a_held_choice_sums_its_steps_rewards(stage1, small_cfg):
     assert torch.allclose(senv.env.zeta[:, 0], torch.full((8,), senv.policy.spec["skill_indicators"]["climb"]))
 
 
+def test_a_switch_of_skill_costs_the_switch_penalty_and_holding_costs_nothing(stage1, small_cfg):
+    plain, taxed = _selector_env(stage1, small_cfg), _selector_env(stage1, small_cfg)
+    taxed.switch_penalty = 0.25
+    skills = torch.tensor([0, 0, 1, 1, 2, 2, 0, 1], dtype=torch.float)[:, None]
+    for first, second in ((torch.zeros(8, 1), skills), (skills, skills)):
+        _, _, done, _ = plain.step(first)
+        taxed.step(first)
+        assert not done.any()  # a robot whose episode ended chooses afresh: no switch
+        _, r_plain, _, _ = plain.step(second)
+        _, r_taxed, _, _ = taxed.step(second)
+        # the same seeds and actions: the environments step alike, only the penalty differs
+        changed = second[:, 0] != first[:, 0]
+        assert torch.allclose(r_plain - r_taxed, 0.25 * changed.float(), atol=1e-6)
+    assert float(taxed.stats["penalty"]) == pytest.approx(0.25 * 5)  # five robots switched once
+
+
 def test_a_selector_file_is_no_policy(tiny_selector):
     with pytest.raises(CheckpointError, match="is a stage-2 skill selector, not a policy"):
         load_policy(tiny_selector[0])

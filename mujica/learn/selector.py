@@ -88,6 +88,9 @@ class SelectorConfig(Config):
     history: int = param(6, ge=1, doc="paper Sec. IV-D: the last H observations, H = 6 as the estimator's window")
     decision_steps: int = param(1, ge=1, doc="policy steps each choice is held: 1 is the paper's 50 Hz selector; "
                                 "more makes each choice a longer stretch of one skill (docs/decisions.md, stage 2)")
+    switch_penalty: float = param(0.0, ge=0, doc="reward taken for each change of skill (not the paper's: 0 is "
+                                  "its reward); its 50 Hz selector chattered at ~12 switches per second and a get-up "
+                                  "cut short by them does not finish (docs/decisions.md, stage 2)")
     actor_hidden_dims: tuple[int, ...] = param((128, 64), ge=1, nonempty=True,
                                                doc="a 3-way choice from 342 inputs: smaller than the skills' actor")
     critic_hidden_dims: tuple[int, ...] = param((128, 128, 128), ge=1, nonempty=True, doc="as stage 1's critic")
@@ -249,8 +252,9 @@ class SelectorEnv:
     Counts for the logs since `pop_stats()`: the chosen skill per robot-step by the robot's row task,
     by terrain and by situation (fallen or not), and skill switches per ended episode."""
 
-    def __init__(self, env, policy: Policy, history: int, decision_steps: int = 1):
+    def __init__(self, env, policy: Policy, history: int, decision_steps: int = 1, switch_penalty: float = 0.0):
         self.env, self.policy, self.decision_steps = env, policy, decision_steps
+        self.switch_penalty = switch_penalty
         self.num_envs, self.num_actions, self.device, self.cfg = env.num_envs, 1, env.device, env.cfg
         self.zetas = torch.tensor([policy.spec["skill_indicators"][s] for s in SKILLS], device=env.device)
         self.inputs = SkillObservations(env.num_envs, history, env.device)
@@ -284,7 +288,8 @@ class SelectorEnv:
         """Counts on the env's device, read once per iteration (no host sync per step)."""
         zeros = lambda *shape: torch.zeros(*shape, device=self.device)  # noqa: E731
         self.stats = {"task": zeros(NUM_SKILLS, NUM_SKILLS), "terrain": zeros(len(self.kinds), NUM_SKILLS),
-                      "situation": zeros(2, NUM_SKILLS), "switches": zeros(()), "episodes": 0, "steps": 0}
+                      "situation": zeros(2, NUM_SKILLS), "switches": zeros(()), "penalty": zeros(()), "episodes": 0,
+                      "steps": 0}
 
     def pop_stats(self) -> dict:
         stats = self.stats
@@ -297,12 +302,14 @@ class SelectorEnv:
     def step(self, actions: torch.Tensor):
         """One choice per robot, held `decision_steps` policy steps: the reward is their sum up to the
         first episode end among them (a restarted robot's steps after it belong to no choice of its new
-        episode, and carry none); done and time-out if any of them ended. extras["logs"]: every
+        episode, and carry none), less `switch_penalty` where the choice changed the skill; done and time-out if any of them ended. extras["logs"]: every
         policy step's episode logs."""
         env = self.env
         skill = actions.reshape(-1).round().long().clamp(0, NUM_SKILLS - 1).to(env.device)
         zeta = self.zetas[skill]
-        reward = torch.zeros(self.num_envs, device=env.device)
+        switched = (self.choice >= 0) & (skill != self.choice)
+        reward = -self.switch_penalty * switched.float()
+        self.stats["penalty"] -= reward.sum()
         done = torch.zeros(self.num_envs, dtype=torch.bool, device=env.device)
         time_out = torch.zeros_like(done)
         logs = []
@@ -376,7 +383,7 @@ class SelectorRunner:
         spec = load_policy(self.policy_path).spec
         env = MujicaEnv(policy_env_config(spec, cfg.env))
         policy = load_policy(self.policy_path, num_envs=env.num_envs, device=str(env.device))
-        self.env = SelectorEnv(env, policy, cfg.history, cfg.decision_steps)
+        self.env = SelectorEnv(env, policy, cfg.history, cfg.decision_steps, cfg.switch_penalty)
         self.spec = selector_spec(cfg, self.policy_path, policy)
         obs = self.env.get_observations()
         groups = {"actor": ["selector"], "critic": ["critic"]}
@@ -440,6 +447,8 @@ class SelectorRunner:
                 if total > 0:
                     for k, skill in enumerate(SKILLS):
                         out[f"/selector/choice_by_{table}/{name}/{skill}"] = float(counts[i, k] / total)
+        if stats["steps"]:  # what the reward lost to switching, per robot and policy step
+            out["/selector/switch_penalty_per_step"] = float(stats["penalty"]) / (stats["steps"] * self.env.num_envs)
         if stats["episodes"]:
             out["/selector/switches_per_episode"] = float(stats["switches"]) / stats["episodes"]
         return out
