@@ -225,6 +225,14 @@ def test_a_policy_file_for_other_networks_or_inputs_is_refused_as_a_warm_start(t
         prepare(tiny(tmp_path, init_from=policy_file, actor_hidden_dims=(32, 32)))
     with pytest.raises(ConfigError, match="observation differ"):
         prepare(tiny(tmp_path, init_from=policy_file, **{"env.obs.lin_vel_scale": 1.0}))
+    with pytest.raises(ConfigError, match="no policy file or shipped policy 'no_such_policy'"):
+        prepare(tiny(tmp_path, init_from="no_such_policy"))
+
+
+def test_a_shipped_policy_is_a_warm_start_source_by_name(tmp_path):
+    runner, _, _ = prepare(tiny(tmp_path, init_from="mujica_cpu_stage1_v4"))
+    assert runner.init_from["checkpoint"].endswith(os.path.join("policies", "mujica_cpu_stage1_v4.pt"))
+    assert runner.init_from["budget"]["init_from"]["iteration"] == 200  # the chain behind it stays on the card
 
 
 def test_a_constraint_scoped_to_skills_covers_those_skills_robots_only(tmp_path):
