@@ -143,11 +143,11 @@ def test_spread_starts_keep_recovery_falls_and_count_only_full_episodes(small_cf
     rec = env.is_skill["recover"]
     assert bool((env.episode_length_buf[rec] == 0).all())  # in the air, motors off, from the start
     assert bool((env.episode_step_limit[rec] > env.passive_steps[rec]).all())
-    assert bool((env.episode_step_limit[rec] <= env.max_episode_steps[rec]).all())
+    assert bool((env.episode_step_limit[rec] <= env.passive_steps[rec] + env.max_episode_steps[rec]).all())
     assert len(set(env.episode_step_limit[rec].tolist())) > 1  # ... but ending at spread times
     assert not bool(env.full_episode.any())
     seen_passive = torch.zeros(env.num_envs, dtype=torch.bool)
-    for _ in range(env.cfg.skills.recover.episode_length_s.__int__() * 50 + 2):
+    for _ in range(int((env.passive_steps + env.max_episode_steps).max()) + 2):  # the longest first episode
         _, _, dones, extras = env.step(torch.zeros(env.num_envs, 16))
         seen_passive |= env.passive
         ended = extras["episodes"]
@@ -155,6 +155,21 @@ def test_spread_starts_keep_recovery_falls_and_count_only_full_episodes(small_cf
             assert torch.equal(ended["full"], torch.zeros_like(ended["full"])) or bool(ended["full"].any())
     assert bool(seen_passive[rec].all())
     assert bool(env.full_episode[rec].all())  # their second episodes are full ones
+
+
+def test_the_first_recovery_episodes_end_at_every_point_of_an_episode_cycle(small_cfg):
+    env = MujicaEnv(mixed_grid(small_cfg, num_envs=18))
+    rec = env.is_skill["recover"]
+    cycle = int(env.max_episode_steps[rec][0])
+    motors_on = []
+    for _ in range(40):  # fresh draws: 40 x the recovery robots
+        env.spread_episode_starts()
+        motors_on.append(env.episode_step_limit[rec] - env.passive_steps[rec])
+    motors_on = torch.cat(motors_on).float()
+    # the later episodes' phases are these ends modulo the cycle: uniform over all of it, not two thirds
+    assert motors_on.min() >= 1 and motors_on.max() <= cycle
+    assert float(motors_on.max()) > 0.9 * cycle and float(motors_on.min()) < 0.1 * cycle
+    assert abs(float(motors_on.mean()) / cycle - 0.5) < 0.08
 
 
 # --- 9. success counts full episodes only -----------------------------------------------------------

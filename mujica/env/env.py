@@ -187,15 +187,17 @@ class MujicaEnv(VecEnv):
     def spread_episode_starts(self) -> None:
         """Start the current episodes at random points of their length (rsl_rl's init_at_random_ep_len),
         so resets spread out instead of every robot timing out together. A skill that starts with a
-        passive fall keeps its fall and runs a shorter first episode instead. These first episodes are
+        passive fall keeps its fall and runs a first episode of random length instead. These first episodes are
         not full (`full_episode`): their success and curriculum moves are not counted."""
         with self._on_device():
             fraction = torch.rand(self.num_envs, generator=self.generator)
             falls = self.passive_steps > 0
             self.episode_length_buf[:] = torch.where(falls, 0, (fraction * self.max_episode_steps).long())
-            after_fall = self.max_episode_steps - self.passive_steps
-            shortened = self.passive_steps + ((1.0 - fraction) * after_fall).long().clamp(min=1)
-            self.episode_step_limit[:] = torch.where(falls, shortened, self.max_episode_steps)
+            # the motors-on part of a first episode runs 1 to max_episode_steps steps, so the episodes after
+            # it start at every point of the cycle: capped at the episode's own motors-on part, the falls
+            # bunched into two thirds of it and the recovery robots' J_C swung 0.05-0.5 with a 6 s period
+            first = self.passive_steps + (fraction * self.max_episode_steps).long().clamp(min=1)
+            self.episode_step_limit[:] = torch.where(falls, first, self.max_episode_steps)
             self.full_episode[:] = False
 
     # --- VecEnv ----------------------------------------------------------------------------
