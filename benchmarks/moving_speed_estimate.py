@@ -102,6 +102,8 @@ def main() -> None:
     parser.add_argument("--train-robots", type=int, default=256)
     parser.add_argument("--train-steps", type=int, default=400, help="0 skips the training-environment part")
     args = parser.parse_args()
+    if 0 < args.train_steps <= 50:
+        parser.error(f"--train-steps {args.train_steps}: the first 50 steps are not counted; give more, or 0 to skip")
     for name in args.policies:
         path = resolve_policy(name)
         task = on_task(path, args.task, args.robots, args.steps)
