@@ -132,7 +132,7 @@ def test_the_policy_carries_each_robot_s_estimator_state_and_reset_zeroes_it(run
     for o in obs:
         actions = policy(o)
     assert torch.equal(policy.window[0], policy.window[1])
-    assert not torch.equal(actions[0], actions[1])  # the same window, another past: other features, actions
+    assert not torch.allclose(actions[0], actions[1], rtol=0.0, atol=1e-3)  # the same window, another past: other actions
     assert not torch.equal(policy.last_estimate["velocity"][0], policy.last_estimate["velocity"][1])
     # reset(ids) zeroes those robots' state: robot 1 then acts as a fresh policy does, robot 0 carries on
     policy.reset(torch.tensor([1]))
@@ -149,7 +149,8 @@ def test_the_shipped_schema_1_policy_loads_as_the_window_estimator_it_was_traine
     assert policy.estimator.cfg.memory == "window"
     for o in _streams():
         actions = policy(o)
-    assert torch.equal(actions[0], actions[1])  # the window is all it remembers
+    # the window is all it remembers (two rows of one batch may round apart in the last bit)
+    assert torch.allclose(actions[0], actions[1], rtol=0.0, atol=1e-5)
 
 
 def test_shipped_policies_are_found_by_name(tmp_path, monkeypatch):
