@@ -227,6 +227,10 @@ def test_a_policy_file_for_other_networks_or_inputs_is_refused_as_a_warm_start(t
         prepare(tiny(tmp_path, init_from=policy_file, **{"env.obs.lin_vel_scale": 1.0}))
     with pytest.raises(ConfigError, match="no policy file or shipped policy 'no_such_policy'"):
         prepare(tiny(tmp_path, init_from="no_such_policy"))
+    with pytest.raises(ConfigError, match="estimator.memory differ"):  # schema 1: a window estimator, named
+        prepare(tiny(tmp_path, init_from="flat_move_p3o"))
+    with pytest.raises(ConfigError, match="is a stage-2 skill selector, not a policy"):
+        prepare(tiny(tmp_path, init_from="mujica_cpu_selector"))
 
 
 def test_a_shipped_policy_is_a_warm_start_source_by_name(tmp_path):

@@ -91,10 +91,14 @@ WARM_START_FIELDS = ("actor_hidden_dims", "critic_hidden_dims", "cost_critic_hid
                      "estimator.reference_dims", "estimator.num_prototypes")
 
 
-def load_warm_start(path: str, current: dict) -> tuple[dict, dict]:
-    """(state, header) of the P3O checkpoint a fresh run starts from (TrainConfig.init_from);
-    CheckpointError in one line when it is not one or its networks do not fit `current`."""
-    state, header = load_checkpoint(path)
+def load_warm_start(path: str, current: dict, state: dict | None = None) -> tuple[dict, dict]:
+    """(state, header) of the P3O checkpoint a fresh run starts from (TrainConfig.init_from), `state`
+    the file as already read if it was; CheckpointError in one line when it is not one or its
+    networks do not fit `current`."""
+    if state is None:
+        state, header = load_checkpoint(path)
+    else:
+        header = checked_header(state, path)
     if header["algo"] != "p3o":
         raise CheckpointError(f"init_from '{path}' was trained with algo={header['algo']}, not p3o")
     saved = TrainConfig.from_dict(header["config"]).to_dict()
@@ -133,6 +137,12 @@ def load_checkpoint(path: str, map_location=None) -> tuple[dict, dict]:
         state = torch.load(path, weights_only=False, map_location=map_location)  # our own files only
     except Exception as err:  # torch raises many kinds for a truncated or foreign file
         raise CheckpointError(f"checkpoint '{path}' cannot be read ({type(err).__name__}: {err})") from err
+    return state, checked_header(state, path)
+
+
+def checked_header(state, path: str) -> dict:
+    """The header of `state`, a file `path` torch read; CheckpointError when it is no checkpoint this
+    mujica reads."""
     if not isinstance(state, dict):
         raise CheckpointError(f"'{path}' is not a mujica checkpoint")
     header = state.get(HEADER)
@@ -143,7 +153,7 @@ def load_checkpoint(path: str, map_location=None) -> tuple[dict, dict]:
     if header["schema"] != SCHEMA:
         why = CHANGES.get(header["schema"], "written by a newer mujica: update this one")
         raise CheckpointError(f"checkpoint '{path}' is of schema {header['schema']}, this mujica reads {SCHEMA}: {why}")
-    return state, header
+    return header
 
 
 def checkpoint_files(run_dir: str) -> list[tuple[int, str]]:

@@ -20,8 +20,8 @@ from mujica import robot
 from mujica.config import ConfigError
 from mujica.env import observations
 from mujica.env.config import EnvConfig, ObsConfig, RandomizationConfig
-from mujica.learn.checkpoint import (SELECTOR_FORMAT, CheckpointError, atomic_save, load_checkpoint, load_warm_start,
-                                     read_file)
+from mujica.learn.checkpoint import (SELECTOR_FORMAT, WARM_START_FIELDS, CheckpointError, atomic_save, load_checkpoint,
+                                     load_warm_start, read_file)
 from mujica.learn.estimator import ContextEstimator, EstimatorConfig, ObservationHistory, StateEstimator, make_estimator
 from mujica.motor import MotorConfig
 
@@ -251,8 +251,10 @@ def read_warm_start(path: str, current: dict) -> tuple[dict, dict]:
     from mujica.learn.config import TrainConfig
 
     state = read_file(path, "checkpoint or policy")
+    if isinstance(state, dict) and state.get("format") == SELECTOR_FORMAT:
+        raise CheckpointError(f"init_from '{path}' is a stage-2 skill selector, not a policy")
     if not (isinstance(state, dict) and state.get("format") == POLICY_FORMAT):
-        return load_warm_start(path, current)
+        return load_warm_start(path, current, state)
     cfg = TrainConfig.from_dict(current)
     if cfg.algo != "p3o" or state["spec"]["algo"] != "p3o":
         raise CheckpointError(f"init_from '{path}' is a {state['spec']['algo']} policy: warm starts are P3O's")
@@ -260,10 +262,10 @@ def read_warm_start(path: str, current: dict) -> tuple[dict, dict]:
     theirs = state["spec"]
     # what the networks' inputs and outputs mean: the randomization and the estimator's learning settings may change
     fields = ("observation", "action", "motor", "control_dt", "skill_indicators", "actor_hidden_dims")
-    changed = [f for f in fields if _plain(theirs[f]) != _plain(ours[f])]
-    est_fields = ("model", "history", "heads", "memory", "frame_dims", "gru_hidden", "latent_dim", "reference_dims",
-                  "num_prototypes")
-    changed += [f"estimator.{f}" for f in est_fields if _plain(theirs["estimator"][f]) != _plain(ours["estimator"][f])]
+    changed = [f for f in fields if theirs[f] != ours[f]]
+    estimator = EstimatorConfig.from_dict(theirs["estimator"]).to_dict()  # a schema-1 file's memory: "window"
+    changed += [f for f in WARM_START_FIELDS if f.startswith("estimator.")
+                and estimator[f.removeprefix("estimator.")] != ours["estimator"][f.removeprefix("estimator.")]]
     if changed:
         raise CheckpointError(f"init_from '{path}' is a policy for other networks or inputs than this run: "
                               f"{', '.join(changed[:4])} differ")
@@ -272,15 +274,6 @@ def read_warm_start(path: str, current: dict) -> tuple[dict, dict]:
              "log_std": state["noise_std"].log()}
     header = {"iteration": state["budget"]["iterations"], "budget": state["budget"], "critics": False}
     return {"p3o": {"model": model}, "estimator": {"estimator": state["estimator"]}}, header
-
-
-def _plain(value):
-    """Tuples as lists, so a spec from a file compares equal to one built now."""
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    return value
 
 
 def load_policy(path: str, num_envs: int = 1, device: str = "cpu", sampled: bool = False, seed: int = 0) -> Policy:

@@ -302,8 +302,8 @@ class SelectorEnv:
     def step(self, actions: torch.Tensor):
         """One choice per robot, held `decision_steps` policy steps: the reward is their sum up to the
         first episode end among them (a restarted robot's steps after it belong to no choice of its new
-        episode, and carry none), less `switch_penalty` where the choice changed the skill; done and time-out if any of them ended. extras["logs"]: every
-        policy step's episode logs."""
+        episode, and carry none), less `switch_penalty` where the choice changed the skill; done and
+        time-out if any of them ended. extras["logs"]: every policy step's episode logs."""
         env = self.env
         skill = actions.reshape(-1).round().long().clamp(0, NUM_SKILLS - 1).to(env.device)
         zeta = self.zetas[skill]
