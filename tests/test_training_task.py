@@ -11,7 +11,7 @@ from mujica import robot
 from mujica.env import EnvConfig, MujicaEnv
 from mujica.env.curriculum import Curriculum, CurriculumConfig, commanded_displacement
 from mujica.env.skills import CLIMB, SKILLS
-from mujica.learn.p3o import P3O, P3OConfig
+from mujica.learn.p3o import P3O, P3OConfig, p3o_loss
 
 from test_skills import mixed_grid
 
@@ -215,6 +215,39 @@ def test_constraint_rate_is_averaged_where_the_cost_applies():
     expected = raw[..., 1].sum() / (applies[:, 1].sum() * 3)
     assert out["mean_cost_1"] == pytest.approx(float(expected), rel=1e-5)
     assert out["mean_cost_0"] == pytest.approx(float(raw[..., 0].mean()), rel=1e-5)
+
+
+def test_cost_surrogate_is_averaged_over_the_robot_steps_the_cost_applies_to():
+    """L_Ci over J_Ci's robot-steps: a cost on a quarter of the batch pushes with its whole weight,
+    and the robot-steps it does not cover carry no cost advantage (no noise on them)."""
+    applies = torch.tensor([[1.0, 1.0], [1.0, 0.0], [1.0, 0.0], [1.0, 0.0]])  # cost 2 on robot 0 only
+    agent, whole = _agent(), _agent(cost_surrogate_over="batch")
+    for a in (agent, whole):
+        _rollout(a, applies)
+    adv, old = agent.storage.cost_advantages[..., 1], whole.storage.cost_advantages[..., 1]
+    assert torch.equal(adv[:, 1:], torch.zeros(3, 3))  # robots 1-3: nothing
+    assert float(adv[:, 0].mean()) == pytest.approx(0.0, abs=1e-6)  # centred over robot 0's steps
+    assert float(adv[:, 0].abs().sum()) > 0
+    assert float(old[:, 1:].abs().sum()) > 0  # over the batch, robots 1-3 got a share of the centring
+    # the surrogate with ratios r: mean over robot 0's 3 steps, not over all 12
+    ratio = torch.linspace(0.9, 1.1, 12)
+    lp = ratio.log()
+    cadv = agent.storage.cost_advantages.flatten(0, 1)
+    mask = agent.storage.cost_applies.flatten(0, 1)
+    _, info = p3o_loss(lp, torch.zeros(12), torch.zeros(12), cadv, torch.zeros(2), 1.0, 0.99, (0.1, 0.1), 0.2, mask)
+    mine = mask[:, 1].bool()
+    expected = torch.max(cadv[mine, 1] * ratio[mine], cadv[mine, 1] * ratio[mine].clamp(0.8, 1.2)).mean()
+    assert float(info["cost_surrogate"][1]) == pytest.approx(float(expected), rel=1e-5)
+    _, none = p3o_loss(lp, torch.zeros(12), torch.zeros(12), cadv, torch.zeros(2), 1.0, 0.99, (0.1, 0.1), 0.2,
+                       torch.zeros(12, 2))
+    assert none["cost_surrogate"].tolist() == [0.0, 0.0]  # a minibatch without the cost's robot-steps
+
+
+def test_a_saved_config_without_cost_surrogate_over_keeps_the_whole_batch():
+    saved = P3OConfig().to_dict()
+    del saved["cost_surrogate_over"]
+    assert P3OConfig.from_dict(saved).cost_surrogate_over == "batch"
+    assert P3OConfig().cost_surrogate_over == "applies"
 
 
 def test_cost_advantages_keep_their_units_and_the_gate_follows_the_excess():

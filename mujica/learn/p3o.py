@@ -18,7 +18,8 @@ Choices the paper leaves open:
 - Eq. 10 as written: L_Ci uses the cost advantages in their own units (the surrogate bound
   (1-gamma)(J_C(pi') - J_C(pi)) <= E[ratio A_C] that P3O rests on holds for raw advantages), only
   centred, so L_Ci is zero at the old policy and at the start of an update the gate opens exactly
-  when the batch's cost rate is over its limit. Dividing A_C by its std (`cost_advantage="scaled"`,
+  when the batch's cost rate is over its limit. L_Ci is averaged, and A_C centred, over the same
+  robot-steps as J_Ci (`cost_surrogate_over`). Dividing A_C by its std (`cost_advantage="scaled"`,
   the earlier choice) puts L_Ci and the excess in different units. kappa is the penalty weight;
   it can ramp up from `kappa_start` over `kappa_ramp_iterations` (NP3O's schedule), after
   `kappa_hold_iterations` at its start: a skill that needs peak torque is found first and made safe after.
@@ -81,6 +82,11 @@ class P3OConfig(PPOConfig):
                                           "no critics, and their first random advantages would undo the policy")
     cost_advantage: str = param("centred", choices=("centred", "scaled"),
                                 doc="centred: Eq. 10's units; scaled: also divided by the batch std (earlier)")
+    cost_surrogate_over: str = param("applies", choices=("applies", "batch"),
+                                     doc="robot-steps L_Ci is averaged and its advantages centred over: those the "
+                                         "cost applies to, as J_Ci (a recovery-only constraint otherwise pushes with "
+                                         "~1/6 of its weight and puts noise on the robots it does not cover), or all",
+                                     absent="batch")  # runs saved before the field took the whole batch
     cost_limits: tuple[float, ...] = param(
         (0.08, 0.05), ge=0,
         doc="per-step cost rates d_i, one per cost: 0.08 joints at the limit per step (0.5 % of joint-steps: "
@@ -117,18 +123,25 @@ def gae(rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor, last_v
 
 def p3o_loss(log_probs: torch.Tensor, old_log_probs: torch.Tensor, advantages: torch.Tensor,
              cost_advantages: torch.Tensor, mean_costs: torch.Tensor, kappa: float, gamma: float,
-             cost_limits: Sequence[float] | torch.Tensor, clip: float) -> tuple[torch.Tensor, dict]:
+             cost_limits: Sequence[float] | torch.Tensor, clip: float,
+             cost_applies: torch.Tensor | None = None) -> tuple[torch.Tensor, dict]:
     """Policy part of the P3O loss, L_R + kappa * sum_i max{0, L_Ci + (1-gamma)(J_Ci - delta_i)}.
 
     Shapes: log_probs, old_log_probs, advantages (B,); cost_advantages (B, K); mean_costs (K,),
-    the batch's mean per-step costs; cost_limits (K,), per-step rates d_i. Returns the loss and
+    the batch's mean per-step costs; cost_limits (K,), per-step rates d_i; cost_applies (B, K),
+    the robot-steps each L_Ci is averaged over (None: all of them). Returns the loss and
     detached parts: surrogate, cost_surrogate (K,), excess (K,) = (1-gamma)(J - delta),
     gate_active (K,) bool, penalty."""
     ratio = torch.exp(log_probs - old_log_probs)
     clipped = ratio.clamp(1.0 - clip, 1.0 + clip)
     surrogate = torch.max(-advantages * ratio, -advantages * clipped).mean()
     # costs are minimised, so the pessimistic side is the larger estimate
-    cost_surrogate = torch.max(cost_advantages * ratio[:, None], cost_advantages * clipped[:, None]).mean(0)
+    pessimistic = torch.max(cost_advantages * ratio[:, None], cost_advantages * clipped[:, None])
+    if cost_applies is None:
+        cost_surrogate = pessimistic.mean(0)
+    else:  # a minibatch with none of a cost's robot-steps has L_Ci = 0
+        weights = cost_applies.to(pessimistic.dtype)
+        cost_surrogate = (pessimistic * weights).sum(0) / weights.sum(0).clamp(min=1.0)
     mean_costs = torch.as_tensor(mean_costs, dtype=log_probs.dtype, device=log_probs.device)
     limits = torch.as_tensor(cost_limits, dtype=log_probs.dtype, device=log_probs.device)
     j, delta = mean_costs / (1.0 - gamma), limits / (1.0 - gamma)
@@ -302,8 +315,19 @@ class P3O:
                 s.advantages[:, mine] = _normalize(s.advantages[:, mine])
         elif cfg.normalize_advantage:
             s.advantages = _normalize(s.advantages)
-        centred = s.cost_advantages - s.cost_advantages.flatten(0, 1).mean(0)
-        s.cost_advantages = _normalize(s.cost_advantages) if cfg.cost_advantage == "scaled" else centred
+        if cfg.cost_surrogate_over == "applies":  # centred (and scaled) over J_C's robot-steps, 0 elsewhere
+            applies = s.cost_applies.bool()
+            for i in range(self.num_costs):
+                mine, a = applies[..., i], s.cost_advantages[..., i]
+                if mine.any():
+                    picked = a[mine] - a[mine].mean()
+                    if cfg.cost_advantage == "scaled" and picked.numel() > 1:
+                        picked = picked / (picked.std() + 1e-8)
+                    a[mine] = picked
+                a[~mine] = 0.0
+        else:
+            centred = s.cost_advantages - s.cost_advantages.flatten(0, 1).mean(0)
+            s.cost_advantages = _normalize(s.cost_advantages) if cfg.cost_advantage == "scaled" else centred
 
     # --- update --------------------------------------------------------------------------------
 
@@ -330,7 +354,7 @@ class P3O:
         """Epochs of minibatch steps on the rollout; returns mean losses and statistics, clears storage."""
         s, cfg = self.storage, self.cfg
         names = ("actor_obs", "critic_obs", "actions", "means", "stds", "log_probs", "values", "returns",
-                 "advantages", "cost_values", "cost_returns", "cost_advantages")
+                 "advantages", "cost_values", "cost_returns", "cost_advantages", "cost_applies")
         batch = {n: getattr(s, n).flatten(0, 1) for n in names}
         # fixed for the whole update: J_C of this rollout, over the robot-steps each cost applies to
         mean_costs = s.raw_costs.flatten(0, 1).sum(0) / s.cost_applies.flatten(0, 1).sum(0).clamp(min=1.0)
@@ -352,8 +376,9 @@ class P3O:
                 if cfg.schedule == "adaptive" and not warming_up:  # a frozen actor's KL is 0
                     self._adapt_learning_rate(kl)
 
+                applies = mb["cost_applies"] if cfg.cost_surrogate_over == "applies" else None
                 policy_loss, info = p3o_loss(log_probs, mb["log_probs"], mb["advantages"], mb["cost_advantages"],
-                                             mean_costs, kappa, cfg.gamma, cfg.cost_limits, cfg.clip_param)
+                                             mean_costs, kappa, cfg.gamma, cfg.cost_limits, cfg.clip_param, applies)
                 value_loss = self._value_loss(values, mb["values"], mb["returns"], cfg.use_clipped_value_loss)
                 cost_value_loss = self._value_loss(cost_values, mb["cost_values"], mb["cost_returns"], False).sum()
                 loss = cfg.value_loss_coef * value_loss + cfg.cost_value_loss_coef * cost_value_loss
