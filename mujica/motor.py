@@ -186,6 +186,13 @@ class Motor:
         lo, hi = torque_limits(q, qd, self.cfg.knee_fraction, envelope=True)
         return desired, (desired >= hi) | (desired <= lo)
 
+    def excess(self, desired: torch.Tensor, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
+        """(N, 16) how far each desired torque reaches past the envelope at (q, qd), in the joint's peak
+        torques: 0 inside it, growing with the overshoot where the at-limit count is flat."""
+        lo, hi = torque_limits(q, qd, self.cfg.knee_fraction, envelope=True)
+        peak = torch.tensor(robot.PEAK_TORQUE, dtype=desired.dtype, device=desired.device)
+        return ((desired - hi).clamp(min=0.0) + (lo - desired).clamp(min=0.0)) / peak
+
     def targets(self, action: torch.Tensor) -> torch.Tensor:
         """Position targets for the legs (rad), velocity targets for the wheels (rad/s)."""
         return torch.where(self.is_leg, self.default_pos + self.scale * action, self.scale * action)

@@ -297,3 +297,20 @@ def test_scan_points_are_the_offsets_turned_by_the_yaw_alone():
         c, s = math.cos(yaw[k]), math.sin(yaw[k])
         expected = base[k, :2] + offsets @ np.array([[c, s], [-s, c]])
         np.testing.assert_allclose(got[k], expected, atol=2e-5)
+
+
+def test_torque_excess_is_where_the_limit_is_reached_and_none_while_passive(small_cfg):
+    cfg = small_cfg.override("flat_skill=recover").override("skills.recover.free_fall_s=0.1")
+    env = MujicaEnv(cfg)
+    big = torch.full((env.num_envs, 16), 4.0)  # 1 rad from the default pose on every leg joint
+    big[:, robot.NUM_LEG_JOINTS:] = 0.0
+    seen = False
+    for _ in range(12):
+        passive = (env.episode_length_buf < env.passive_steps).clone()
+        env.step(big)
+        assert torch.equal(env.torque_excess[passive], torch.zeros_like(env.torque_excess[passive]))
+        over = env.torque_excess > 0
+        assert not bool((over & ~env.at_torque_limit).any())  # an overshoot is always counted at the limit
+        seen |= bool(over.any())
+    assert seen
+    assert float(terms.REWARDS["torque_excess"](env).min()) >= 0.0

@@ -167,3 +167,25 @@ def test_the_models_dc_motors_give_the_reference_torque_point_by_point():
     assert float((sim.applied_torque - reference).abs().max()) < 1e-4
     saturated = motor.saturation(target, q, qd, gain)[1] & active[:, None]
     assert 0.05 < float(saturated.float().mean()) < 0.95  # the points cover both sides of the envelope
+
+
+def test_excess_grows_past_the_envelope_where_the_limit_count_is_flat():
+    """Motor.excess (the torque_excess reward's): 0 inside the envelope, the overshoot in peak torques past
+    it, so a target 2 rad away is told apart from one 1 rad away while both count one joint at the limit."""
+    motor = Motor(MotorConfig(kp=40.0, kd=0.0), 1)
+    target = motor.targets(torch.zeros(1, 16))
+    qd, gain = torch.zeros(1, 16), torch.ones(1, 16)
+    out = []
+    for err in (0.5, 1.0, 2.0):  # hip desired 20, 40, 80 N*m against its 23.7 peak
+        q = target.clone()
+        q[0, 0] -= err
+        desired, at = motor.saturation(target, q, qd, gain)
+        excess = motor.excess(desired, q, qd)
+        assert torch.equal(excess[0, 1:], torch.zeros(15))
+        out.append((bool(at[0, 0]), float(excess[0, 0])))
+    assert out[0] == (False, 0.0)
+    assert out[1][0] and out[2][0]  # both at the limit ...
+    assert out[1][1] == pytest.approx((40.0 - 23.7) / 23.7) and out[2][1] == pytest.approx((80.0 - 23.7) / 23.7)
+    q = target.clone()
+    q[0, 0] += 2.0  # the other side
+    assert float(motor.excess(motor.saturation(target, q, qd, gain)[0], q, qd)[0, 0]) == pytest.approx(out[2][1])

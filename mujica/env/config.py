@@ -74,6 +74,7 @@ class SkillRewards(Config):
     wheel_air_time: float = param(0.0, ge=0)
     termination: float = param(0.0, le=0)
     base_lin_vel_xy: float = param(0.0, le=0)
+    torque_excess: float = param(0.0, le=0)
 
 
 @dataclasses.dataclass

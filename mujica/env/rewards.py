@@ -46,6 +46,13 @@ def joint_torques(env: "MujicaEnv") -> torch.Tensor:
     return env.applied_torque.square().sum(1)
 
 
+def torque_excess(env: "MujicaEnv") -> torch.Tensor:
+    """Summed overshoot of the desired torques past the envelope, in peak torques (Motor.excess): C_DC
+    counts joints at the limit, which is flat deep in saturation (recovery's first step after the fall asks
+    ~0.9 rad of its joints at once), so only this says how far back to come."""
+    return env.torque_excess.sum(1)
+
+
 def joint_acc(env: "MujicaEnv") -> torch.Tensor:
     legs = robot.NUM_LEG_JOINTS
     acc = (env.joint_vel[:, :legs] - env.last_joint_vel[:, :legs]) / env.dt
@@ -99,7 +106,7 @@ REWARDS = {
     for f in (
         track_lin_vel, track_ang_vel, lin_vel_z, ang_vel_xy, flat_orientation,
         joint_torques, joint_acc, action_rate, leg_pose, wheel_air_time, termination,
-        upright, stand_pose, base_lin_vel_xy,
+        upright, stand_pose, base_lin_vel_xy, torque_excess,
     )
 }
 
