@@ -102,24 +102,34 @@ def main() -> None:
                   f"{f['joints_at_limit_holding_q']:.2f}), overshoot {f['excess_peak_torques']:.2f} peak torques, "
                   f"|target - q| {f['mean_leg_target_error_rad']:.2f} rad")
     if args.out:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-        fig, ax = plt.subplots(figsize=(7, 4))
-        for r in results:
-            t = [0.1 * (k + 0.5) for k in range(len(r["rate_by_0.1s"]))]
-            ax.plot(t, [100 * x for x in r["rate_by_0.1s"]], marker=".",
-                    label=f"{r['policy'].split('/')[-1]} ({100 * r['violation_rate']:.2f} % overall)")
-        ax.set_yscale("symlog", linthresh=0.1)
-        ax.set_xlabel("time since the motors came on (s)")
-        ax.set_ylabel("joints at the torque-speed limit (%)")
-        ax.set_title(f"{args.task}, level {args.level}, {args.robots} robots, mean action")
-        ax.legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(args.out, dpi=120)
+        plot(results, args.out, f"{args.task}, level {args.level}, {args.robots} robots, mean action")
         with open(args.out.rsplit(".", 1)[0] + ".json", "w") as fh:
             json.dump(results, fh, indent=1)
         print("wrote", args.out)
+
+
+def label(path: str) -> str:
+    """A shipped policy by its file name, a checkpoint by its run folder and file."""
+    parts = path.rstrip("/").split("/")
+    return parts[-1] if len(parts) < 2 or parts[-2] == "policies" else f"{parts[-2]}/{parts[-1]}"
+
+
+def plot(results: list[dict], out: str, title: str) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for r in results:
+        t = [0.1 * (k + 0.5) for k in range(len(r["rate_by_0.1s"]))]
+        ax.plot(t, [100 * x for x in r["rate_by_0.1s"]], marker=".",
+                label=f"{label(r['policy'])} ({100 * r['violation_rate']:.2f} % overall)")
+    ax.set_yscale("symlog", linthresh=0.1)
+    ax.set_xlabel("time since the motors came on (s)")
+    ax.set_ylabel("joints at the torque-speed limit (%)")
+    ax.set_title(title)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
 
 
 if __name__ == "__main__":
