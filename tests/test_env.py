@@ -308,8 +308,10 @@ def test_torque_excess_is_where_the_limit_is_reached_and_none_while_passive(smal
     for _ in range(12):
         passive = (env.episode_length_buf < env.passive_steps).clone()
         env.step(big)
-        assert torch.equal(env.torque_excess[passive], torch.zeros_like(env.torque_excess[passive]))
-        over = env.torque_excess > 0
+        excess = env.motor.excess(env.desired_torque, *env.sim.actuator_state) * (~env.passive)[:, None]
+        assert torch.equal(terms.REWARDS["torque_excess"](env), excess.sum(1))
+        assert torch.equal(excess[passive], torch.zeros_like(excess[passive]))
+        over = excess > 0
         assert not bool((over & ~env.at_torque_limit).any())  # an overshoot is always counted at the limit
         seen |= bool(over.any())
     assert seen

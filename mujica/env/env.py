@@ -108,7 +108,6 @@ class MujicaEnv(VecEnv):
         self.last_actions = torch.zeros_like(self.actions)
         self.at_torque_limit = torch.zeros(n, robot.NUM_JOINTS, dtype=torch.bool)
         self.desired_torque = torch.zeros(n, robot.NUM_JOINTS)
-        self.torque_excess = torch.zeros(n, robot.NUM_JOINTS)
         self.passive = torch.zeros(n, dtype=torch.bool)
         self.diverged = torch.zeros(n, dtype=torch.bool)
         self.terminated = torch.zeros(n, dtype=torch.bool)
@@ -230,7 +229,6 @@ class MujicaEnv(VecEnv):
         self.at_limit_joint_steps += self.at_torque_limit.sum(1)
         self.active_joint_steps += active * float(robot.NUM_JOINTS)
         self.desired_torque = desired * active[:, None]
-        self.torque_excess = self.motor.excess(desired, *self.sim.actuator_state) * active[:, None]
         self.diverged = diverged = self.sim.take_failed()
         self._read_state()
         self.episode_length_buf += 1

@@ -49,8 +49,10 @@ def joint_torques(env: "MujicaEnv") -> torch.Tensor:
 def torque_excess(env: "MujicaEnv") -> torch.Tensor:
     """Summed overshoot of the desired torques past the envelope, in peak torques (Motor.excess): C_DC
     counts joints at the limit, which is flat deep in saturation (recovery's first step after the fall asks
-    ~0.9 rad of its joints at once), so only this says how far back to come."""
-    return env.torque_excess.sum(1)
+    ~0.9 rad of its joints at once), so only this says how far back to come. Read from the last substep's
+    state, as `desired_torque`; computed only where a skill weights it."""
+    excess = env.motor.excess(env.desired_torque, *env.sim.actuator_state)
+    return (excess * (~env.passive)[:, None]).sum(1)
 
 
 def joint_acc(env: "MujicaEnv") -> torch.Tensor:

@@ -316,15 +316,14 @@ class P3O:
         elif cfg.normalize_advantage:
             s.advantages = _normalize(s.advantages)
         if cfg.cost_surrogate_over == "applies":  # centred (and scaled) over J_C's robot-steps, 0 elsewhere
-            applies = s.cost_applies.bool()
-            for i in range(self.num_costs):
-                mine, a = applies[..., i], s.cost_advantages[..., i]
-                if mine.any():
-                    picked = a[mine] - a[mine].mean()
-                    if cfg.cost_advantage == "scaled" and picked.numel() > 1:
-                        picked = picked / (picked.std() + 1e-8)
-                    a[mine] = picked
-                a[~mine] = 0.0
+            applies = s.cost_applies
+            count = applies.flatten(0, 1).sum(0)
+            mean = (s.cost_advantages * applies).flatten(0, 1).sum(0) / count.clamp(min=1.0)
+            centred = (s.cost_advantages - mean) * applies
+            if cfg.cost_advantage == "scaled":
+                std = (centred.square().flatten(0, 1).sum(0) / (count - 1.0).clamp(min=1.0)).sqrt()
+                centred = centred / (std + 1e-8)
+            s.cost_advantages = centred
         else:
             centred = s.cost_advantages - s.cost_advantages.flatten(0, 1).mean(0)
             s.cost_advantages = _normalize(s.cost_advantages) if cfg.cost_advantage == "scaled" else centred
