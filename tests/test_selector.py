@@ -215,3 +215,58 @@ def test_a_switch_of_skill_costs_the_switch_penalty_and_holding_costs_nothing(st
 def test_a_selector_file_is_no_policy(tiny_selector):
     with pytest.raises(CheckpointError, match="is a stage-2 skill selector, not a policy"):
         load_policy(tiny_selector[0])
+
+
+def test_the_imitation_rule_recovers_from_a_fall_until_standing_else_the_rows_task(stage1, small_cfg):
+    senv = _selector_env(stage1, small_cfg)
+    env = senv.env
+    env.assign_skills(torch.tensor([0, 1, 2, 0, 1, 2, 0, 0]))  # move, climb, recover, ...
+    senv.getting_up[:] = False
+    assert senv.rule_choice().tolist() == [0, 1, 0, 0, 1, 0, 0, 0]  # a recovery robot that is up moves
+    stand = env.default_joint_pos.expand(8, -1).clone()
+    env.joint_pos, env.base_ang_vel_b = stand, torch.zeros(8, 3)
+    env.projected_gravity = torch.tensor([[0.0, 0.0, -1.0]]).repeat(8, 1)
+    env.projected_gravity[[0, 1]] = torch.tensor([1.0, 0.0, 0.0])  # on their sides: fallen
+    env.contact[:] = False
+    senv._track_falls(torch.tensor([], dtype=torch.long))
+    assert senv.rule_choice().tolist() == [2, 2, 0, 0, 1, 0, 0, 0]
+    env.projected_gravity[0] = torch.tensor([0.0, 0.0, -1.0])  # upright, but legs still folded: not standing yet
+    env.joint_pos[0, :12] += 0.5
+    env.projected_gravity[1] = torch.tensor([0.0, 0.0, -1.0])  # up and in the standing pose
+    senv._track_falls(torch.tensor([], dtype=torch.long))
+    assert senv.rule_choice().tolist() == [2, 1, 0, 0, 1, 0, 0, 0]
+    senv._track_falls(torch.tensor([0, 2]))  # new episodes: robot 2 is dropped (recovery row), robot 0 is not
+    assert senv.getting_up[2] and not senv.getting_up[0]
+
+
+def test_imitation_fits_the_selector_to_the_rules_labels(stage1, tmp_path):
+    from mujica.learn.selector import SelectorRunner
+
+    cfg = tiny_selector_cfg(stage1, tmp_path, imitation_iterations=1)
+    runner = SelectorRunner(cfg, None)
+    labels = torch.zeros(cfg.num_steps_per_env, runner.env.num_envs, dtype=torch.long)
+    runner._collect(labels)
+    assert labels.max() <= 2 and (labels == 0).any()  # moving rows' robots get moving
+    obs = runner.alg.storage.observations.flatten(0, 1).clone()
+
+    def cross_entropy():
+        with torch.no_grad():
+            logits = runner.alg.actor.mlp(runner.alg.actor.get_latent(obs))
+            return float(torch.nn.functional.cross_entropy(logits, labels.flatten()))
+
+    before = cross_entropy()
+    losses = runner._imitate(labels)
+    assert cross_entropy() < before - 0.05
+    assert 0.0 <= losses["imitation_accuracy"] <= 1.0 and runner.alg.storage.step == 0
+
+
+def test_a_run_that_imitates_first_resumes_exactly_across_the_switch_to_ppo(stage1, tmp_path):
+    extra = dict(imitation_iterations=3, save_interval=2)
+    straight = train(tiny_selector_cfg(stage1, tmp_path / "a", iterations=4, **extra))
+    assert "/selector/loss/surrogate" in straight.last_log  # iteration 4 is PPO's
+    first = train(tiny_selector_cfg(stage1, tmp_path / "b", iterations=2, **extra))
+    assert "/selector/loss/imitation_cross_entropy" in first.last_log
+    resumed = train(resume=first.log_dir, iterations=4)
+    for a, b in zip(straight.alg.actor.state_dict().values(), resumed.alg.actor.state_dict().values()):
+        assert torch.equal(a, b)
+    assert torch.equal(straight.env.getting_up, resumed.env.getting_up)

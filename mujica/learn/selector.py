@@ -38,6 +38,7 @@ from mujica.env import observations
 from mujica.env.config import ClimbRewards, EnvConfig, MoveRewards, RecoverRewards, SkillRewards
 from mujica.env.rewards import tilt
 from mujica.env.skills import SKILLS
+from mujica.env.success import standing
 from mujica.learn import checkpoint
 from mujica.learn.checkpoint import SELECTOR_FORMAT, CheckpointError, atomic_save
 from mujica.learn.p3o import PPOConfig
@@ -48,6 +49,7 @@ SELECTOR_ALGO = "selector"  # the checkpoint header's algo
 NUM_SKILLS = len(SKILLS)
 SELECTOR_OBS = observations.INDICATOR_INDEX  # o_t without zeta (its last value): 57
 FALLEN_TILT = 1.0  # rad: a base tilted more than this, or on the ground, has fallen (the issue's test)
+MOVE, CLIMB, RECOVER = (SKILLS.index(s) for s in ("move", "climb", "recover"))
 
 
 def selector_input(policy_obs: torch.Tensor) -> torch.Tensor:
@@ -91,6 +93,11 @@ class SelectorConfig(Config):
     switch_penalty: float = param(0.0, ge=0, doc="reward taken for each change of skill (not the paper's: 0 is "
                                   "its reward); its 50 Hz selector chattered at ~12 switches per second and a get-up "
                                   "cut short by them does not finish (docs/decisions.md, stage 2)")
+    imitation_iterations: int = param(0, ge=0, doc="iterations at the run's start in which the selector imitates "
+                                      "`SelectorEnv.rule_choice` (DAgger: its own choices step the robots, the rule "
+                                      "labels each choice; cross-entropy, the critic fitted to the returns), PPO "
+                                      "after: not the paper's, whose PPO alone needs ~10,000 iterations of 4,096 "
+                                      "robots; 0 is the paper's (docs/decisions.md, stage 2)")
     actor_hidden_dims: tuple[int, ...] = param((128, 64), ge=1, nonempty=True,
                                                doc="a 3-way choice from 342 inputs: smaller than the skills' actor")
     critic_hidden_dims: tuple[int, ...] = param((128, 128, 128), ge=1, nonempty=True, doc="as stage 1's critic")
@@ -260,6 +267,7 @@ class SelectorEnv:
         self.inputs = SkillObservations(env.num_envs, history, env.device)
         self.choice = torch.zeros(env.num_envs, dtype=torch.long, device=env.device)  # the skill chosen last step
         self.switches = torch.zeros(env.num_envs, device=env.device)  # this episode's changes of skill
+        self.getting_up = env.passive_steps.to(env.device) > 0  # the rule's: fallen and not yet standing again
         self._everyone = torch.arange(env.num_envs, device=env.device)
         curriculum = env.curriculum
         kinds = sorted({kind for _, kind in env.terrain.rows}) if curriculum is not None else ["flat"]
@@ -278,6 +286,19 @@ class SelectorEnv:
     @property
     def episode_length_buf(self) -> torch.Tensor:
         return self.env.episode_length_buf
+
+    def rule_choice(self) -> torch.Tensor:
+        """(N,) the skill the imitation rule picks for the state the last observation shows: recovery
+        from a fall (tilt > 1 rad or the base down, or a drop) until the robot stands again (recovery's
+        goal), otherwise the skill of the robot's row task, recovery rows' robots moving once up. It
+        reads the simulator's state; the selector learns it from proprioception alone."""
+        row = torch.where(self.env.skill == RECOVER, MOVE, self.env.skill)
+        return torch.where(self.getting_up, RECOVER, row)
+
+    def _track_falls(self, ended: torch.Tensor) -> None:
+        env = self.env
+        self.getting_up = (self.getting_up | fallen(env)) & ~standing(env)
+        self.getting_up[ended] = env.passive_steps[ended].to(self.device) > 0  # a new episode: dropped or not
 
     def _terrain_kind(self) -> torch.Tensor:
         if self.env.curriculum is None:
@@ -324,6 +345,7 @@ class SelectorEnv:
             ended = extras["terminal_ids"]
             self.policy.reset(ended)
             self.inputs.reset(ended)
+            self._track_falls(ended)
             self.stats["switches"] += self.switches[ended].sum()
             self.stats["episodes"] += len(ended)
             self.switches[ended] = 0.0
@@ -346,7 +368,7 @@ class SelectorEnv:
 
     def state_dict(self) -> dict:
         return {"env": self.env.state_dict(), "inputs": self.inputs.state_dict(), "choice": self.choice.clone(),
-                "switches": self.switches.clone(), "env_obs": self._env_obs.clone(),
+                "switches": self.switches.clone(), "getting_up": self.getting_up.clone(), "env_obs": self._env_obs.clone(),
                 "policy": {"history": self.policy.history.data, "fresh": self.policy._fresh.clone(),
                            "hidden": self.policy.hidden.clone()}}
 
@@ -354,6 +376,8 @@ class SelectorEnv:
         self.env.load_state_dict(state["env"])
         self.inputs.load_state_dict(state["inputs"])
         self.choice, self.switches = state["choice"].clone(), state["switches"].clone()
+        if "getting_up" in state:  # checkpoints from before the imitation rule lack it; PPO never reads it
+            self.getting_up = state["getting_up"].clone()
         self._env_obs = state["env_obs"].clone()
         p = state["policy"]
         self.policy.history._buf, self.policy._fresh, self.policy.hidden = (
@@ -408,13 +432,16 @@ class SelectorRunner:
         return self.cfg
 
     @torch.no_grad()
-    def _collect(self) -> dict[str, float]:
+    def _collect(self, labels: torch.Tensor | None = None) -> dict[str, float]:
+        """One rollout into PPO's storage; `labels` (T, N), if given, gets the rule's choice at each step."""
         env, alg = self.env, self.alg
         obs = env.get_observations().to(self.device)
         rewards_sum = torch.zeros((), device=env.device)
         all_failed = torch.zeros((), dtype=torch.bool, device=env.device)
         logs: dict[str, list[float]] = collections.defaultdict(list)
-        for _ in range(self.cfg.num_steps_per_env):
+        for t in range(self.cfg.num_steps_per_env):
+            if labels is not None:
+                labels[t] = env.rule_choice().to(self.device)
             actions = alg.act(obs)
             obs, rewards, dones, extras = env.step(actions)
             obs = obs.to(self.device)
@@ -436,6 +463,32 @@ class SelectorRunner:
         out["/selector/reward_per_step"] = float(rewards_sum) / (self.cfg.num_steps_per_env * self.cfg.decision_steps)
         out.update(self._choice_logs(env.pop_stats()))
         return out
+
+    def _imitate(self, labels: torch.Tensor) -> dict[str, float]:
+        """DAgger's update on the rollout in storage: the actor's logits to the rule's labels (cross-
+        entropy), the critic to the returns, over PPO's epochs and mini-batches with its optimizer."""
+        alg, storage = self.alg, self.alg.storage
+        n = storage.num_transitions_per_env * storage.num_envs
+        obs, returns, y = storage.observations.flatten(0, 1), storage.returns.flatten(0, 1), labels.flatten()
+        size = n // alg.num_mini_batches
+        sums = collections.Counter()
+        for _ in range(alg.num_learning_epochs):
+            order = torch.randperm(n, device=self.device)
+            for k in range(alg.num_mini_batches):
+                mb = order[k * size:(k + 1) * size]
+                logits = alg.actor.mlp(alg.actor.get_latent(obs[mb]))
+                cross_entropy = torch.nn.functional.cross_entropy(logits, y[mb])
+                value_loss = (alg.critic(obs[mb]) - returns[mb]).square().mean()
+                alg.optimizer.zero_grad()
+                (cross_entropy + alg.value_loss_coef * value_loss).backward()
+                torch.nn.utils.clip_grad_norm_([p for g in alg.optimizer.param_groups for p in g["params"]],
+                                               alg.max_grad_norm)
+                alg.optimizer.step()
+                sums["imitation_cross_entropy"] += float(cross_entropy.detach())
+                sums["imitation_accuracy"] += float((logits.argmax(-1) == y[mb]).float().mean())
+                sums["value"] += float(value_loss.detach())
+        storage.clear()
+        return {k: v / (alg.num_learning_epochs * alg.num_mini_batches) for k, v in sums.items()}
 
     def _choice_logs(self, stats: dict) -> dict[str, float]:
         """Fractions of robot-steps choosing each skill: by row task, by terrain, by situation."""
@@ -463,9 +516,12 @@ class SelectorRunner:
         try:
             while self.iteration < num_iterations:
                 start = time.perf_counter()
-                logs = self._collect()
+                imitating = self.iteration < self.cfg.imitation_iterations
+                labels = (torch.zeros(self.cfg.num_steps_per_env, self.env.num_envs, dtype=torch.long,
+                                      device=self.device) if imitating else None)
+                logs = self._collect(labels)
                 collected = time.perf_counter()
-                losses = self.alg.update()
+                losses = self._imitate(labels) if imitating else self.alg.update()
                 learned = time.perf_counter()
                 bad = [k for k, v in losses.items() if not math.isfinite(v)]
                 if bad:
