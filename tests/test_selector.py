@@ -232,7 +232,10 @@ def test_the_imitation_rule_recovers_from_a_fall_until_standing_else_the_rows_ta
     assert senv.rule_choice().tolist() == [2, 2, 0, 0, 1, 0, 0, 0]
     env.projected_gravity[0] = torch.tensor([0.0, 0.0, -1.0])  # upright, but legs still folded: not standing yet
     env.joint_pos[0, :12] += 0.5
-    env.projected_gravity[1] = torch.tensor([0.0, 0.0, -1.0])  # up and in the standing pose
+    env.projected_gravity[1] = torch.tensor([0.0, 0.0, -1.0])  # up and in the standing pose...
+    for _ in range(senv.recovered_steps - 1):
+        senv._track_falls(torch.tensor([], dtype=torch.long))
+    assert senv.rule_choice().tolist() == [2, 2, 0, 0, 1, 0, 0, 0]  # ...not yet for recovery's success hold
     senv._track_falls(torch.tensor([], dtype=torch.long))
     assert senv.rule_choice().tolist() == [2, 1, 0, 0, 1, 0, 0, 0]
     senv._track_falls(torch.tensor([0, 2]))  # new episodes: robot 2 is dropped (recovery row), robot 0 is not

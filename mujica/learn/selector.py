@@ -267,7 +267,9 @@ class SelectorEnv:
         self.inputs = SkillObservations(env.num_envs, history, env.device)
         self.choice = torch.zeros(env.num_envs, dtype=torch.long, device=env.device)  # the skill chosen last step
         self.switches = torch.zeros(env.num_envs, device=env.device)  # this episode's changes of skill
-        self.getting_up = env.passive_steps.to(env.device) > 0  # the rule's: fallen and not yet standing again
+        self.getting_up = env.passive_steps.to(env.device) > 0  # the rule's: fallen and not yet recovered
+        self.standing_steps = torch.zeros(env.num_envs, dtype=torch.long, device=env.device)
+        self.recovered_steps = round(env.cfg.skills.recover.success_hold_s / env.dt)  # recovery's own success
         self._everyone = torch.arange(env.num_envs, device=env.device)
         curriculum = env.curriculum
         kinds = sorted({kind for _, kind in env.terrain.rows}) if curriculum is not None else ["flat"]
@@ -289,16 +291,20 @@ class SelectorEnv:
 
     def rule_choice(self) -> torch.Tensor:
         """(N,) the skill the imitation rule picks for the state the last observation shows: recovery
-        from a fall (tilt > 1 rad or the base down, or a drop) until the robot stands again (recovery's
-        goal), otherwise the skill of the robot's row task, recovery rows' robots moving once up. It
-        reads the simulator's state; the selector learns it from proprioception alone."""
+        from a fall (tilt > 1 rad or the base down, or a drop) until the robot has stood for recovery's
+        success hold (handing over at the first standing step cut the hold short: 28 % of the course's
+        stage 1 against the oracle's 48 %), otherwise the skill of the robot's row task, recovery rows'
+        robots moving once up. It reads the simulator's state; the selector learns it from
+        proprioception alone."""
         row = torch.where(self.env.skill == RECOVER, MOVE, self.env.skill)
         return torch.where(self.getting_up, RECOVER, row)
 
     def _track_falls(self, ended: torch.Tensor) -> None:
         env = self.env
-        self.getting_up = (self.getting_up | fallen(env)) & ~standing(env)
+        self.standing_steps = torch.where(standing(env), self.standing_steps + 1, 0)
+        self.getting_up = (self.getting_up | fallen(env)) & (self.standing_steps < self.recovered_steps)
         self.getting_up[ended] = env.passive_steps[ended].to(self.device) > 0  # a new episode: dropped or not
+        self.standing_steps[ended] = 0
 
     def _terrain_kind(self) -> torch.Tensor:
         if self.env.curriculum is None:
@@ -368,7 +374,8 @@ class SelectorEnv:
 
     def state_dict(self) -> dict:
         return {"env": self.env.state_dict(), "inputs": self.inputs.state_dict(), "choice": self.choice.clone(),
-                "switches": self.switches.clone(), "getting_up": self.getting_up.clone(), "env_obs": self._env_obs.clone(),
+                "switches": self.switches.clone(), "getting_up": self.getting_up.clone(),
+                "standing_steps": self.standing_steps.clone(), "env_obs": self._env_obs.clone(),
                 "policy": {"history": self.policy.history.data, "fresh": self.policy._fresh.clone(),
                            "hidden": self.policy.hidden.clone()}}
 
@@ -377,7 +384,7 @@ class SelectorEnv:
         self.inputs.load_state_dict(state["inputs"])
         self.choice, self.switches = state["choice"].clone(), state["switches"].clone()
         if "getting_up" in state:  # checkpoints from before the imitation rule lack it; PPO never reads it
-            self.getting_up = state["getting_up"].clone()
+            self.getting_up, self.standing_steps = state["getting_up"].clone(), state["standing_steps"].clone()
         self._env_obs = state["env_obs"].clone()
         p = state["policy"]
         self.policy.history._buf, self.policy._fresh, self.policy.hidden = (
