@@ -273,3 +273,14 @@ def test_a_run_that_imitates_first_resumes_exactly_across_the_switch_to_ppo(stag
     for a, b in zip(straight.alg.actor.state_dict().values(), resumed.alg.actor.state_dict().values()):
         assert torch.equal(a, b)
     assert torch.equal(straight.env.getting_up, resumed.env.getting_up)
+
+
+def test_ppo_held_near_the_rule_logs_its_agreement_and_resumes_exactly(stage1, tmp_path):
+    extra = dict(imitation_iterations=1, imitation_coef=0.5, save_interval=1)
+    straight = train(tiny_selector_cfg(stage1, tmp_path / "a", iterations=3, **extra))
+    logs = straight.last_log
+    assert "/selector/loss/surrogate" in logs and 0.0 <= logs["/selector/loss/imitation_accuracy"] <= 1.0
+    first = train(tiny_selector_cfg(stage1, tmp_path / "b", iterations=2, **extra))
+    resumed = train(resume=first.log_dir, iterations=3)
+    for a, b in zip(straight.alg.actor.state_dict().values(), resumed.alg.actor.state_dict().values()):
+        assert torch.equal(a, b)

@@ -98,6 +98,9 @@ class SelectorConfig(Config):
                                       "labels each choice; cross-entropy, the critic fitted to the returns), PPO "
                                       "after: not the paper's, whose PPO alone needs ~10,000 iterations of 4,096 "
                                       "robots; 0 is the paper's (docs/decisions.md, stage 2)")
+    imitation_coef: float = param(0.0, ge=0, doc="after imitation_iterations: weight of the rule's cross-entropy in "
+                                  "one more pass over each rollout after PPO's update (PPO held near the rule where "
+                                  "its reward does not tell the skills apart); 0: PPO alone")
     actor_hidden_dims: tuple[int, ...] = param((128, 64), ge=1, nonempty=True,
                                                doc="a 3-way choice from 342 inputs: smaller than the skills' actor")
     critic_hidden_dims: tuple[int, ...] = param((128, 128, 128), ge=1, nonempty=True, doc="as stage 1's critic")
@@ -473,29 +476,40 @@ class SelectorRunner:
 
     def _imitate(self, labels: torch.Tensor) -> dict[str, float]:
         """DAgger's update on the rollout in storage: the actor's logits to the rule's labels (cross-
-        entropy), the critic to the returns, over PPO's epochs and mini-batches with its optimizer."""
-        alg, storage = self.alg, self.alg.storage
-        n = storage.num_transitions_per_env * storage.num_envs
-        obs, returns, y = storage.observations.flatten(0, 1), storage.returns.flatten(0, 1), labels.flatten()
+        entropy), the critic to the returns, over PPO's epochs and mini-batches; the storage cleared."""
+        storage = self.alg.storage
+        losses = self._fit(storage.observations.flatten(0, 1), labels.flatten(), storage.returns.flatten(0, 1),
+                           epochs=self.alg.num_learning_epochs)
+        storage.clear()
+        return losses
+
+    def _fit(self, obs: TensorDict, labels: torch.Tensor, returns: torch.Tensor | None = None, epochs: int = 1,
+             weight: float = 1.0) -> dict[str, float]:
+        """`weight` x the cross-entropy of the actor's logits to `labels` (plus the critic's squared error
+        to `returns`, if given) over PPO's mini-batches, with its optimizer and gradient clip."""
+        alg = self.alg
+        n = len(labels)
         size = n // alg.num_mini_batches
         sums = collections.Counter()
-        for _ in range(alg.num_learning_epochs):
+        for _ in range(epochs):
             order = torch.randperm(n, device=self.device)
             for k in range(alg.num_mini_batches):
                 mb = order[k * size:(k + 1) * size]
                 logits = alg.actor.mlp(alg.actor.get_latent(obs[mb]))
-                cross_entropy = torch.nn.functional.cross_entropy(logits, y[mb])
-                value_loss = (alg.critic(obs[mb]) - returns[mb]).square().mean()
+                cross_entropy = torch.nn.functional.cross_entropy(logits, labels[mb])
+                loss = weight * cross_entropy
+                if returns is not None:
+                    value_loss = (alg.critic(obs[mb]) - returns[mb]).square().mean()
+                    loss = loss + alg.value_loss_coef * value_loss
+                    sums["value"] += float(value_loss.detach())
                 alg.optimizer.zero_grad()
-                (cross_entropy + alg.value_loss_coef * value_loss).backward()
+                loss.backward()
                 torch.nn.utils.clip_grad_norm_([p for g in alg.optimizer.param_groups for p in g["params"]],
                                                alg.max_grad_norm)
                 alg.optimizer.step()
                 sums["imitation_cross_entropy"] += float(cross_entropy.detach())
-                sums["imitation_accuracy"] += float((logits.argmax(-1) == y[mb]).float().mean())
-                sums["value"] += float(value_loss.detach())
-        storage.clear()
-        return {k: v / (alg.num_learning_epochs * alg.num_mini_batches) for k, v in sums.items()}
+                sums["imitation_accuracy"] += float((logits.argmax(-1) == labels[mb]).float().mean())
+        return {k: v / (epochs * alg.num_mini_batches) for k, v in sums.items()}
 
     def _choice_logs(self, stats: dict) -> dict[str, float]:
         """Fractions of robot-steps choosing each skill: by row task, by terrain, by situation."""
@@ -525,10 +539,16 @@ class SelectorRunner:
                 start = time.perf_counter()
                 imitating = self.iteration < self.cfg.imitation_iterations
                 labels = (torch.zeros(self.cfg.num_steps_per_env, self.env.num_envs, dtype=torch.long,
-                                      device=self.device) if imitating else None)
+                                      device=self.device) if imitating or self.cfg.imitation_coef > 0 else None)
                 logs = self._collect(labels)
                 collected = time.perf_counter()
-                losses = self._imitate(labels) if imitating else self.alg.update()
+                if imitating:
+                    losses = self._imitate(labels)
+                else:
+                    obs = None if labels is None else self.alg.storage.observations.flatten(0, 1).clone()
+                    losses = self.alg.update()
+                    if labels is not None:
+                        losses.update(self._fit(obs, labels.flatten(), weight=self.cfg.imitation_coef))
                 learned = time.perf_counter()
                 bad = [k for k, v in losses.items() if not math.isfinite(v)]
                 if bad:
