@@ -284,3 +284,13 @@ def test_ppo_held_near_the_rule_logs_its_agreement_and_resumes_exactly(stage1, t
     resumed = train(resume=first.log_dir, iterations=3)
     for a, b in zip(straight.alg.actor.state_dict().values(), resumed.alg.actor.state_dict().values()):
         assert torch.equal(a, b)
+
+
+def test_imitation_weights_a_rare_skills_labels_up(stage1, tmp_path):
+    from mujica.learn.selector import SelectorRunner
+
+    runner = SelectorRunner(tiny_selector_cfg(stage1, tmp_path, imitation_iterations=1), None)
+    weights = runner._label_weights(torch.tensor([0] * 8 + [2] * 2))
+    assert weights[2] == pytest.approx(4 * weights[0])  # 2 recover labels against 8 move labels
+    plain = SelectorRunner(tiny_selector_cfg(stage1, tmp_path, imitation_iterations=1, imitation_balanced=False), None)
+    assert plain._label_weights(torch.tensor([0, 2])) is None

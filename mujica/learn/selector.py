@@ -98,6 +98,10 @@ class SelectorConfig(Config):
                                       "labels each choice; cross-entropy, the critic fitted to the returns), PPO "
                                       "after: not the paper's, whose PPO alone needs ~10,000 iterations of 4,096 "
                                       "robots; 0 is the paper's (docs/decisions.md, stage 2)")
+    imitation_balanced: bool = param(True, doc="weight each skill's labels by the inverse of its share of the "
+                                     "rollout: recovering robots are a few % of stage 2's robot-steps, and unweighted "
+                                     "the selector chose move in 23 % of the course's stage-1 steps, where the rule "
+                                     "says recover", absent=False)  # runs before the field fitted unweighted
     imitation_coef: float = param(0.0, ge=0, doc="after imitation_iterations: weight of the rule's cross-entropy in "
                                   "one more pass over each rollout after PPO's update (PPO held near the rule where "
                                   "its reward does not tell the skills apart); 0: PPO alone")
@@ -490,13 +494,14 @@ class SelectorRunner:
         alg = self.alg
         n = len(labels)
         size = n // alg.num_mini_batches
+        class_weights = self._label_weights(labels)
         sums = collections.Counter()
         for _ in range(epochs):
             order = torch.randperm(n, device=self.device)
             for k in range(alg.num_mini_batches):
                 mb = order[k * size:(k + 1) * size]
                 logits = alg.actor.mlp(alg.actor.get_latent(obs[mb]))
-                cross_entropy = torch.nn.functional.cross_entropy(logits, labels[mb])
+                cross_entropy = torch.nn.functional.cross_entropy(logits, labels[mb], weight=class_weights)
                 loss = weight * cross_entropy
                 if returns is not None:
                     value_loss = (alg.critic(obs[mb]) - returns[mb]).square().mean()
@@ -510,6 +515,13 @@ class SelectorRunner:
                 sums["imitation_cross_entropy"] += float(cross_entropy.detach())
                 sums["imitation_accuracy"] += float((logits.argmax(-1) == labels[mb]).float().mean())
         return {k: v / (epochs * alg.num_mini_batches) for k, v in sums.items()}
+
+    def _label_weights(self, labels: torch.Tensor) -> torch.Tensor | None:
+        """Per-skill cross-entropy weights, the inverse of each skill's share of `labels` (None: unweighted)."""
+        if not self.cfg.imitation_balanced:
+            return None
+        counts = torch.bincount(labels, minlength=NUM_SKILLS).float()
+        return len(labels) / (NUM_SKILLS * counts.clamp(min=1.0))
 
     def _choice_logs(self, stats: dict) -> dict[str, float]:
         """Fractions of robot-steps choosing each skill: by row task, by terrain, by situation."""
