@@ -99,9 +99,8 @@ class SelectorConfig(Config):
                                       "after: not the paper's, whose PPO alone needs ~10,000 iterations of 4,096 "
                                       "robots; 0 is the paper's (docs/decisions.md, stage 2)")
     imitation_balanced: bool = param(True, doc="weight each skill's labels by the inverse of its share of the "
-                                     "rollout: recovering robots are a few % of stage 2's robot-steps, and unweighted "
-                                     "the selector chose move in 23 % of the course's stage-1 steps, where the rule "
-                                     "says recover", absent=False)  # runs before the field fitted unweighted
+                                     "rollout: recovering robots are a few % of stage 2's robot-steps (docs/"
+                                     "decisions.md, stage 2)", absent=False)  # runs before the field fitted unweighted
     imitation_coef: float = param(0.0, ge=0, doc="after imitation_iterations: weight of the rule's cross-entropy in "
                                   "one more pass over each rollout after PPO's update (PPO held near the rule where "
                                   "its reward does not tell the skills apart); 0: PPO alone")
@@ -299,10 +298,9 @@ class SelectorEnv:
     def rule_choice(self) -> torch.Tensor:
         """(N,) the skill the imitation rule picks for the state the last observation shows: recovery
         from a fall (tilt > 1 rad or the base down, or a drop) until the robot has stood for recovery's
-        success hold (handing over at the first standing step cut the hold short: 28 % of the course's
-        stage 1 against the oracle's 48 %), otherwise the skill of the robot's row task, recovery rows'
-        robots moving once up. It reads the simulator's state; the selector learns it from
-        proprioception alone."""
+        success hold (a hand-over at the first standing step cuts that hold short), otherwise the skill
+        of the robot's row task, recovery rows' robots moving once up. It reads the simulator's state;
+        the selector learns it from proprioception alone."""
         row = torch.where(self.env.skill == RECOVER, MOVE, self.env.skill)
         return torch.where(self.getting_up, RECOVER, row)
 
