@@ -37,7 +37,7 @@ from mujica.config import Config, ConfigError, check_device_name, nested, param
 from mujica.env import observations
 from mujica.env.config import ClimbRewards, EnvConfig, MoveRewards, RecoverRewards, SkillRewards
 from mujica.env.rewards import tilt
-from mujica.env.skills import SKILLS
+from mujica.env.skills import MOVE, RECOVER, SKILLS
 from mujica.env.success import standing
 from mujica.learn import checkpoint
 from mujica.learn.checkpoint import SELECTOR_FORMAT, CheckpointError, atomic_save
@@ -49,7 +49,6 @@ SELECTOR_ALGO = "selector"  # the checkpoint header's algo
 NUM_SKILLS = len(SKILLS)
 SELECTOR_OBS = observations.INDICATOR_INDEX  # o_t without zeta (its last value): 57
 FALLEN_TILT = 1.0  # rad: a base tilted more than this, or on the ground, has fallen (the issue's test)
-MOVE, CLIMB, RECOVER = (SKILLS.index(s) for s in ("move", "climb", "recover"))
 
 
 def selector_input(policy_obs: torch.Tensor) -> torch.Tensor:
@@ -99,8 +98,8 @@ class SelectorConfig(Config):
                                       "after: not the paper's, whose PPO alone needs ~10,000 iterations of 4,096 "
                                       "robots; 0 is the paper's (docs/decisions.md, stage 2)")
     imitation_balanced: bool = param(True, doc="weight each skill's labels by the inverse of its share of the "
-                                     "rollout: recovering robots are a few % of stage 2's robot-steps (docs/"
-                                     "decisions.md, stage 2)", absent=False)  # runs before the field fitted unweighted
+                                     "rollout: recovering robots are a minority of stage 2's robot-steps (8 of the "
+                                     "grid's 33 rows start fallen)", absent=False)  # runs before the field fitted unweighted
     imitation_coef: float = param(0.0, ge=0, doc="after imitation_iterations: weight of the rule's cross-entropy in "
                                   "one more pass over each rollout after PPO's update (PPO held near the rule where "
                                   "its reward does not tell the skills apart); 0: PPO alone")
@@ -265,8 +264,10 @@ class SelectorEnv:
     Counts for the logs since `pop_stats()`: the chosen skill per robot-step by the robot's row task,
     by terrain and by situation (fallen or not), and skill switches per ended episode."""
 
-    def __init__(self, env, policy: Policy, history: int, decision_steps: int = 1, switch_penalty: float = 0.0):
+    def __init__(self, env, policy: Policy, history: int, decision_steps: int = 1, switch_penalty: float = 0.0,
+                 tracks_rule: bool = False):
         self.env, self.policy, self.decision_steps = env, policy, decision_steps
+        self.tracks_rule = tracks_rule  # keep the imitation rule's state each step (`rule_choice`)
         self.switch_penalty = switch_penalty
         self.num_envs, self.num_actions, self.device, self.cfg = env.num_envs, 1, env.device, env.cfg
         self.zetas = torch.tensor([policy.spec["skill_indicators"][s] for s in SKILLS], device=env.device)
@@ -356,7 +357,8 @@ class SelectorEnv:
             ended = extras["terminal_ids"]
             self.policy.reset(ended)
             self.inputs.reset(ended)
-            self._track_falls(ended)
+            if self.tracks_rule:
+                self._track_falls(ended)
             self.stats["switches"] += self.switches[ended].sum()
             self.stats["episodes"] += len(ended)
             self.switches[ended] = 0.0
@@ -419,7 +421,8 @@ class SelectorRunner:
         spec = load_policy(self.policy_path).spec
         env = MujicaEnv(policy_env_config(spec, cfg.env))
         policy = load_policy(self.policy_path, num_envs=env.num_envs, device=str(env.device))
-        self.env = SelectorEnv(env, policy, cfg.history, cfg.decision_steps, cfg.switch_penalty)
+        self.env = SelectorEnv(env, policy, cfg.history, cfg.decision_steps, cfg.switch_penalty,
+                               tracks_rule=cfg.imitation_iterations > 0 or cfg.imitation_coef > 0)
         self.spec = selector_spec(cfg, self.policy_path, policy)
         obs = self.env.get_observations()
         groups = {"actor": ["selector"], "critic": ["critic"]}
@@ -493,7 +496,7 @@ class SelectorRunner:
         n = len(labels)
         size = n // alg.num_mini_batches
         class_weights = self._label_weights(labels)
-        sums = collections.Counter()
+        sums = collections.defaultdict(lambda: torch.zeros((), device=self.device))  # read once, not per batch
         for _ in range(epochs):
             order = torch.randperm(n, device=self.device)
             for k in range(alg.num_mini_batches):
@@ -504,15 +507,15 @@ class SelectorRunner:
                 if returns is not None:
                     value_loss = (alg.critic(obs[mb]) - returns[mb]).square().mean()
                     loss = loss + alg.value_loss_coef * value_loss
-                    sums["value"] += float(value_loss.detach())
+                    sums["value"] += value_loss.detach()
                 alg.optimizer.zero_grad()
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_([p for g in alg.optimizer.param_groups for p in g["params"]],
                                                alg.max_grad_norm)
                 alg.optimizer.step()
-                sums["imitation_cross_entropy"] += float(cross_entropy.detach())
-                sums["imitation_accuracy"] += float((logits.argmax(-1) == labels[mb]).float().mean())
-        return {k: v / (epochs * alg.num_mini_batches) for k, v in sums.items()}
+                sums["imitation_cross_entropy"] += cross_entropy.detach()
+                sums["imitation_accuracy"] += (logits.argmax(-1) == labels[mb]).float().mean()
+        return {k: float(v) / (epochs * alg.num_mini_batches) for k, v in sums.items()}
 
     def _label_weights(self, labels: torch.Tensor) -> torch.Tensor | None:
         """Per-skill cross-entropy weights, the inverse of each skill's share of `labels` (None: unweighted)."""
