@@ -193,6 +193,17 @@ class Motor:
         peak = torch.tensor(robot.PEAK_TORQUE, dtype=desired.dtype, device=desired.device)
         return ((desired - hi).clamp(min=0.0) + (lo - desired).clamp(min=0.0)) / peak
 
+    def action_envelope(self, q: torch.Tensor, qd: torch.Tensor, gain: torch.Tensor) -> torch.Tensor:
+        """(N, 4, 16) the first substep's torque as an affine function of the action, with its envelope,
+        all in each joint's peak torques: rows slope, offset (desired = slope * action + offset), lo, hi.
+        What a differentiable envelope penalty on the policy's mean action needs (P3O's envelope loss)."""
+        zero = torch.zeros_like(q)
+        offset = self.desired_torque(self.targets(zero), q, qd, gain)
+        slope = gain * torch.where(self.is_leg, self.kp, self.kd) * self.scale
+        lo, hi = torque_limits(q, qd, self.cfg.knee_fraction, envelope=True)
+        peak = torch.tensor(robot.PEAK_TORQUE, dtype=q.dtype, device=q.device)
+        return torch.stack([slope, offset, lo, hi], 1) / peak
+
     def targets(self, action: torch.Tensor) -> torch.Tensor:
         """Position targets for the legs (rad), velocity targets for the wheels (rad/s)."""
         return torch.where(self.is_leg, self.default_pos + self.scale * action, self.scale * action)

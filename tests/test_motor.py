@@ -189,3 +189,21 @@ def test_excess_grows_past_the_envelope_where_the_limit_count_is_flat():
     q = target.clone()
     q[0, 0] += 2.0  # the other side
     assert float(motor.excess(motor.saturation(target, q, qd, gain)[0], q, qd)[0, 0]) == pytest.approx(out[2][1])
+
+
+def test_action_envelope_is_the_first_substeps_torque_as_an_affine_function_of_the_action():
+    """Motor.action_envelope (P3O's envelope loss): slope * action + offset is desired_torque at the
+    targets of that action, and lo / hi are torque_limits, all in peak torques."""
+    g = torch.Generator().manual_seed(3)
+    motor = Motor(MotorConfig(), 5)
+    q = torch.tensor(robot.DEFAULT_JOINT_POS) + 0.5 * torch.randn(5, 16, generator=g)
+    qd = 8.0 * torch.randn(5, 16, generator=g)
+    gain = 0.8 + 0.4 * torch.rand(5, 16, generator=g)
+    action = torch.randn(5, 16, generator=g)
+    slope, offset, lo, hi = motor.action_envelope(q, qd, gain).unbind(1)
+    peak = torch.tensor(robot.PEAK_TORQUE)
+    desired = motor.desired_torque(motor.targets(action), q, qd, gain)
+    torch.testing.assert_close((slope * action + offset) * peak, desired, rtol=0, atol=1e-4)
+    limits = torque_limits(q, qd)
+    torch.testing.assert_close(lo * peak, limits[0]), torch.testing.assert_close(hi * peak, limits[1])
+    assert float(((slope * action + offset) - hi).clamp(min=0).sum()) > 0  # some joints past it

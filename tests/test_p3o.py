@@ -297,3 +297,55 @@ def test_state_dict_round_trip_gives_identical_updates():
     c = make_agent(num_costs=2, seed=7, num_mini_batches=2)
     c.load_state_dict(state)
     assert not torch.equal(c.policy_inference(obs), a.policy_inference(obs))
+
+
+# --- the envelope loss -------------------------------------------------------------------------
+
+def envelope_rollout(agent, offset, active, seed=0):
+    """3 steps of 4 robots whose actions' torques are action + offset against an envelope of +-1."""
+    g = torch.Generator().manual_seed(seed)
+    env = torch.zeros(4, 4, 2)
+    env[:, 0], env[:, 1], env[:, 2], env[:, 3] = 1.0, offset, -1.0, 1.0
+    for _ in range(3):
+        obs = torch.randn(4, 5, generator=g)
+        agent.act(obs[:, :3], obs, (env, active))
+        agent.process_env_step(torch.zeros(4), torch.zeros(4, 1), torch.zeros(4), torch.zeros(4))
+    agent.compute_returns(torch.randn(4, 5, generator=g))
+
+
+def test_envelope_excess_is_the_margin_shrunk_overshoot_over_motors_on_robot_steps():
+    agent = make_agent(envelope_loss_coef=1.0, envelope_loss_margin=0.1)
+    mean = torch.tensor([[0.5, 0.0], [-2.0, 0.0], [0.0, 0.0]])
+    env = torch.zeros(3, 4, 2)
+    env[:, 0], env[:, 2], env[:, 3] = 1.0, -1.0, 1.0
+    # 0.5 - 0.9 = 0 ; -2 + 0.9 -> 1.1 ; the third robot's motors are off
+    excess = agent._envelope_excess(mean, env, torch.tensor([1.0, 1.0, 0.0]))
+    assert excess.item() == pytest.approx((0.0 + 1.1) / 2)
+    with pytest.raises(ValueError, match="envelope"):
+        agent.act(torch.zeros(4, 3), torch.zeros(4, 5))
+
+
+def test_envelope_loss_pulls_the_mean_action_inside_the_envelope_only_where_motors_are_on():
+    def mean_excess(agent):
+        envelope_rollout(agent, offset=1.5, active=torch.ones(4), seed=99)
+        s = agent.storage
+        mean = agent.model.distribution(s.actor_obs.flatten(0, 1)).mean
+        excess = agent._envelope_excess(mean, s.envelope.flatten(0, 1), s.envelope_active.flatten(0, 1)).item()
+        s.clear()
+        return excess
+
+    def excess_before_and_after(active):
+        agent = make_agent(envelope_loss_coef=1.0, learning_rate=1e-2, schedule="fixed", entropy_coef=0.0)
+        before = mean_excess(agent)
+        for i in range(15):
+            envelope_rollout(agent, offset=1.5, active=active, seed=i)
+            info = agent.update()
+        assert info["envelope_excess"] >= 0.0
+        return before, mean_excess(agent)
+
+    before, after = excess_before_and_after(torch.ones(4))
+    assert before > 0.8 and after < 0.1 * before  # torques 1.5 against 0.9: 1.2 summed over 2 joints at the start
+    before, after = excess_before_and_after(torch.zeros(4))  # no robot with its motors on: nothing to pull
+    assert after > 0.8
+    plain = make_agent(num_costs=2)
+    assert plain.storage.envelope is None and "envelope_excess" not in rollout_and_update(plain, seed=1)

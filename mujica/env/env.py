@@ -204,6 +204,13 @@ class MujicaEnv(VecEnv):
     def get_observations(self) -> TensorDict:
         return self._obs
 
+    def action_envelope(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """For the next step: (N, 4, 16) its first substep's torque as an affine function of the action
+        with the envelope (`Motor.action_envelope`), and (N,) which robots will have their motors on."""
+        with self._on_device():
+            envelope = self.motor.action_envelope(self.joint_pos, self.joint_vel, self.sim.motor_gain)
+            return envelope, self.episode_length_buf >= self.passive_steps
+
     def step(self, actions: torch.Tensor):
         with self._on_device():
             return self._step(actions)

@@ -101,6 +101,16 @@ class P3OConfig(PPOConfig):
                                       "level 1 0.45 vs 0.14 over iterations 200-350, recovery equal "
                                       "(docs/decisions.md); or the whole batch (rsl_rl's)",
                                   absent="batch")  # runs saved before the field normalized over the batch
+    envelope_loss_coef: float = param(0.0, ge=0,
+                                      doc="weight of a differentiable penalty on the mean action's first-substep "
+                                          "torque past the DC-motor envelope (peak torques, summed over joints, "
+                                          "averaged over motors-on robot-steps); not the paper's (0). The DC cost "
+                                          "counts joints at the limit, flat deep in saturation, and recovery's first "
+                                          "motors-on step, a few of ~25,000 robot-steps per update, never learned "
+                                          "away under it (docs/decisions.md)", absent=0.0)
+    envelope_loss_margin: float = param(0.1, ge=0, lt=1,
+                                        doc="peak torques inside the envelope where that penalty starts: a torque "
+                                            "exactly on the envelope still counts as at the limit")
 
 
 def gae(rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor, last_values: torch.Tensor,
@@ -200,6 +210,9 @@ class P3OStorage:
         self.log_probs, self.values, self.rewards, self.dones = z(), z(), z(), z()
         self.cost_values, self.costs, self.raw_costs = z(num_costs), z(num_costs), z(num_costs)
         self.cost_applies = z(num_costs)
+        # the envelope loss's inputs (P3OConfig.envelope_loss_coef > 0 only): Motor.action_envelope, motors on
+        self.envelope: torch.Tensor | None = None
+        self.envelope_active: torch.Tensor | None = None
         self.returns, self.advantages = z(), z()
         self.cost_returns, self.cost_advantages = z(num_costs), z(num_costs)
         self.step = 0
@@ -247,15 +260,30 @@ class P3O:
         self._clip_groups += [list(c.parameters()) for c in m.cost_critics]
         self.storage = P3OStorage(num_steps, num_envs, num_actor_obs, num_critic_obs, num_actions, num_costs,
                                   self.device)
+        if cfg.envelope_loss_coef > 0:
+            self.storage.envelope = torch.zeros(num_steps, num_envs, 4, num_actions, device=self.device)
+            self.storage.envelope_active = torch.zeros(num_steps, num_envs, device=self.device)
+
+    @property
+    def uses_envelope(self) -> bool:
+        """Whether `act` needs each step's action envelope (the envelope loss is on)."""
+        return self.storage.envelope is not None
 
     # --- rollout -------------------------------------------------------------------------------
 
     @torch.no_grad()
-    def act(self, actor_obs: torch.Tensor, critic_obs: torch.Tensor) -> torch.Tensor:
-        """Sample actions for (N, ...) observations and record the step's policy and values."""
+    def act(self, actor_obs: torch.Tensor, critic_obs: torch.Tensor,
+            envelope: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+        """Sample actions for (N, ...) observations and record the step's policy and values;
+        `envelope`: (Motor.action_envelope (N, 4, A), motors on (N,)), needed when `uses_envelope`."""
         s = self.storage
         if s.step >= s.num_steps:
             raise RuntimeError("rollout storage is full: call compute_returns() and update() first")
+        if self.uses_envelope:
+            if envelope is None:
+                raise ValueError("P3OConfig.envelope_loss_coef > 0: act() needs each step's action envelope")
+            s.envelope[s.step] = envelope[0].to(self.device)
+            s.envelope_active[s.step] = envelope[1].to(self.device, torch.float32)
         self.actor_obs_normalizer.update(actor_obs)
         self.critic_obs_normalizer.update(critic_obs)
         a_obs, c_obs = self.actor_obs_normalizer(actor_obs), self.critic_obs_normalizer(critic_obs)
@@ -354,6 +382,8 @@ class P3O:
         s, cfg = self.storage, self.cfg
         names = ("actor_obs", "critic_obs", "actions", "means", "stds", "log_probs", "values", "returns",
                  "advantages", "cost_values", "cost_returns", "cost_advantages", "cost_applies")
+        if self.uses_envelope:
+            names += ("envelope", "envelope_active")
         batch = {n: getattr(s, n).flatten(0, 1) for n in names}
         # fixed for the whole update: J_C of this rollout, over the robot-steps each cost applies to
         mean_costs = s.raw_costs.flatten(0, 1).sum(0) / s.cost_applies.flatten(0, 1).sum(0).clamp(min=1.0)
@@ -383,6 +413,11 @@ class P3O:
                 loss = cfg.value_loss_coef * value_loss + cfg.cost_value_loss_coef * cost_value_loss
                 if not warming_up:
                     loss = loss + policy_loss - cfg.entropy_coef * entropy
+                if self.uses_envelope:
+                    envelope_excess = self._envelope_excess(dist.mean, mb["envelope"], mb["envelope_active"])
+                    if not warming_up:
+                        loss = loss + cfg.envelope_loss_coef * envelope_excess
+                    sums["envelope_excess"] += envelope_excess.item()
                 if not torch.isfinite(loss):  # stop before the step: NaN weights would poison every later update
                     parts = {"surrogate": info["surrogate"], "penalty": info["penalty"], "value_loss": value_loss,
                              "cost_value_loss": cost_value_loss, "entropy": entropy}
@@ -413,6 +448,15 @@ class P3O:
             out[f"mean_cost_{i}"] = mean_costs[i].item()
         s.clear()
         return out
+
+    def _envelope_excess(self, mean: torch.Tensor, envelope: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
+        """Mean over the motors-on robot-steps of the mean action's first-substep torque past the envelope
+        shrunk by the margin, in peak torques summed over joints: the envelope loss before its weight."""
+        slope, offset, lo, hi = envelope.unbind(1)
+        desired = slope * mean + offset
+        margin = self.cfg.envelope_loss_margin
+        excess = (desired - (hi - margin)).clamp(min=0.0) + ((lo + margin) - desired).clamp(min=0.0)
+        return (excess.sum(-1) * active).sum() / active.sum().clamp(min=1.0)
 
     @property
     def kappa(self) -> float:
