@@ -349,3 +349,27 @@ def test_envelope_loss_pulls_the_mean_action_inside_the_envelope_only_where_moto
     assert after > 0.8
     plain = make_agent(num_costs=2)
     assert plain.storage.envelope is None and "envelope_excess" not in rollout_and_update(plain, seed=1)
+
+
+def test_the_anchor_holds_the_mean_action_near_the_starting_actor_and_survives_a_round_trip():
+    def run(anchor_coef):
+        agent = make_agent(envelope_loss_coef=1.0, anchor_coef=anchor_coef, learning_rate=1e-2, schedule="fixed",
+                           entropy_coef=0.0)
+        obs = torch.randn(8, 3, generator=torch.Generator().manual_seed(5))
+        start = agent.policy_inference(obs)
+        for i in range(15):
+            envelope_rollout(agent, offset=1.5, active=torch.ones(4), seed=i)
+            info = agent.update()
+        return agent, (agent.policy_inference(obs) - start).square().sum(-1).mean().item(), info
+
+    _, free, info = run(0.0)
+    agent, held, info = run(10.0)
+    assert "anchor_distance" not in run(0.0)[2] and info["anchor_distance"] >= 0.0
+    assert free > 0.3 and held < 0.5 * free  # the envelope loss alone moves the mean ~1 action unit
+    state, rng = agent.state_dict(), agent.generator.get_state()
+    twin = make_agent(envelope_loss_coef=1.0, anchor_coef=10.0, learning_rate=1e-2, schedule="fixed", entropy_coef=0.0)
+    twin.load_state_dict(state)
+    twin.generator.set_state(rng)
+    for a in (agent, twin):
+        envelope_rollout(a, offset=1.5, active=torch.ones(4), seed=50)
+    assert agent.update() == twin.update()

@@ -108,6 +108,12 @@ class P3OConfig(PPOConfig):
                                           "counts joints at the limit, flat deep in saturation, and recovery's first "
                                           "motors-on step, a few of ~25,000 robot-steps per update, never learned "
                                           "away under it (docs/decisions.md)", absent=0.0)
+    anchor_coef: float = param(0.0, ge=0,
+                               doc="weight of the squared distance, summed over actions and averaged over the batch, "
+                                   "between the mean action and that of the actor the run's first update started "
+                                   "from (a warm start's): a fine-tune changes what its other terms ask and little "
+                                   "else. Not the paper's (0: none); a fine-tune with the envelope loss alone "
+                                   "lost moving and climbing in 50 updates (docs/decisions.md)", absent=0.0)
     envelope_loss_margin: float = param(0.1, ge=0, lt=1,
                                         doc="peak torques inside the envelope where that penalty starts: a torque "
                                             "exactly on the envelope still counts as at the limit")
@@ -254,6 +260,7 @@ class P3O:
         self.actor_obs_normalizer, self.critic_obs_normalizer = m.actor_obs_normalizer, m.critic_obs_normalizer
         self.learning_rate = cfg.learning_rate
         self.updates = 0  # updates done: the kappa ramp's clock
+        self.anchor: nn.Module | None = None  # anchor_coef > 0: the actor as the first update found it, frozen
         self.optimizer = torch.optim.Adam(m.parameters(), lr=self.learning_rate)
         # gradients are clipped per network, as rsl_rl clips actor and critic apart
         self._clip_groups = [list(m.actor.parameters()) + [m.log_std], list(m.critic.parameters())]
@@ -389,6 +396,8 @@ class P3O:
         mean_costs = s.raw_costs.flatten(0, 1).sum(0) / s.cost_applies.flatten(0, 1).sum(0).clamp(min=1.0)
         kappa = self.kappa
         warming_up = self.updates < cfg.critic_warmup_iterations  # critics only: the actor's grads stay None
+        if cfg.anchor_coef > 0 and self.anchor is None:
+            self.anchor = copy.deepcopy(self.model.actor).requires_grad_(False)
         size = batch["values"].shape[0]
         mini = size // cfg.num_mini_batches
         sums: dict[str, float] = defaultdict(float)
@@ -418,6 +427,13 @@ class P3O:
                     if not warming_up:
                         loss = loss + cfg.envelope_loss_coef * envelope_excess
                     sums["envelope_excess"] += envelope_excess.item()
+                if self.anchor is not None:
+                    with torch.no_grad():
+                        anchored = self.anchor(mb["actor_obs"])
+                    anchor_distance = (dist.mean - anchored).square().sum(-1).mean()
+                    if not warming_up:
+                        loss = loss + cfg.anchor_coef * anchor_distance
+                    sums["anchor_distance"] += anchor_distance.item()
                 if not torch.isfinite(loss):  # stop before the step: NaN weights would poison every later update
                     parts = {"surrogate": info["surrogate"], "penalty": info["penalty"], "value_loss": value_loss,
                              "cost_value_loss": cost_value_loss, "entropy": entropy}
@@ -479,13 +495,20 @@ class P3O:
 
     def state_dict(self) -> dict:
         """A copy (later updates do not change it) of networks, normalizers, optimizer and learning rate."""
-        return copy.deepcopy({"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
-                              "learning_rate": self.learning_rate, "updates": self.updates})
+        state = {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
+                 "learning_rate": self.learning_rate, "updates": self.updates}
+        if self.anchor is not None:
+            state["anchor"] = self.anchor.state_dict()
+        return copy.deepcopy(state)
 
     def load_state_dict(self, state: dict) -> None:
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.learning_rate = state["learning_rate"]
         self.updates = state.get("updates", 0)  # checkpoints before the kappa ramp: its clock never ran
+        self.anchor = None
+        if "anchor" in state:
+            self.anchor = copy.deepcopy(self.model.actor).requires_grad_(False)
+            self.anchor.load_state_dict(state["anchor"])
         for group in self.optimizer.param_groups:
             group["lr"] = self.learning_rate
