@@ -201,7 +201,7 @@ class Motor:
         offset = self.desired_torque(self.targets(zero), q, qd, gain)
         slope = gain * torch.where(self.is_leg, self.kp, self.kd) * self.scale
         lo, hi = torque_limits(q, qd, self.cfg.knee_fraction, envelope=True)
-        peak = torch.tensor(robot.PEAK_TORQUE, dtype=q.dtype, device=q.device)
+        peak = _constants(q.device, q.dtype)[0]
         return torch.stack([slope, offset, lo, hi], 1) / peak
 
     def targets(self, action: torch.Tensor) -> torch.Tensor:

@@ -208,7 +208,7 @@ class P3OStorage:
     """One rollout, tensors shaped (T, N, ...). Observations are stored normalized."""
 
     def __init__(self, num_steps: int, num_envs: int, num_actor_obs: int, num_critic_obs: int,
-                 num_actions: int, num_costs: int, device: torch.device):
+                 num_actions: int, num_costs: int, device: torch.device, envelope: bool = False):
         z = lambda *shape: torch.zeros(num_steps, num_envs, *shape, device=device)  # noqa: E731
         self.num_steps, self.num_envs = num_steps, num_envs
         self.actor_obs, self.critic_obs = z(num_actor_obs), z(num_critic_obs)
@@ -217,8 +217,8 @@ class P3OStorage:
         self.cost_values, self.costs, self.raw_costs = z(num_costs), z(num_costs), z(num_costs)
         self.cost_applies = z(num_costs)
         # the envelope loss's inputs (P3OConfig.envelope_loss_coef > 0 only): Motor.action_envelope, motors on
-        self.envelope: torch.Tensor | None = None
-        self.envelope_active: torch.Tensor | None = None
+        self.envelope = z(4, num_actions) if envelope else None
+        self.envelope_active = z() if envelope else None
         self.returns, self.advantages = z(), z()
         self.cost_returns, self.cost_advantages = z(num_costs), z(num_costs)
         self.step = 0
@@ -266,10 +266,7 @@ class P3O:
         self._clip_groups = [list(m.actor.parameters()) + [m.log_std], list(m.critic.parameters())]
         self._clip_groups += [list(c.parameters()) for c in m.cost_critics]
         self.storage = P3OStorage(num_steps, num_envs, num_actor_obs, num_critic_obs, num_actions, num_costs,
-                                  self.device)
-        if cfg.envelope_loss_coef > 0:
-            self.storage.envelope = torch.zeros(num_steps, num_envs, 4, num_actions, device=self.device)
-            self.storage.envelope_active = torch.zeros(num_steps, num_envs, device=self.device)
+                                  self.device, envelope=cfg.envelope_loss_coef > 0)
 
     @property
     def uses_envelope(self) -> bool:
@@ -398,6 +395,9 @@ class P3O:
         warming_up = self.updates < cfg.critic_warmup_iterations  # critics only: the actor's grads stay None
         if cfg.anchor_coef > 0 and self.anchor is None:
             self.anchor = copy.deepcopy(self.model.actor).requires_grad_(False)
+        if self.anchor is not None:  # its mean actions, once per update: it never changes
+            with torch.no_grad():
+                batch["anchored"] = self.anchor(batch["actor_obs"])
         size = batch["values"].shape[0]
         mini = size // cfg.num_mini_batches
         sums: dict[str, float] = defaultdict(float)
@@ -428,9 +428,7 @@ class P3O:
                         loss = loss + cfg.envelope_loss_coef * envelope_excess
                     sums["envelope_excess"] += envelope_excess.item()
                 if self.anchor is not None:
-                    with torch.no_grad():
-                        anchored = self.anchor(mb["actor_obs"])
-                    anchor_distance = (dist.mean - anchored).square().sum(-1).mean()
+                    anchor_distance = (dist.mean - mb["anchored"]).square().sum(-1).mean()
                     if not warming_up:
                         loss = loss + cfg.anchor_coef * anchor_distance
                     sums["anchor_distance"] += anchor_distance.item()
