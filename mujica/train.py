@@ -27,7 +27,7 @@ from mujica.config import ConfigError, check_output_dir
 from mujica.learn import checkpoint
 from mujica.learn.config import TrainConfig, learner_device
 from mujica.learn.policy import load_policy, read_warm_start, resolve_policy, save_policy
-from mujica.learn.selector import SELECTOR_ALGO, SelectorConfig, load_selector, save_selector
+from mujica.learn.selector import SELECTOR_ALGO, SelectorConfig, load_selector, read_selector_start, save_selector
 
 
 def check_runnable(cfg: TrainConfig | SelectorConfig) -> None:
@@ -112,6 +112,9 @@ def prepare(cfg: TrainConfig | SelectorConfig | None = None, resume: str | None 
         if isinstance(cfg, TrainConfig) and cfg.init_from:  # read and checked before the environment is built
             source = resolve_policy(cfg.init_from)  # a path, or a shipped policy's name
             warm = read_warm_start(source, cfg.to_dict())
+        elif isinstance(cfg, SelectorConfig) and cfg.init_from:
+            source = cfg.init_from
+            warm = read_selector_start(source, cfg)
         log_dir = _new_run_dir(cfg)
         runner = _make_runner(cfg, log_dir)
         if warm is not None:

@@ -294,3 +294,68 @@ def test_imitation_weights_a_rare_skills_labels_up(stage1, tmp_path):
     assert weights[2] == pytest.approx(4 * weights[0])  # 2 recover labels against 8 move labels
     plain = SelectorRunner(tiny_selector_cfg(stage1, tmp_path, imitation_iterations=1, imitation_balanced=False), None)
     assert plain._label_weights(torch.tensor([0, 2])) is None
+
+
+def test_a_warm_start_takes_the_checkpoints_networks_and_is_checked_before_any_work(stage1, tiny_runs, tmp_path):
+    from mujica.train import prepare
+
+    source = train(tiny_selector_cfg(stage1, tmp_path / "a", imitation_iterations=1, iterations=1))
+    runner, _, _ = prepare(tiny_selector_cfg(stage1, tmp_path / "b", init_from=source.last_checkpoint))
+    for a, b in zip(source.alg.actor.state_dict().values(), runner.alg.actor.state_dict().values()):
+        assert torch.equal(a, b)
+    for a, b in zip(source.alg.critic.state_dict().values(), runner.alg.critic.state_dict().values()):
+        assert torch.equal(a, b)
+    assert runner.iteration == 0 and runner.budget()["init_from"]["checkpoint"] == source.last_checkpoint
+    with pytest.raises(CheckpointError, match="not a selector's"):
+        prepare(tiny_selector_cfg(stage1, tmp_path / "c", init_from=tiny_runs["p3o"].last_checkpoint))
+    with pytest.raises(CheckpointError, match="history=6 -> 3"):
+        prepare(tiny_selector_cfg(stage1, tmp_path / "c", init_from=source.last_checkpoint, history=3))
+    other = os.path.join(tiny_runs["ppo"].log_dir, "policy.pt")
+    with pytest.raises(CheckpointError, match="another stage-1 policy"):
+        prepare(tiny_selector_cfg(other, tmp_path / "c", init_from=source.last_checkpoint))
+    assert not (tmp_path / "c").exists()  # nothing written by a refused start
+    with pytest.raises(ConfigError, match="starts from random weights"):
+        tiny_selector_cfg(stage1, tmp_path, anchor_coef=0.1)
+
+
+def test_anchored_ppo_pays_the_log_ratio_to_the_frozen_starting_selector(stage1, tmp_path):
+    from mujica.train import prepare
+
+    source = train(tiny_selector_cfg(stage1, tmp_path / "a", imitation_iterations=1, iterations=1))
+    beta = 0.5
+    anchored, _, _ = prepare(tiny_selector_cfg(stage1, tmp_path / "b", init_from=source.last_checkpoint,
+                                               anchor_coef=beta))
+    plain, _, _ = prepare(tiny_selector_cfg(stage1, tmp_path / "c", init_from=source.last_checkpoint))
+    anchored.anchor = __import__("copy").deepcopy(anchored.alg.actor).eval().requires_grad_(False)
+    logs = {}
+    for runner in (anchored, plain):  # the same moved actor in both, away from the anchor
+        with torch.no_grad():
+            runner.alg.actor.mlp[-1].bias += torch.tensor([1.0, -0.5, 0.0])
+        torch.manual_seed(3)
+        logs[runner is anchored] = runner._collect()
+    storage_a, storage_p = anchored.alg.storage, plain.alg.storage
+    assert torch.equal(storage_a.actions, storage_p.actions)
+    obs = storage_a.observations.flatten(0, 1)
+    log_anchor = anchored._anchor_log_prob(obs, storage_a.actions.flatten(0, 1)).view_as(storage_a.rewards[..., 0])
+    log_ratio = storage_a.actions_log_prob[..., 0] - log_anchor
+    assert log_ratio.abs().max() > 0.1
+    assert torch.allclose(storage_a.rewards[..., 0], storage_p.rewards[..., 0] - beta * log_ratio, atol=1e-5)
+    assert logs[True]["/selector/anchor_kl"] == pytest.approx(float(log_ratio.mean()), abs=1e-5)
+    assert "/selector/anchor_kl" not in logs[False]
+
+
+def test_anchored_ppo_freezes_its_anchor_at_the_first_update_and_resumes_exactly(stage1, tmp_path):
+    extra = dict(imitation_iterations=1, anchor_coef=0.2, save_interval=1)
+    straight = train(tiny_selector_cfg(stage1, tmp_path / "a", iterations=3, **extra))
+    first = train(tiny_selector_cfg(stage1, tmp_path / "b", iterations=1, **extra))
+    assert first.anchor is None  # imitation only so far
+    imitated = load_selector(first.last_checkpoint).mlp.state_dict()
+    for name, value in imitated.items():  # the anchor is the actor as imitation left it
+        assert torch.equal(straight.anchor.mlp.state_dict()[name], value)
+    assert "/selector/anchor_kl" in straight.last_log
+    resumed = train(resume=first.log_dir, iterations=2)
+    resumed = train(resume=resumed.log_dir, iterations=3)
+    for a, b in zip(straight.alg.actor.state_dict().values(), resumed.alg.actor.state_dict().values()):
+        assert torch.equal(a, b)
+    for a, b in zip(straight.anchor.state_dict().values(), resumed.anchor.state_dict().values()):
+        assert torch.equal(a, b)

@@ -17,6 +17,7 @@ a fallen robot earns its reward again.
 from __future__ import annotations
 
 import collections
+import copy
 import dataclasses
 import math
 import os
@@ -103,6 +104,14 @@ class SelectorConfig(Config):
     imitation_coef: float = param(0.0, ge=0, doc="after imitation_iterations: weight of the rule's cross-entropy in "
                                   "one more pass over each rollout after PPO's update (PPO held near the rule where "
                                   "its reward does not tell the skills apart); 0: PPO alone")
+    init_from: str = param("", doc="a stage-2 checkpoint over the same stage-1 policy whose actor and critic (with "
+                           "their normalizers) this run starts from; the optimizer, environment and counters start "
+                           "new: PPO after imitation in a run of its own, so arms can differ in PPO's settings")
+    anchor_coef: float = param(0.0, ge=0, doc="beta of KL-regularized PPO: each choice's reward less beta * "
+                               "log(pi(a|s) / pi_anchor(a|s)), pi_anchor the actor as the first PPO update found it, "
+                               "frozen (the KL penalty of RL fine-tuning from a supervised policy): PPO kept near "
+                               "the imitation where the paper's reward hardly tells the skills apart; 0: the "
+                               "paper's PPO (docs/decisions.md, stage 2)")
     actor_hidden_dims: tuple[int, ...] = param((128, 64), ge=1, nonempty=True,
                                                doc="a 3-way choice from 342 inputs: smaller than the skills' actor")
     critic_hidden_dims: tuple[int, ...] = param((128, 128, 128), ge=1, nonempty=True, doc="as stage 1's critic")
@@ -120,6 +129,10 @@ class SelectorConfig(Config):
             raise ConfigError("config field 'SelectorConfig.log_root' must name a folder")
         if "/" in self.run_name or self.run_name in (".", ".."):
             raise ConfigError(f"config field 'SelectorConfig.run_name' = {self.run_name!r}: a name, not a path")
+        if self.anchor_coef > 0 and not (self.init_from or self.imitation_iterations):
+            raise ConfigError(f"config field 'SelectorConfig.anchor_coef' = {self.anchor_coef}: it anchors PPO to the "
+                              f"selector it starts from, and this run starts from random weights (set init_from or "
+                              f"imitation_iterations)")
 
 
 class SkillDistribution(Distribution):
@@ -400,6 +413,28 @@ class SelectorEnv:
                                batch_size=[self.num_envs], device=self.device)
 
 
+def read_selector_start(path: str, cfg: SelectorConfig) -> tuple[dict, dict]:
+    """(state, header) of the stage-2 checkpoint a fresh run with `cfg` starts from (init_from), read
+    and checked before any environment is built: a selector's, over the same stage-1 policy, with
+    the same networks and inputs. CheckpointError in one line otherwise."""
+    if not os.path.isfile(path):
+        raise CheckpointError(f"init_from '{path}': no such stage-2 checkpoint")
+    state, header = checkpoint.load_checkpoint(path)
+    if header["algo"] != SELECTOR_ALGO:
+        raise CheckpointError(f"init_from '{path}' is a stage-1 ({header['algo']}) checkpoint, not a selector's")
+    theirs = SelectorConfig.from_dict(header["config"])
+    changed = [f for f in ("history", "actor_hidden_dims", "critic_hidden_dims")
+               if getattr(theirs, f) != getattr(cfg, f)]
+    if changed:
+        raise CheckpointError(f"init_from '{path}' has other networks or inputs than this run: "
+                              f"{', '.join(f'{f}={getattr(theirs, f)!r} -> {getattr(cfg, f)!r}' for f in changed)}")
+    policy_path = resolve_policy(cfg.policy)
+    if state["spec"]["policy"]["fingerprint"] != policy_fingerprint(load_policy(policy_path)):
+        raise CheckpointError(f"init_from '{path}' was trained over another stage-1 policy "
+                              f"('{state['spec']['policy']['path']}') than '{policy_path}'")
+    return state, header
+
+
 def selector_spec(cfg: SelectorConfig, policy_path: str, policy: Policy) -> dict:
     """What a selector file carries: its input and output, and the stage-1 policy it drives."""
     return {"skills": list(SKILLS), "skill_indicators": dict(policy.spec["skill_indicators"]),
@@ -434,6 +469,8 @@ class SelectorRunner:
         from rsl_rl.algorithms import PPO
 
         self.alg = PPO(actor, critic, storage, device=str(self.device), **dataclasses.asdict(cfg.ppo))
+        self.anchor: MLPModel | None = None  # anchor_coef > 0: the actor as the first PPO update found it, frozen
+        self.init_from: dict | None = None  # the warm start's source: its checkpoint and budget
         self.iteration = 0
         self.episode_returns = collections.deque(maxlen=200)
         self._return = torch.zeros(env.num_envs)
@@ -452,15 +489,22 @@ class SelectorRunner:
         env, alg = self.env, self.alg
         obs = env.get_observations().to(self.device)
         rewards_sum = torch.zeros((), device=env.device)
+        log_ratio_sum = torch.zeros((), device=self.device)
         all_failed = torch.zeros((), dtype=torch.bool, device=env.device)
         logs: dict[str, list[float]] = collections.defaultdict(list)
         for t in range(self.cfg.num_steps_per_env):
             if labels is not None:
                 labels[t] = env.rule_choice().to(self.device)
             actions = alg.act(obs)
+            penalty = None
+            if self.anchor is not None:  # the KL penalty's one-sample estimate, on the choice made
+                log_ratio = alg.transition.actions_log_prob - self._anchor_log_prob(obs, actions)
+                penalty = self.cfg.anchor_coef * log_ratio
+                log_ratio_sum += log_ratio.mean()
             obs, rewards, dones, extras = env.step(actions)
             obs = obs.to(self.device)
-            alg.process_env_step(obs, rewards.to(self.device), dones.to(self.device), extras)
+            ppo_rewards = rewards.to(self.device) if penalty is None else rewards.to(self.device) - penalty
+            alg.process_env_step(obs, ppo_rewards, dones.to(self.device), extras)
             self._return += rewards.cpu()
             ended = dones.cpu().bool()
             self.episode_returns.extend(self._return[ended].tolist())
@@ -476,8 +520,15 @@ class SelectorRunner:
         alg.compute_returns(obs)
         out = {key: sum(v) / len(v) for key, v in logs.items()}
         out["/selector/reward_per_step"] = float(rewards_sum) / (self.cfg.num_steps_per_env * self.cfg.decision_steps)
+        if self.anchor is not None:  # an estimate of KL(pi || pi_anchor) per choice
+            out["/selector/anchor_kl"] = float(log_ratio_sum) / self.cfg.num_steps_per_env
         out.update(self._choice_logs(env.pop_stats()))
         return out
+
+    def _anchor_log_prob(self, obs: TensorDict, actions: torch.Tensor) -> torch.Tensor:
+        """(N,) log pi_anchor of each robot's chosen skill."""
+        logits = self.anchor.mlp(self.anchor.get_latent(obs))
+        return logits.log_softmax(-1).gather(-1, actions.long()).squeeze(-1)
 
     def _imitate(self, labels: torch.Tensor) -> dict[str, float]:
         """DAgger's update on the rollout in storage: the actor's logits to the rule's labels (cross-
@@ -551,6 +602,8 @@ class SelectorRunner:
             while self.iteration < num_iterations:
                 start = time.perf_counter()
                 imitating = self.iteration < self.cfg.imitation_iterations
+                if not imitating and self.cfg.anchor_coef > 0 and self.anchor is None:
+                    self.anchor = copy.deepcopy(self.alg.actor).eval().requires_grad_(False)
                 labels = (torch.zeros(self.cfg.num_steps_per_env, self.env.num_envs, dtype=torch.long,
                                       device=self.device) if imitating or self.cfg.imitation_coef > 0 else None)
                 logs = self._collect(labels)
@@ -601,10 +654,23 @@ class SelectorRunner:
     # --- checkpoints ------------------------------------------------------------------------------
     def budget(self) -> dict:
         steps = self.iteration * self.cfg.num_steps_per_env * self.cfg.decision_steps * self.env.num_envs
-        return checkpoint.budget(self.iteration, steps, self.wall_s)
+        return checkpoint.budget(self.iteration, steps, self.wall_s, self.init_from)
+
+    def warm_start(self, path: str, state: dict, header: dict) -> None:
+        """Start this fresh run from the actor and critic (with their normalizers) of the stage-2
+        checkpoint `path` (its `state` and `header` as `read_selector_start` read and checked them)."""
+        try:
+            self.alg.actor.load_state_dict(state["ppo"]["actor_state_dict"])
+            self.alg.critic.load_state_dict(state["ppo"]["critic_state_dict"])
+        except RuntimeError as err:  # e.g. another critic observation: the env config differs
+            first = str(err).strip().splitlines()[-1].strip()
+            raise CheckpointError(f"init_from '{path}' does not fit this run's networks ({first})") from err
+        self.init_from = {"checkpoint": os.path.abspath(path), "iteration": header["iteration"],
+                          "budget": header["budget"]}
 
     def save(self, path: str) -> None:
         state = {"iteration": self.iteration, "ppo": self.alg.save(), "env": self.env.state_dict(),
+                 "anchor": None if self.anchor is None else self.anchor.state_dict(), "init_from": self.init_from,
                  "spec": self.spec, "episodes": (list(self.episode_returns), self._return.clone()),
                  "torch_rng": torch.get_rng_state(), "wall_s": self.wall_s}
         checkpoint.save_checkpoint(path, state, algo=SELECTOR_ALGO, config=self.cfg.to_dict(), iteration=self.iteration,
@@ -621,6 +687,10 @@ class SelectorRunner:
                                   f"'{self.policy_path}' (its networks changed): resume needs the same one")
         self.iteration = state["iteration"]
         self.alg.load(state["ppo"], None, strict=True)
+        if state.get("anchor") is not None:  # files from before anchor_coef have none
+            self.anchor = copy.deepcopy(self.alg.actor).eval().requires_grad_(False)
+            self.anchor.load_state_dict(state["anchor"])
+        self.init_from = state.get("init_from")
         self.env.load_state_dict(state["env"])
         returns, self._return = state["episodes"]
         self.episode_returns.clear(), self.episode_returns.extend(returns)
