@@ -157,13 +157,13 @@ def _curves(args) -> None:
     from mujica.evaluate.tasks import check_tasks
 
     check_output_file(args.out, "--out", (".png",))
-    if not args.tasks and not args.tags:
-        raise ConfigError("mujica curves needs --tasks to score checkpoints, --tags to plot, or both")
+    if not args.tasks and not args.tags and not args.sequential:
+        raise ConfigError("mujica curves needs --tasks or --sequential to score checkpoints, --tags to plot, or both")
     if args.tasks:
         check_tasks(args.tasks, args.levels)
     runs = parse_runs(args.runs)
     curves = learning_curves(runs, args.tasks, args.levels, args.robots, args.tags, args.out, args.every,
-                             args.until, args.smooth, args.seed)
+                             args.until, args.smooth, args.seed, args.sequential)
     print(json.dumps({"out": args.out, "checkpoints": len(curves["scores"])}))
 
 
@@ -456,6 +456,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--levels", nargs="+", type=int, default=[1], metavar="L", help="evaluation levels (default 1)")
     p.add_argument("--robots", type=positive_int, default=32, help="robots per task and level (default 32)")
     p.add_argument("--tags", nargs="*", default=[], help="training scalars beside them; * averages the matches")
+    p.add_argument("--sequential", type=positive_int, default=0, metavar="EPISODES",
+                   help="also score every checkpoint on this many episodes of the sequential course (Table III; "
+                        "a stage-2 run's with its selector choosing), course seed --seed")
     p.add_argument("--every", type=positive_int, default=1, help="score every N-th checkpoint (and the last)")
     p.add_argument("--until", type=positive_int, default=None, metavar="N",
                    help="only iterations up to N: runs of different lengths compared at equal iterations")

@@ -62,6 +62,22 @@ def test_a_stage2_run_is_scored_with_its_selector_choosing(tiny_selector, tmp_pa
     assert os.path.getsize(out) > 10_000
 
 
+def test_a_stage2_run_is_scored_on_the_sequential_course(tiny_selector, tmp_path):
+    from mujica.evaluate.sequential import STAGES
+
+    run = os.path.dirname(tiny_selector[0])
+    out = str(tmp_path / "course.png")
+    curves = learning_curves({"selector": [run]}, [], [1], robots=1, tags=[], out=out, seed=3, sequential=4)
+    course = curves["scores"][-1]["sequential"]
+    assert len(course["success"]) == len(STAGES) and course["success"] == sorted(course["success"], reverse=True)
+    assert all(0.0 <= v <= 1.0 for v in course["success"])  # stage-wise: each column needs the ones before it
+    assert sum(course["failures"].values()) == round(4 * (1 - course["success"][-1]))
+    assert course["fall_response"] is None or 0.0 <= course["fall_response"] <= 1.0
+    rows = [r.split(",") for r in (tmp_path / "course.csv").read_text().splitlines()[1:]]
+    assert [r[5] for r in rows if r[4] == "sequential"][:3] == list(STAGES)
+    assert os.path.getsize(out) > 10_000
+
+
 def test_tags_alone_up_to_an_iteration_and_smoothed(tiny_runs, tmp_path):
     """No tasks: nothing is scored, the training scalars are plotted; `until` cuts every run at one
     iteration (runs of different lengths compared alike) and `smooth` is a trailing mean."""
@@ -83,6 +99,6 @@ def test_tags_alone_up_to_an_iteration_and_smoothed(tiny_runs, tmp_path):
 def test_curves_needs_something_to_show(tiny_runs, tmp_path):
     from mujica import cli
 
-    with pytest.raises(SystemExit, match="needs --tasks to score checkpoints, --tags to plot, or both"):
+    with pytest.raises(SystemExit, match="needs --tasks or --sequential to score checkpoints, --tags to plot, or both"):
         cli.main(["curves", tiny_runs["p3o"].log_dir, "--out", str(tmp_path / "c.png")])
     assert not (tmp_path / "c.png").exists()

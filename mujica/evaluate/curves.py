@@ -5,7 +5,9 @@ and plotted against environment steps beside chosen training scalars.
 
 A stage-2 run's checkpoints are scored the same way with the selector choosing the indicator over
 its frozen stage-1 policy, and with the selector's fall response (the share of falls answered by
-"recover" within 0.5 s, mujica/evaluate/switching.py) beside each task's success.
+"recover" within 0.5 s, mujica/evaluate/switching.py) beside each task's success. `sequential`
+episodes score each checkpoint on the sequential course too (Table III's stage-wise success, with
+the oracle indicator for a stage-1 run, the selector's choice for a stage-2 one): what stage 2 is for.
 
 Runs given as `label=folder` share a curve when their labels match (seeds): the line is their mean,
 the band their range. Scalar tags may hold `*`: the mean over the matching tags (one per terrain, say).
@@ -22,7 +24,10 @@ import os
 import numpy as np
 
 from mujica.config import ConfigError
+from mujica.evaluate.sequential import STAGES
 from mujica.learn.checkpoint import checkpoint_files
+
+SEQUENTIAL = "sequential"  # the course's scores among a checkpoint's tasks
 
 
 def read_scalars(log_dir: str) -> dict[str, tuple[list[int], list[float]]]:
@@ -78,10 +83,12 @@ def smoothed(values: np.ndarray, window: int) -> np.ndarray:
     return (sums[1:] - sums[np.arange(1, len(values) + 1) - counts]) / counts
 
 
-def score_checkpoint(path: str, tasks: list[str], levels: list[int], robots: int, seed: int = 0) -> dict:
+def score_checkpoint(path: str, tasks: list[str], levels: list[int], robots: int, seed: int = 0,
+                     sequential: int = 0) -> dict:
     """{task: {"success": [per level], "violation_rate": [...], "fall_rate": [...]}} and the budget, on
     evaluation seed `seed`; a stage-2 checkpoint's tasks also hold "fall_response" (its share within
-    0.5 s, all levels pooled)."""
+    0.5 s, all levels pooled). `sequential` > 0: also {"sequential": {"success": [per stage],
+    "fall_response": ...}} from that many course episodes (course seed `seed`)."""
     from mujica.evaluate.run import EvalConfig, run_task, summarize_cells
     from mujica.evaluate.tasks import TASK
     from mujica.learn.checkpoint import load_checkpoint
@@ -89,7 +96,8 @@ def score_checkpoint(path: str, tasks: list[str], levels: list[int], robots: int
     from mujica.learn.selector import SELECTOR_ALGO
 
     state, header = load_checkpoint(path)
-    cfg = EvalConfig(tasks=tuple(tasks), levels=tuple(levels), seeds=1, robots=robots, num_threads=1)
+    cfg = EvalConfig(**({"tasks": tuple(tasks)} if tasks else {}), levels=tuple(levels), seeds=1, robots=robots,
+                     num_threads=1)
     policy_path = path
     if header["algo"] == SELECTOR_ALGO:  # the selector chooses zeta for the stage-1 policy it was trained over
         policy_path = state["spec"]["policy"]["path"]
@@ -102,12 +110,23 @@ def score_checkpoint(path: str, tasks: list[str], levels: list[int], robots: int
         out[name] = {k: [c[k] for c in cells] for k in ("success", "violation_rate", "fall_rate")}
         if run.get("switching") is not None:
             out[name]["fall_response"] = run["switching"].summary()["fall_response"]["share_within"]
+    if sequential:
+        import tempfile
+
+        from mujica.evaluate.sequential import run_sequential
+
+        with tempfile.TemporaryDirectory() as tmp:
+            course = run_sequential(policy_path, tmp, episodes=sequential, indicator=cfg.indicator, cfg=cfg,
+                                    seed=seed, quiet=True, selector=cfg.selector or None)
+        chooser = course["selector"]
+        out[SEQUENTIAL] = {"success": course["stage_success"], "failures": course["failures"],
+                           "fall_response": chooser["fall_response"]["share_within"] if chooser else None}
     return out
 
 
 def learning_curves(runs: dict[str, list[str]], tasks: list[str], levels: list[int], robots: int,
                     tags: list[str], out: str, every: int = 1, until: int | None = None, smooth: int = 1,
-                    seed: int = 0) -> dict:
+                    seed: int = 0, sequential: int = 0) -> dict:
     """Score every checkpoint (none without tasks) on evaluation seed `seed`, plot success per task
     (one panel per task and level) and the tags (trailing mean over `smooth` iterations) against
     environment steps, up to iteration `until`; writes `out` (.png), and beside it .json and .csv with
@@ -116,12 +135,13 @@ def learning_curves(runs: dict[str, list[str]], tasks: list[str], levels: list[i
     from tqdm import tqdm
 
     todo = [(label, folder, it, path) for label, folders in runs.items() for folder in folders
-            for it, path in (checkpoints(folder, every, until) if tasks else [])]
+            for it, path in (checkpoints(folder, every, until) if tasks or sequential else [])]
     scores = []
     for label, folder, it, path in tqdm(todo, desc="checkpoints", unit="ckpt"):
-        scores.append({"label": label, "run": folder, "iteration": it, **score_checkpoint(path, tasks, levels, robots, seed)})
+        scores.append({"label": label, "run": folder, "iteration": it,
+                       **score_checkpoint(path, tasks, levels, robots, seed, sequential)})
     curves = {"tasks": tasks, "levels": levels, "robots": robots, "scores": scores, "tags": {},
-              "labels": list(runs), "until": until, "smooth": smooth, "seed": seed}
+              "labels": list(runs), "until": until, "smooth": smooth, "seed": seed, "sequential": sequential}
     for label, folders in runs.items():
         for folder in folders:
             scalars = read_scalars(folder)
@@ -146,6 +166,10 @@ def learning_curves(runs: dict[str, list[str]], tasks: list[str], levels: list[i
                 for k, level in enumerate(levels):
                     w.writerow([s["label"], s["run"], s["iteration"], s["steps"], task, level, s[task]["success"][k],
                                 s[task]["violation_rate"][k], s[task]["fall_rate"][k], s[task].get("fall_response")])
+            if sequential:  # one row per course stage, its stage-wise success
+                for k, stage in enumerate(STAGES):
+                    w.writerow([s["label"], s["run"], s["iteration"], s["steps"], SEQUENTIAL, stage,
+                                s[SEQUENTIAL]["success"][k], "", "", s[SEQUENTIAL]["fall_response"]])
     return curves
 
 
@@ -173,8 +197,10 @@ def _plot(curves: dict, out: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    scored = list(curves["tasks"]) + ([SEQUENTIAL] if curves.get("sequential") else [])
     panels = [(t, k) for t in curves["tasks"] for k in range(len(curves["levels"]))]
-    panels += [(t, "fall_response") for t in curves["tasks"]
+    panels += [(SEQUENTIAL, k) for k in range(len(STAGES)) if curves.get("sequential")]
+    panels += [(t, "fall_response") for t in scored
                if any(s[t].get("fall_response") is not None for s in curves["scores"])]
     panels += list(curves["tags"])
     cols = min(3, len(panels))
@@ -194,7 +220,9 @@ def _plot(curves: dict, out: str) -> None:
                         by_run.setdefault(s["run"], []).append((s["steps"], value(s)))
                 series = [(np.array([p[0] for p in v]), np.array([p[1] for p in v])) for v in by_run.values()]
                 ax.set_title(f"{task}: falls answered by 'recover' within 0.5 s" if k == "fall_response"
-                             else f"{task}, level {curves['levels'][k]}: success (mean action)")
+                             else f"course stage {k + 1} ({STAGES[k]}): stage-wise success, {curves['sequential']} "
+                                  f"episodes" if task == SEQUENTIAL
+                             else f"{task}, level {curves['levels'][k]}: success (mean action)", fontsize=9)
                 ax.set_ylim(-0.03, 1.03)
             else:
                 series = [(np.array(r["steps"]), np.array(r["values"])) for r in curves["tags"][panel]
