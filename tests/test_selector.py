@@ -261,6 +261,8 @@ def test_imitation_fits_the_selector_to_the_rules_labels(stage1, tmp_path):
     losses = runner._imitate(labels)
     assert cross_entropy() < before - 0.05
     assert 0.0 <= losses["imitation_accuracy"] <= 1.0 and runner.alg.storage.step == 0
+    for model in (runner.alg.actor, runner.alg.critic):  # the normalizers learn the rollout, as in PPO's update
+        assert int(model.obs_normalizer.count) == len(obs)
 
 
 def test_a_run_that_imitates_first_resumes_exactly_across_the_switch_to_ppo(stage1, tmp_path):

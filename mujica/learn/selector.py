@@ -532,10 +532,14 @@ class SelectorRunner:
 
     def _imitate(self, labels: torch.Tensor) -> dict[str, float]:
         """DAgger's update on the rollout in storage: the actor's logits to the rule's labels (cross-
-        entropy), the critic to the returns, over PPO's epochs and mini-batches; the storage cleared."""
+        entropy), the critic to the returns, over PPO's epochs and mini-batches; then, as PPO's update
+        does, the observation normalizers learn the rollout (else PPO's first update would rescale
+        every input the imitation fitted); the storage cleared."""
         storage = self.alg.storage
-        losses = self._fit(storage.observations.flatten(0, 1), labels.flatten(), storage.returns.flatten(0, 1),
-                           epochs=self.alg.num_learning_epochs)
+        obs = storage.observations.flatten(0, 1)
+        losses = self._fit(obs, labels.flatten(), storage.returns.flatten(0, 1), epochs=self.alg.num_learning_epochs)
+        self.alg.actor.update_normalization(obs)
+        self.alg.critic.update_normalization(obs)
         storage.clear()
         return losses
 
