@@ -197,7 +197,7 @@ def _eval(args) -> None:
     cfg = _eval_config(args)
     out = args.out or "eval"
     if args.sequential:
-        result = run_sequential(args.policy, out, episodes=args.episodes, cfg=cfg, label=args.label,
+        result = run_sequential(args.policy, out, episodes=args.episodes, cfg=cfg, label=args.label, seed=args.course_seed,
                                 indicator="selector" if args.selector else args.indicator or "oracle",
                                 selector=args.selector)
         if result["selector"]:
@@ -357,6 +357,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--quick", action="store_true", help="one seed, levels 1, 5 and 10, 32 robots")
     p.add_argument("--sequential", action="store_true", help="the sequential test (Table III) instead")
     p.add_argument("--episodes", type=positive_int, default=100, help="sequential: episodes (default 100)")
+    p.add_argument("--course-seed", type=nonnegative_int, default=0,
+                   help="sequential: the course's seed (default 0; choose checkpoints on another, e.g. 1)")
     p.add_argument("--indicator", help="oracle (default) | none; sequential also: move, climb, recover (fixed)")
     p.add_argument("--selector", help="the stage-2 selector (selector.pt, a stage-2 checkpoint or a shipped name) "
                    "chooses the indicator every step, over the --policy it was trained with")

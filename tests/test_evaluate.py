@@ -271,6 +271,7 @@ def test_eval_runs_a_ppo_checkpoint_with_tracking_error_on_moving(policies, tmp_
 def test_sequential_writes_the_stage_table(policies, tmp_path):
     result = run_sequential(policies["p3o"], str(tmp_path), episodes=3, cfg=EvalConfig(num_threads=1), quiet=True)
     saved = json.loads((tmp_path / "sequential.json").read_text())
+    assert saved["seed"] == 0
     assert saved["stages"] == ["stair_recovery", "stair_climbing", "platform_climbing"] and saved["episodes"] == 3
     assert sum(saved["failures"].values()) + round(saved["stage_success"][2] * 3) == 3  # each episode decided
     assert all(reason.split(":")[0] in saved["stages"] for reason in saved["failures"])

@@ -224,3 +224,13 @@ def test_report_has_a_table_iii_row_per_sequential_file_and_the_selector_s_table
     run = os.path.basename(os.path.dirname(selector))  # the selector's name: its run folder
     assert f"| tiny | {run} | sequential course |" in text and f"| tiny | {run} | sequential: Stair Recovery |" in text
     assert "## Success rate" not in text and not (tmp_path / "report" / "success_vs_level.png").exists()
+
+
+def test_eval_cli_runs_the_course_on_the_course_seed_asked(tiny_selector, tmp_path):
+    import json
+
+    selector, policy = tiny_selector
+    cli.main(["eval", "--sequential", "--policy", policy, "--selector", selector, "--episodes", "2",
+              "--course-seed", "2", "--num-threads", "1", "--out", str(tmp_path / "e")])
+    saved = json.loads((tmp_path / "e" / "sequential.json").read_text())
+    assert saved["seed"] == 2 and saved["episodes"] == 2

@@ -202,7 +202,7 @@ def run_sequential(policy_path: str, out_dir: str, episodes: int = 100, indicato
     reached_at = clock.reached_at.float() * dt
     completed = clock.completed()
     results = {
-        "format": SEQUENTIAL_FORMAT, "schema": 1, "stages": list(STAGES), "episodes": n,
+        "format": SEQUENTIAL_FORMAT, "schema": 1, "stages": list(STAGES), "episodes": n, "seed": seed,
         "stage_success": [round(float(completed[:, k].float().mean()), 4) for k in range(3)],
         "indicator": indicator,
         "policy": policy_record(policy_path, policy, label),
