@@ -328,7 +328,7 @@ def test_anchored_ppo_pays_the_log_ratio_to_the_frozen_starting_selector(stage1,
     anchored, _, _ = prepare(tiny_selector_cfg(stage1, tmp_path / "b", init_from=source.last_checkpoint,
                                                anchor_coef=beta))
     plain, _, _ = prepare(tiny_selector_cfg(stage1, tmp_path / "c", init_from=source.last_checkpoint))
-    anchored.anchor = __import__("copy").deepcopy(anchored.alg.actor).eval().requires_grad_(False)
+    anchored.anchor = anchored._frozen_actor()
     logs = {}
     for runner in (anchored, plain):  # the same moved actor in both, away from the anchor
         with torch.no_grad():

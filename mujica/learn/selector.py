@@ -502,9 +502,8 @@ class SelectorRunner:
                 penalty = self.cfg.anchor_coef * log_ratio
                 log_ratio_sum += log_ratio.mean()
             obs, rewards, dones, extras = env.step(actions)
-            obs = obs.to(self.device)
-            ppo_rewards = rewards.to(self.device) if penalty is None else rewards.to(self.device) - penalty
-            alg.process_env_step(obs, ppo_rewards, dones.to(self.device), extras)
+            obs, rewards = obs.to(self.device), rewards.to(self.device)
+            alg.process_env_step(obs, rewards if penalty is None else rewards - penalty, dones.to(self.device), extras)
             self._return += rewards.cpu()
             ended = dones.cpu().bool()
             self.episode_returns.extend(self._return[ended].tolist())
@@ -524,6 +523,10 @@ class SelectorRunner:
             out["/selector/anchor_kl"] = float(log_ratio_sum) / self.cfg.num_steps_per_env
         out.update(self._choice_logs(env.pop_stats()))
         return out
+
+    def _frozen_actor(self) -> MLPModel:
+        """A copy of the actor that no update or normalizer step changes: the anchor."""
+        return copy.deepcopy(self.alg.actor).eval().requires_grad_(False)
 
     def _anchor_log_prob(self, obs: TensorDict, actions: torch.Tensor) -> torch.Tensor:
         """(N,) log pi_anchor of each robot's chosen skill."""
@@ -607,7 +610,7 @@ class SelectorRunner:
                 start = time.perf_counter()
                 imitating = self.iteration < self.cfg.imitation_iterations
                 if not imitating and self.cfg.anchor_coef > 0 and self.anchor is None:
-                    self.anchor = copy.deepcopy(self.alg.actor).eval().requires_grad_(False)
+                    self.anchor = self._frozen_actor()
                 labels = (torch.zeros(self.cfg.num_steps_per_env, self.env.num_envs, dtype=torch.long,
                                       device=self.device) if imitating or self.cfg.imitation_coef > 0 else None)
                 logs = self._collect(labels)
@@ -692,7 +695,7 @@ class SelectorRunner:
         self.iteration = state["iteration"]
         self.alg.load(state["ppo"], None, strict=True)
         if state.get("anchor") is not None:  # files from before anchor_coef have none
-            self.anchor = copy.deepcopy(self.alg.actor).eval().requires_grad_(False)
+            self.anchor = self._frozen_actor()
             self.anchor.load_state_dict(state["anchor"])
         self.init_from = state.get("init_from")
         self.env.load_state_dict(state["env"])
