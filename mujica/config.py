@@ -118,6 +118,7 @@ class Config:
             raise ConfigError(f"config section '{prefix or cls.__name__}' must be a mapping, got {data!r}")
         hints = typing.get_type_hints(cls)
         names = {f.name for f in dataclasses.fields(cls)}
+        data = {k: v for k, v in data.items() if k not in getattr(cls, "REMOVED", ())}  # fields a saved config outlived
         unknown = sorted(set(data) - names)
         if unknown:
             raise ConfigError(

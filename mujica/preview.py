@@ -8,18 +8,19 @@ import matplotlib
 matplotlib.use("Agg")  # files only; no display needed
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+import torch  # noqa: E402
 
 from mujica import terrain as T  # noqa: E402
 
 
 def terrain_preview(cfg: T.TerrainConfig, out: str, levels: tuple[int, ...] = (1, 10, 20)) -> str:
     grid = T.TerrainGrid(cfg)
-    heights = grid.map.heights.numpy()
-    step = max(1, int(round(0.2 / cfg.horizontal_scale)))  # plot at 0.2 m: the picture, not every cell
+    sx, sy = grid.ground.size
+    at = lambda size: torch.arange(0.1, size, 0.2)  # noqa: E731 - plotted at 0.2 m: the picture, not every cell
+    heights = grid.height_at(at(sx)[:, None], at(sy)[None, :]).numpy()
     fig = plt.figure(figsize=(16, 11))
     ax = fig.add_axes([0.05, 0.06, 0.5, 0.9])
-    sx, sy = grid.map.size
-    image = ax.imshow(heights[::step, ::step].T, origin="lower", extent=(0, sx, 0, sy), cmap="terrain", aspect="equal")
+    image = ax.imshow(heights.T, origin="lower", extent=(0, sx, 0, sy), cmap="terrain", aspect="equal")
     fig.colorbar(image, ax=ax, fraction=0.03, label="height (m)")
     ax.set_xticks([cfg.border + (c + 0.5) * cfg.tile_size for c in range(len(grid.levels))])
     ax.set_xticklabels([f"{int(l)}" for l in grid.levels], fontsize=7)

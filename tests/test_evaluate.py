@@ -251,8 +251,8 @@ def test_leaving_the_lane_is_counted_and_is_not_a_divergence(policies, tmp_path)
     assert counted["success"].tolist() == [True, True, False]  # the paper's success: velocity tracking
     assert counted["diverged"].tolist() == [False, False, False]  # fell off the layout's edge after leaving
     assert counted["off_lane"].tolist() == [False, True, True]
-    # wired through the evaluation: on a 2 cm wide lane every dropped robot leaves it while it falls
-    task = TaskConfig(lane_width=0.02, drop_lateral=0.0)
+    # wired through the evaluation: on a lane one 0.1 m cell wide every dropped robot leaves it while it falls
+    task = TaskConfig(lane_width=0.1, drop_lateral=0.0)
     cfg = EvalConfig(tasks=("slope_recovery",), levels=(1,), seeds=1, robots=2, num_threads=1, task=task)
     cell = evaluate_policy(policies["p3o"], str(tmp_path / "narrow"), cfg, quiet=True)["cells"][0]
     assert cell["off_lane_rate"] == 1.0

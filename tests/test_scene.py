@@ -1,4 +1,5 @@
-"""Terrain in the physics: the height field lands where the height map says, and its edges are sharp."""
+"""Terrain in the physics: a vertical riser stops a wheel that a ramp of the same rise does not, on
+the pool scene the batched simulators run; and the former ground still lands where its map says."""
 
 import mujoco
 import numpy as np
@@ -10,16 +11,7 @@ from mujica.motor import Motor, MotorConfig
 from mujica.sim import ResetState
 from mujica.sim.cpu import BatchSimulator
 from mujica.sim.scene import build_model
-from mujica.terrain import HeightMap, TerrainConfig, TerrainGrid
-
-SCALE = TerrainConfig().horizontal_scale  # the riser is as sharp as the default grid makes it
-
-
-def step_map(ramp_length: float) -> HeightMap:
-    """Flat ground with a 0.2 m rise at x = 5 m: a vertical riser, or a ramp of the given length."""
-    x = (np.arange(int(10 / SCALE)) + 0.5) * SCALE
-    rise = (x >= 5.0).astype(np.float32) if ramp_length == 0 else np.clip((x - 5.0) / ramp_length, 0, 1)
-    return HeightMap(np.repeat(0.2 * rise[:, None], int(5 / SCALE), axis=1), SCALE, origin=(SCALE / 2, SCALE / 2))
+from mujica.terrain import Feature, Layout, TerrainConfig, TerrainGrid
 
 
 def ray_heights(model, xy):
@@ -33,11 +25,12 @@ def ray_heights(model, xy):
     return np.array(out)
 
 
-def test_rays_land_where_the_height_map_says():
-    grid = TerrainGrid(TerrainConfig(move_rows=(1, 1, 1, 0, 1, 1), recover_rows=(0,) * 6, climb_rows=1, num_levels=3))
-    model = build_model(grid.map)
+def test_the_former_grounds_rays_land_where_its_map_says():
+    grid = TerrainGrid(TerrainConfig(move_rows=(1, 1, 1, 0, 1, 1), recover_rows=(0,) * 6, climb_rows=1, num_levels=3,
+                                     edges="ramp"))
+    model = build_model(grid.ground)
     gen = np.random.default_rng(0)
-    sx, sy = grid.map.size
+    sx, sy = grid.ground.size
     xy = np.stack([gen.uniform(1.0, sx - 1.0, 300), gen.uniform(1.0, sy - 1.0, 300)], 1)
     queried = grid.height(torch.tensor(xy, dtype=torch.float32)).numpy()
     physics = ray_heights(model, xy)
@@ -47,25 +40,34 @@ def test_rays_land_where_the_height_map_says():
     assert np.ptp(queried) > 0.5  # the sample saw real relief (pits, stairs)
 
 
-def drive_into(height_map: HeightMap) -> float:
-    """Drive the stiff-legged robot at 10 rad/s wheel speed towards x = 5 m for 4 s; return how far
-    its base got in x (it starts at 4.3 m, front wheels 0.1 m short of the edge)."""
-    sim = BatchSimulator(build_model(height_map), 1, num_threads=1)
+def rise(ramp_length: float) -> Layout:
+    """Flat ground, then a 0.2 m rise: a vertical riser (a box face), or a slope of the given length."""
+    up = Feature("step", height=0.2) if ramp_length == 0 else Feature("slope_up", ramp_length, level=0.4 / ramp_length * 20)
+    return Layout([[Feature("flat", 3.0), up, Feature("flat", 3.0)]])
+
+
+def drive_into(layout: Layout) -> float:
+    """Drive the stiff-legged robot at 10 rad/s wheel speed towards the rise for 4 s, in the pool
+    scene; return how far its base got past the rise's start (it starts 0.7 m short of it)."""
+    start = layout.border + 3.0
+    sim = BatchSimulator(build_model(layout.ground), 1, num_threads=1, ground=layout.ground)
+    y = float(layout.point(0, 0.0)[1])
     sim.reset(torch.arange(1), ResetState(
-        torch.tensor([[4.3, 2.5, 0.42]]), torch.tensor([[1.0, 0.0, 0.0, 0.0]]),
+        torch.tensor([[start - 0.7, y, 0.42]]), torch.tensor([[1.0, 0.0, 0.0, 0.0]]),
         torch.tensor([robot.DEFAULT_JOINT_POS]), torch.zeros(1, 16), torch.zeros(1, 3), torch.zeros(1, 3)))
     motor = Motor(MotorConfig(kp=80.0, kd=2.0), 1)
     motor.write(sim, sim.motor_gain, torch.ones(1, dtype=torch.bool), sim.joint_pos)
     action = torch.zeros(1, 16)
     action[0, list(robot.WHEEL_IDS)] = 1.0
     target = motor.targets(action)
-    reach = 0.0
-    for _ in range(800):
-        sim.step(target, 1)
-        reach = max(reach, float(sim.base_pos[0, 0]))
+    reach = -np.inf
+    for _ in range(200):
+        sim.step(target, 4)
+        reach = max(reach, float(sim.base_pos[0, 0]) - start)
     return reach
 
 
-def test_wheel_cannot_roll_up_a_sharp_20cm_riser():
-    assert drive_into(step_map(0.0)) < 4.9  # stopped at the riser: the base never gets near it
-    assert drive_into(step_map(1.0)) > 6.0  # the same rise as a 1 m ramp is driven up
+def test_a_wheel_cannot_roll_up_a_vertical_20cm_riser():
+    assert drive_into(rise(0.0)) < -0.1  # stopped at the riser, its front wheels against it
+    assert rise(1.0).height(torch.tensor([rise(1.0).border + 3.5, 4.0])).item() == pytest.approx(0.1, abs=1e-5)
+    assert drive_into(rise(1.0)) > 1.5  # the same rise as a 1 m ramp is driven up

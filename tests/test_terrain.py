@@ -129,7 +129,7 @@ def test_grid_places_tiles_where_tile_origin_says():
 def test_full_grid_is_the_papers_33_by_20(cfg):
     grid = T.TerrainGrid(cfg)
     assert len(grid.rows) == 33 and len(grid.levels) == 20
-    assert grid.map.size == pytest.approx((20 * 8 + 8, 33 * 8 + 8))
+    assert grid.ground.size == pytest.approx((20 * 8 + 8, 33 * 8 + 8))
 
 
 def test_preview_writes_png(tmp_path):
@@ -147,33 +147,6 @@ def test_evaluation_grid_uses_the_doubled_levels():
     pit_row = len(grid.rows) - 1
     centres = grid.tile_origin(torch.tensor([pit_row] * 3), torch.arange(3))
     assert grid.height(centres).tolist() == pytest.approx([-T.pit_depth(l) for l in (2, 4, 6)])
-
-
-def test_boxed_cells_are_flat_topped():
-    """Over a boxed cell a point takes the cell's height (a vertical step at its edge); where a height
-    field's quad reaches over a boxed cell, the higher surface holds."""
-    heights = np.array([[0.0] * 3, [1.0] * 3, [0.5] * 3, [0.5] * 3], dtype=np.float32)
-    boxed = np.zeros((4, 3), dtype=bool)
-    boxed[:2] = True  # x cells 0 and 1 are boxes, 2 and 3 a height field
-    hm = T.HeightMap(heights, horizontal_scale=1.0, boxed=boxed)
-    xy = torch.tensor([[0.3, 1.0], [0.7, 1.0], [1.3, 1.0], [1.7, 1.0], [3.0, 1.0]])
-    # box 0, box 1 (bilinear would give 0.3, 0.7), box 1 above the field's 0.85, the field, the field
-    assert hm.height(xy).tolist() == pytest.approx([0.0, 1.0, 1.0, 0.65, 0.5])
-    heights[1] = 0.2  # now the field (0.29 at x = 1.3) stands above the box
-    assert float(T.HeightMap(heights, 1.0, boxed=boxed).height(torch.tensor([1.3, 1.0]))) == pytest.approx(0.29)
-    assert T.HeightMap(heights, 1.0, boxed=np.zeros((4, 3), dtype=bool)).boxed is None  # all height field
-
-
-def test_grid_boxes_the_flat_topped_terrains():
-    cfg = T.TerrainConfig(move_rows=(1, 0, 1, 0, 1, 1), recover_rows=(0,) * 6, climb_rows=1, num_levels=2,
-                          box_terrains=T.BOXABLE_TERRAINS)
-    grid = T.TerrainGrid(cfg)
-    cells = (grid.tile_origin(torch.arange(5), torch.zeros(5, dtype=torch.long)) / cfg.horizontal_scale).long()
-    assert grid.map.boxed[cells[:, 0], cells[:, 1]].tolist() == [True, False, True, False, True]  # stairs, slope, ...
-    assert bool(grid.map.boxed[0, 0])  # the border
-    assert T.TerrainGrid(T.TerrainConfig(**{**cfg.to_dict(), "box_terrains": ()})).map.boxed is None  # the default
-    with pytest.raises(ConfigError, match="box_terrains"):
-        T.TerrainConfig(box_terrains=("rough",))
 
 
 def test_the_training_stairs_can_start_lower_while_the_evaluations_stay():

@@ -5,11 +5,12 @@ model, its DC motors included,
 one in float64 (MuJoCo), one in float32 (MuJoCo Warp). Measured over 200 substeps (50 policy steps):
 - flat ground, wheels on a plane (primitive cylinder-plane collider in both): the trajectories agree
   to float32 rounding, ~1e-6 m and rad; tolerances here are 1e-4, with room for other CPUs.
-- the terrain height field: MuJoCo Warp collides cylinders with a height field by its own convex
-  (CCD) collider, MuJoCo CPU by mjc_ConvexHField; the contact points differ slightly from the first
-  contact on, so the trajectories drift apart: ~4 mm in base position after 50 policy steps, and
-  grazing contacts of the calves flicker differently. Tolerances there are 2 cm and 0.05 rad, and
-  at most a few percent of contact flags.
+- the terrain (boxes of each world's pool, the slope_up pyramid's mesh): MuJoCo Warp collides
+  cylinders with boxes and meshes by its own GJK/EPA in float32, MuJoCo CPU by its own in float64;
+  the contact points differ slightly from the first contact on, so the trajectories drift apart
+  (mm in base position after 50 policy steps) and grazing contacts of the calves flicker
+  differently. Tolerances there are 1-2 cm and 0.03-0.05 rad, and at most a few percent of contact
+  flags.
 The first test in a fresh Warp kernel cache compiles MuJoCo Warp's kernels for the CPU (about a
 minute on 2 cores); later runs load them from the cache.
 """
@@ -31,9 +32,12 @@ from mujica.sim.warp import WarpSimulator  # noqa: E402
 from mujica.terrain import TerrainConfig, TerrainGrid  # noqa: E402
 
 N = 3
-# one moving row of slope tiles, 4 m tiles: a 60 x 60-cell height field, cheap to collide
+# one moving row of slope_up tiles (a pyramid, one mesh), 4 m tiles
 SMALL_GRID = TerrainConfig(tile_size=4.0, num_levels=1, move_rows=(0, 0, 1, 0, 0, 0), recover_rows=(0,) * 6,
                            climb_rows=0, border=1.0)
+# box stairs and a pit: every tread, wall and floor a box of each world's pool
+BOX_GRID = TerrainConfig(tile_size=4.0, num_levels=1, move_rows=(1, 0, 0, 0, 0, 0), recover_rows=(0,) * 6,
+                         climb_rows=1, border=1.0)
 
 
 def standing(n: int, xy=(0.0, 0.0), z: float = 0.42) -> ResetState:
@@ -52,17 +56,17 @@ def snapshot(sim) -> ResetState:
                       joint_vel=sim.joint_vel, base_lin_vel=sim.base_lin_vel_w, base_ang_vel=sim.base_ang_vel_b)
 
 
-def pair(model, state: ResetState):
-    cpu = BatchSimulator(model, N, num_threads=1)
-    gpu = WarpSimulator(model, N, device="cpu")
+def pair(model, state: ResetState, ground=None):
+    cpu = BatchSimulator(model, N, num_threads=1, ground=ground)
+    gpu = WarpSimulator(model, N, device="cpu", ground=ground)
     for sim in (cpu, gpu):
         sim.reset(torch.arange(N), state)
     return cpu, gpu
 
 
-def settled(model, xy=(0.0, 0.0), z=0.42) -> ResetState:
+def settled(model, xy=(0.0, 0.0), z=0.42, ground=None) -> ResetState:
     """A stance settled on the CPU backend: both backends start from rest on their wheels."""
-    sim = BatchSimulator(model, N, num_threads=1)
+    sim = BatchSimulator(model, N, num_threads=1, ground=ground)
     sim.reset(torch.arange(N), standing(N, xy, z))
     motor = Motor(MotorConfig(kp=80.0, kd=2.0), N)
     motor.write(sim, sim.motor_gain, torch.ones(N, dtype=torch.bool), sim.joint_pos)
@@ -128,13 +132,13 @@ def test_flat_stance_and_roll_agree(flat_model):
 
 
 def test_terrain_slope_agrees():
-    """On the terrain height field: standing on the flat spawn area, rolling down the slope."""
+    """On the pyramid: standing on its flat top, rolling down its faces."""
     grid = TerrainGrid(SMALL_GRID, levels=[10.0])  # a 25 % slope around a 2 m flat square
-    model = build_model(grid.map)
+    model = build_model(grid.ground)
     centre = grid.tile_origin(torch.tensor([0]), torch.tensor([0]))[0].tolist()
     ground = float(grid.height(torch.tensor(centre)))
-    state = settled(model, centre, ground + 0.42)
-    cpu, gpu = pair(model, state)
+    state = settled(model, centre, ground + 0.42, ground=grid.ground)
+    cpu, gpu = pair(model, state, grid.ground)
     history = []
     speed = torch.tensor([[0.0] * 4, [10.0] * 4, [-10.0] * 4])  # stand, roll +x (off the edge), roll -x
     drive((cpu, gpu), 200, speed, lambda c, g: history.append(errors(c, g)))
@@ -145,6 +149,38 @@ def test_terrain_slope_agrees():
     assert bool((cpu.contact[:, -4:].sum(1) >= 3).all()) and bool((gpu.contact[:, -4:].sum(1) >= 3).all())
     assert e["base_pos"] < 0.02 and e["base_quat"] < 0.05 and e["leg_pos"] < 0.05
     assert e["segment_pos"] < 0.02 and e["contact_mismatch"] < 0.1
+
+
+def test_drops_and_drives_on_box_stairs_and_in_a_pit_agree():
+    """Each world's pool on both backends: robots dropped 5 cm onto level-10 stairs (on the top,
+    across its side riser) and into a pit, motors holding the default pose; then the one on the top
+    and the one in the pit drive, the first off the top and down the stairs, the second into the
+    pit's wall. 200 substeps each."""
+    from mujica.motor import configure_actuators
+
+    grid = TerrainGrid(BOX_GRID, levels=[10.0])
+    model = build_model(grid.ground)
+    configure_actuators(model, MotorConfig())  # as MujicaEnv does
+    assert model.nhfield == 0 and model.nmesh == 0  # boxes and the floor plane only
+    xy = grid.tile_origin(torch.tensor([0, 0, 1]), torch.tensor([0, 0, 0])) + torch.tensor([[0.0, 0.0], [0.0, 1.0], [0, 0]])
+    foot = torch.stack(torch.meshgrid(torch.linspace(-0.3, 0.3, 5), torch.linspace(-0.2, 0.2, 5), indexing="ij"), -1)
+    z = grid.height(xy[:, None, :] + foot.reshape(-1, 2)).amax(1) + 0.42 + 0.05
+    state = ResetState(base_pos=torch.cat([xy, z[:, None]], 1), base_quat=torch.tensor([[1.0, 0, 0, 0]]).repeat(N, 1),
+                       joint_pos=torch.tensor([robot.DEFAULT_JOINT_POS]).repeat(N, 1), joint_vel=torch.zeros(N, 16),
+                       base_lin_vel=torch.zeros(N, 3), base_ang_vel=torch.zeros(N, 3))
+    cpu, gpu = pair(model, state, grid.ground)
+    drops, drives = [], []
+    drive((cpu, gpu), 200, torch.zeros(N, 4), lambda c, g: drops.append(errors(c, g)))
+    on_wheels = [sim.contact[[0, 2], -4:].all().item() for sim in (cpu, gpu)]  # the top's, the pit's (the third tips)
+    drive((cpu, gpu), 200, torch.tensor([[10.0] * 4, [0.0] * 4, [10.0] * 4]), lambda c, g: drives.append(errors(c, g)))
+    d, e = worst(drops), worst(drives)
+    print("box stairs and pit, worst over 50 policy steps of drops:", d, "and of drives:", e)
+    assert on_wheels == [True, True]
+    assert float(cpu.base_pos[0, 2]) < float(z[0]) - 0.1  # the first drove off the top, down a step at least
+    assert not bool(gpu.take_failed().any()) and not bool(cpu.take_failed().any())
+    assert d["base_pos"] < 0.01 and d["base_quat"] < 0.03 and d["contact_mismatch"] < 0.15
+    # driving down stairs, tyre edges on tread edges: the contact sets part sooner
+    assert e["base_pos"] < 0.03 and e["base_quat"] < 0.05 and e["contact_mismatch"] < 0.15
 
 
 # --- resets, failures, parameters, checkpoints --------------------------------------------------

@@ -54,7 +54,7 @@ def sim2sim(onnx: str, script: str = "0:0.5,0,0", seconds: float = 10.0, task: s
 
         check_tasks([task], [level])
         layout = task_layout(TASK[task], [level], TaskConfig())
-        model = build_model(layout.map)
+        model = build_model(layout.ground, pool=False)  # one robot: every box a static geom
         start_xy = layout.point(0, LEAD - 1.0).numpy().astype(np.float64)  # on the flat lead, facing the terrain
     motor_fields = {f.name for f in dataclasses.fields(MotorConfig)}
     motor = MotorConfig.from_dict({k: v for k, v in policy.spec["motor"].items() if k in motor_fields})

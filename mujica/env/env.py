@@ -30,7 +30,7 @@ from mujica.env.success import SuccessTracker, episode_record
 from mujica.motor import Motor, configure_actuators
 from mujica.sim import ResetState, make_simulator
 from mujica.sim.scene import build_model
-from mujica.terrain import FlatGround, Layout, TerrainGrid
+from mujica.terrain import FlatGround, Ground, Layout, TerrainGrid
 
 # Where a recovery robot is dropped, the ground is sampled over a leg's reach (0.6 m) around it.
 _REACH = torch.linspace(-0.6, 0.6, 5)
@@ -52,14 +52,15 @@ class MujicaEnv(VecEnv):
         self.num_envs = cfg.num_envs
         self.num_actions = robot.NUM_JOINTS
         if layout is not None:
-            self.terrain, model = layout, build_model(layout.map)
+            self.terrain = layout
         elif cfg.ground == "grid":
             self.terrain = TerrainGrid(cfg.terrain)
-            model = build_model(self.terrain.map)
         else:
-            self.terrain, model = FlatGround(), build_model(None)
+            self.terrain = FlatGround()
+        ground = getattr(self.terrain, "ground", None)  # None on the MJCF's plane
+        model = build_model(ground)
         configure_actuators(model, cfg.motor)  # the model's DC motors take this run's gains and envelope
-        sim_kwargs = {"num_threads": cfg.num_threads}
+        sim_kwargs = {"num_threads": cfg.num_threads, "ground": ground}
         if cfg.backend == "warp" and (device or cfg.sim_device != "auto"):
             sim_kwargs["device"] = device or cfg.sim_device
         self.sim = make_simulator(cfg.backend, model, cfg.num_envs, **sim_kwargs)
@@ -67,14 +68,20 @@ class MujicaEnv(VecEnv):
         with self._on_device():
             self._build(cfg)
 
+    def view_model(self):
+        """A model for pictures of this env's robots: the same robot, on its ground with every box a
+        static geom coloured by height (each simulation holds only the boxes near its own robot)."""
+        ground = getattr(self.terrain, "ground", None)
+        return build_model(ground, pool=False) if isinstance(ground, Ground) else self.sim.model
+
     def _on_device(self):
         """Tensors created inside default to the env's device (nothing to do on the CPU)."""
         return contextlib.nullcontext() if self.device.type == "cpu" else torch.device(self.device)
 
     def _build(self, cfg: EnvConfig) -> None:
         self.generator = torch.Generator(device=self.device).manual_seed(cfg.seed)
-        if hasattr(self.terrain, "map"):
-            self.terrain.map.to(self.device)
+        if hasattr(self.terrain, "ground"):
+            self.terrain.ground.to(self.device)
         if isinstance(self.terrain, TerrainGrid):
             skills, kinds = zip(*self.terrain.rows)
             by_goal = [BY_NAME[s].curriculum == "goal" for s in skills]
@@ -104,6 +111,10 @@ class MujicaEnv(VecEnv):
         self.commands = torch.zeros(n, 3)
         self.command_timer = torch.zeros(n)
         self.climb_velocity_w = torch.zeros(n, 2)  # climbing: the command, fixed in the world frame
+        self.move_direction = torch.zeros(n)  # moving's heading law: the episode's direction of travel in the world
+        self.move_travel = torch.zeros(n, 2)  # ... the world velocity of its travel
+        self.move_heading = torch.full((n,), torch.nan)  # ... the target heading (NaN: a constant yaw rate)
+        self.move_spin = torch.zeros(n)  # ... and that rate
         self.actions = torch.zeros(n, self.num_actions)
         self.last_actions = torch.zeros_like(self.actions)
         self.at_torque_limit = torch.zeros(n, robot.NUM_JOINTS, dtype=torch.bool)

@@ -44,13 +44,14 @@ def play(policy_path: str, task: str, level: int, out: str | None = None, viewer
     every = frame_every(env.dt, fps)
     steps = env.max_episode_length if seconds is None else round(seconds / env.dt)
     skill_of = {round(getattr(env.cfg.skills, s).indicator, 6): s for s in SKILLS}
-    recorder = VideoRecorder(env.sim.model, out, width=width, height=height, fps=fps) if out else None
+    view = env.view_model()  # the task's every box, coloured by height: its edges show
+    recorder = VideoRecorder(view, out, width=width, height=height, fps=fps) if out else None
     handle = data = None
     if viewer:
         import mujoco
 
         try:
-            handle, data = open_viewer(env.sim.model)
+            handle, data = open_viewer(view)
         except RuntimeError as err:  # no display: one line, as for any bad input
             raise ConfigError(str(err)) from None
     result: dict = {}
@@ -81,7 +82,7 @@ def play(policy_path: str, task: str, level: int, out: str | None = None, viewer
                 if not handle.is_running():
                     break
                 data.qpos[:] = env.sim.qpos[0].numpy()
-                mujoco.mj_kinematics(env.sim.model, data)
+                mujoco.mj_kinematics(view, data)
                 handle.sync()
                 time.sleep(env.dt)
             obs, _, _, extras = env.step(policy(obs, skill_indicator=chosen))

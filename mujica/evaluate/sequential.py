@@ -51,15 +51,15 @@ INDICATORS = ("oracle", "none", "selector", *SKILLS)
 SEQUENTIAL_FORMAT = "mujica-sequential"
 
 
-def course(level: int = LEVEL) -> tuple[Layout, dict]:
-    """The course's layout and the distances and heights its stages test."""
+def course(level: int = LEVEL, edges: str = "vertical") -> tuple[Layout, dict]:
+    """The course's layout and the distances and heights its stages test (edges: TaskConfig.edges)."""
     t = training_level(level)
     wall = pit_depth(t)
     flight = TREADS * STEP_WIDTH
     lane = [Feature("flat", LEAD), Feature("stairs_up", flight, t), Feature("flat", LANDING),
             Feature("step", height=wall), Feature("flat", 3.0)]
     top = TREADS * stairs_step_height(t)
-    return Layout([lane], lane_width=4.0), {
+    return Layout([lane], lane_width=4.0, edges=edges), {
         "drop": LEAD + (DROP_TREAD + 0.5) * STEP_WIDTH, "landing": LEAD + flight, "wall": LEAD + flight + LANDING,
         "landing_height": top, "platform_height": top + wall}
 
@@ -134,7 +134,7 @@ def run_sequential(policy_path: str, out_dir: str, episodes: int = 100, indicato
     if selector:
         check_selector(selector, stage1, policy_path)
     start_time = time.perf_counter()
-    layout, where = course()
+    layout, where = course(edges=cfg.task.edges)
     recover = TASK["stairs_recovery"]
     env_cfg = env_config(spec, cfg, recover, episodes, seed)
     skills = env_cfg.skills

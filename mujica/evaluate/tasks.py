@@ -27,11 +27,12 @@ import torch
 
 from mujica import rotations
 from mujica.config import Config, ConfigError, param
-from mujica.terrain import STEP_WIDTH, Feature, Layout, pit_depth
+from mujica.terrain import EDGES, STEP_WIDTH, Feature, Layout, pit_depth
 
 TASKS = ("stairs_moving", "slope_moving", "stairs_recovery", "slope_recovery", "platform_climbing")
 EVAL_LEVELS = tuple(range(1, 11))
 LEAD = 1.5  # m of flat ground before a lane's first feature
+LAYOUT_CELL = 0.1  # m, the layouts' cells (mujica.terrain.Layout's horizontal_scale)
 
 
 def training_level(eval_level: int) -> int:
@@ -53,6 +54,15 @@ class TaskConfig(Config):
     drop_lateral: float = param(0.5, ge=0, doc="m: recovery drops uniform across the lane's centre line +- this")
     lane_width: float = param(4.0, gt=0, doc="m: a robot 2 m off its lane's centre line is counted off_lane (2 m in "
                               "20 s is only 0.1 m/s of tracking error, so success does not say it)")
+    edges: str = param("vertical", choices=EDGES, doc="vertical: risers and walls are box faces, as real ones; ramp: the "
+                       "former height field, every edge a one-cell ramp (to compare with numbers measured there)")
+
+
+    def validate(self) -> None:
+        cells = self.lane_width / LAYOUT_CELL
+        if abs(cells - round(cells)) > 1e-6:
+            raise ConfigError(f"config field 'TaskConfig.lane_width' = {self.lane_width}: a whole number of the "
+                              f"layout's {LAYOUT_CELL} m cells (a lane's walls stand on cell edges)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,7 +122,7 @@ def check_tasks(tasks, levels) -> None:
 
 def task_layout(task: Task, levels: list[int], cfg: TaskConfig) -> Layout:
     """One lane per level, in the order given."""
-    return Layout([task.lane(level) for level in levels], lane_width=cfg.lane_width)
+    return Layout([task.lane(level) for level in levels], lane_width=cfg.lane_width, edges=cfg.edges)
 
 
 def place_robots(task: Task, levels: list[int], robots: int, layout: Layout, cfg: TaskConfig,

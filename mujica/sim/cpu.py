@@ -18,6 +18,8 @@ from mujica import robot
 from mujica import rotations
 from mujica.sim.base import ResetState, runaway
 from mujica.sim.layout import layout
+from mujica.sim.pool import TerrainPool
+from mujica.sim.scene import PARKED_HALF, PLACE_SUBSTEPS, pool_ids, pool_table
 
 # MuJoCo resets a simulation by itself on these warnings: we treat them as failures too.
 _DIVERGENCE_WARNINGS = (
@@ -35,9 +37,10 @@ def _view(array: np.ndarray) -> torch.Tensor:
 
 
 class BatchSimulator:
-    """`Simulator` on mujoco.batch.Batch."""
+    """`Simulator` on mujoco.batch.Batch. `ground`: the Ground a pool scene was built from
+    (mujica/sim/scene.py build_model): each simulation's pool is placed from it."""
 
-    def __init__(self, model: mujoco.MjModel | str, num_envs: int, num_threads: int = 0):
+    def __init__(self, model: mujoco.MjModel | str, num_envs: int, num_threads: int = 0, ground=None):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         self.model = mujoco.MjModel.from_xml_path(model) if isinstance(model, str) else model
@@ -79,7 +82,53 @@ class BatchSimulator:
         self.actuator_gainprm = _view(b.expand("actuator_gainprm"))
         self.actuator_forcerange = _view(b.expand("actuator_forcerange"))
 
+        self._pool = self._make_pool(ground)
         b.reset()  # keyframe-free defaults; the environment resets every robot before use
+
+    def _make_pool(self, ground) -> TerrainPool | None:
+        """The pool of a pool scene, and the per-simulation fields it writes (None: no pool)."""
+        ids = pool_ids(self.model)
+        if ids is None:
+            return None
+        table = pool_table(ground)
+        if table is None or table.slots != len(ids["geom"]):
+            raise ValueError("this model is a pool scene: pass the Ground it was built from (ground=...)")
+        b = self.batch
+        self._pool_ids = ids
+        self._mocap_pos, self._mocap_quat = b.bind("mocap_pos"), b.bind("mocap_quat")
+        self._geom_size, self._geom_aabb = b.expand("geom_size"), b.expand("geom_aabb")
+        self._geom_rbound, self._bvh_aabb = b.expand("geom_rbound"), b.expand("bvh_aabb")
+        # an unused slot's body is no collider at all: MuJoCo's broadphase then skips it (a body each costs)
+        self._body_contype, self._body_conaffinity = b.expand("body_contype"), b.expand("body_conaffinity")
+        body = ids["body"]
+        self._collides = (int(self.model.body_contype[body[0]]), int(self.model.body_conaffinity[body[0]]))
+        return TerrainPool(table, ground.boxes, self.num_envs, "cpu", parked_half=PARKED_HALF)
+
+    def _place(self, rows: torch.Tensor | None = None, windows: torch.Tensor | None = None) -> None:
+        """Place the pools of `rows` (None: those whose base changed square) for their bases' squares
+        or the given ones."""
+        pool = self._pool
+        if pool is None:
+            return
+        base = self._qpos[:, 0:2]
+        if rows is None:
+            rows, windows = pool.due(base)
+        elif windows is None:
+            windows = pool.windows(base[rows], rows)
+        if len(rows) == 0:
+            return
+        p = {k: v.numpy() for k, v in pool.placement(rows, windows).items()}
+        r, ids = rows.numpy()[:, None], self._pool_ids
+        self._mocap_pos[r[:, 0], ids["floor_mocap"]] = p["floor"]
+        self._mocap_pos[r, ids["mocap"]] = p["pos"]
+        self._mocap_quat[r, ids["mocap"]] = p["quat"]
+        self._geom_size[r, ids["geom"]] = p["half"]
+        self._geom_aabb[r, ids["geom"], 3:6] = p["half"]
+        self._geom_rbound[r, ids["geom"]] = np.linalg.norm(p["half"], axis=-1)
+        self._bvh_aabb[r, ids["bvh"], 3:6] = p["half"]
+        used = p["used"]
+        self._body_contype[r, ids["body"]] = np.where(used, self._collides[0], 0)
+        self._body_conaffinity[r, ids["body"]] = np.where(used, self._collides[1], 0)
 
     # --- state -------------------------------------------------------------------------------
     @property
@@ -143,10 +192,15 @@ class BatchSimulator:
     # --- stepping ----------------------------------------------------------------------------
     def step(self, ctrl: torch.Tensor, nstep: int = 1) -> None:
         self._ctrl.copy_(ctrl)
-        try:
-            self.batch.step(nstep=nstep)
-        except mjbatch.SimulationError as err:  # those simulations kept their previous state
-            self._failed[torch.from_numpy(np.asarray(err.ids, dtype=np.int64))] = True
+        done = 0
+        while done < nstep:  # a pool holds what a robot reaches in PLACE_SUBSTEPS: placed again after as many
+            n = min(nstep - done, PLACE_SUBSTEPS)
+            self._place()
+            try:
+                self.batch.step(nstep=n)
+            except mjbatch.SimulationError as err:  # those simulations kept their previous state
+                self._failed[torch.from_numpy(np.asarray(err.ids, dtype=np.int64))] = True
+            done += n
 
     def take_failed(self) -> torch.Tensor:
         count = self._warnings[:, _DIVERGENCE_WARNINGS, 1].sum(axis=1)
@@ -184,6 +238,7 @@ class BatchSimulator:
         qvel[:, self._ix.dof_adr] = state.joint_vel.double()
         self._qpos[rows] = qpos
         self._qvel[rows] = qvel
+        self._place(rows)  # the reset cleared their pools; the ground at the new place, before any contact
         self.batch.forward(ids)  # derived fields (contacts, body positions) at the new state
         # a reset clears the simulations' warning counters: count new warnings from here
         self._warning_count[ids] = self._warnings[ids][:, _DIVERGENCE_WARNINGS, 1].sum(axis=1)
@@ -195,6 +250,7 @@ class BatchSimulator:
             "body_ipos": self._body_ipos.clone(), "motor_gain": self.motor_gain.clone(),
             "gainprm": self.actuator_gainprm.clone(), "forcerange": self.actuator_forcerange.clone(),
             "warning_count": self._warning_count.copy(), "diverged_total": self.diverged_total,
+            "pool": None if self._pool is None else self._pool.state_dict(),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -210,6 +266,10 @@ class BatchSimulator:
         self.actuator_forcerange.copy_(state["forcerange"])
         self._warning_count = state["warning_count"].copy()
         self.diverged_total = state["diverged_total"]
+        if self._pool is not None:  # the squares the pools were placed for (mocap poses are in the state)
+            self._pool.load_state_dict(state["pool"])
+            placed = (self._pool.window[:, 0] >= 0).nonzero().flatten()
+            self._place(placed, self._pool.window[placed])
         self.batch.forward(np.arange(self.num_envs))  # derived fields at the restored state
 
     def set_params(self, env_ids, friction=None, base_mass_offset=None, base_com_offset=None, motor_gain=None) -> None:

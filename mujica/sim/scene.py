@@ -1,139 +1,166 @@
-"""The physics scene: the Go2-W MJCF, on its ground plane or on a terrain height map.
+"""The physics scene: the Go2-W MJCF, on its ground plane or on a terrain (mujica/terrain).
 
-The same MjModel serves every backend. The terrain takes the ground plane's place (same collision
-bits and friction) as box geoms over the map's `boxed` cells and height-field geoms over the rest;
-both sit exactly where `HeightMap.height` puts the surface, so the physics and the height queries
-agree (tests/test_box_terrain.py casts rays to check it).
+The MJCF alone loads in any MuJoCo tool; a scene adds the ground in place of its plane, with the
+plane's collision bits and friction:
+- pool (the batched simulators, training and evaluation): each simulation holds only the geometry
+  near its own robot. A floor plane and `slots` boxes, each on a mocap body, are placed every
+  policy step from the ground's pool table (mujica/sim/pool.py); the height fields are static.
+  Why mocap bodies: their pose is simulation state on both backends (mujoco.batch's per-simulation
+  mocap_pos / mocap_quat, MuJoCo Warp's per-world Data), and the bounding volumes follow the pose;
+  the boxes' sizes are per-simulation model fields on both (geom_size, geom_aabb, geom_rbound, and
+  mujoco.batch's bvh_aabb). Every static geom costs every simulation every step, so the ~14,000
+  boxes of the grid stay out of the model.
+- static (one robot: the deploy emulator, sim-to-sim, videos): every box as a world geom, coloured
+  by its height so that edges show.
+Either way the height fields (rough ground) and the convex solids (slope_up's pyramids, meshes) are
+static world geoms.
+- the former ground (`HeightMap`, edges "ramp"): height-field chunks over the whole map.
+Both sit exactly where the ground's height queries put the surface (tests/test_ground.py casts rays).
 """
 
 from __future__ import annotations
+
+import functools
 
 import mujoco
 import numpy as np
 
 from mujica import robot
-from mujica.terrain import HeightMap
+from mujica.sim.base import MAX_BASE_SPEED
+from mujica.terrain import Ground, HeightMap, PoolTable
 
 HFIELD_BASE_DEPTH = 1.0  # m of solid below the lowest point: keeps deep pits closed underneath
-HFIELD_CHUNK = 160  # quads per side of one hfield geom (16 m at 0.1 m): see build_model
-# Boxes thin and not huge: MuJoCo Warp collides the cylinder wheels with boxes by float32 GJK/EPA, whose
-# error grows with the box (a standing robot 1-5 mm off MuJoCo on 0.2 m thick boxes up to 16 m wide,
-# 8-16 mm on 4 m thick ones, 37 mm on a 168 m one).
-BOX_MAX_CELLS = HFIELD_CHUNK  # cells per side of one box (16 m)
-BOX_DEPTH = 0.2  # m of box below the lowest surface next to it: no gap under a riser, no tunnelling
+HFIELD_CHUNK = 160  # quads per side of one hfield geom of the former ground (16 m at 0.1 m): see _add_ramp_map
+POOL_STRIDE = 0.5  # m: a pool is chosen anew when the base crosses into another square of this side
+PLACE_SUBSTEPS = 4  # physics substeps between two placements at most (a policy step)
+FLOOR = "terrain_floor"
+POOL = "terrain_pool_"
+PARKED_HALF = 1e-3  # m: an unused slot is this small, below the floor plane
 
 
-def build_model(terrain: HeightMap | None = None) -> mujoco.MjModel:
-    """The robot on its plane, or on `terrain`: boxes over its boxed cells (`terrain_boxes`), hfield
-    geoms of at most HFIELD_CHUNK quads a side over every quad that touches another cell.
+@functools.cache
+def robot_reach() -> float:
+    """m: no collision geom of the robot ever gets farther than this from the base's origin (each
+    body's offsets along its chain, its geom's offset and bounding sphere: any posture)."""
+    m = mujoco.MjModel.from_xml_path(robot.model_path())
+    base = m.body("base").id
+    bound = np.zeros(m.nbody)
+    for b in range(1, m.nbody):
+        parent = m.body_parentid[b]
+        bound[b] = 0.0 if b == base else bound[parent] + np.linalg.norm(m.body_pos[b])
+    geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] != 0 and (m.geom_contype[g] or m.geom_conaffinity[g])]
+    return float(max(bound[m.geom_bodyid[g]] + np.linalg.norm(m.geom_pos[g]) + m.geom_rbound[g] for g in geoms))
 
-    Why chunks: MuJoCo Warp blew up far from one large hfield's centre and not on small ones
-    (docs/decisions.md, benchmarks/warp_hfield_drop.py). Neighbouring hfields share their edge
-    samples, so the triangulated surface is the same as one hfield's. Every geom costs each
-    simulation every step (kinematics, broadphase: benchmarks/terrain_geoms.py), hence few boxes."""
+
+def pool_reach() -> float:
+    """m around the base's square that a pool must cover: the robot's reach, and how far the fastest
+    base that is not a divergence (sim.base.MAX_BASE_SPEED) travels between two placements."""
+    timestep = mujoco.MjModel.from_xml_path(robot.model_path()).opt.timestep
+    return robot_reach() + MAX_BASE_SPEED * timestep * PLACE_SUBSTEPS
+
+
+def pool_table(terrain) -> PoolTable | None:
+    """The pool table a pool scene of `terrain` was built for (None: no pool)."""
+    if isinstance(terrain, Ground):
+        return terrain.pool_table(pool_reach(), POOL_STRIDE)
+    return None
+
+
+def build_model(terrain: Ground | HeightMap | None = None, pool: bool = True) -> mujoco.MjModel:
+    """The robot on its plane, or on `terrain`: a Ground as a pool scene (or static with pool=False),
+    the former height field as hfield chunks."""
+    return scene_spec(terrain, pool).compile()
+
+
+def scene_spec(terrain: Ground | HeightMap | None = None, pool: bool = True) -> mujoco.MjSpec:
+    """build_model's scene before it is compiled (tests add sensors to it)."""
     spec = mujoco.MjSpec.from_file(robot.model_path())
     if terrain is None:
-        return spec.compile()
+        return spec
     ground = spec.geom("ground")
-    contact = dict(contype=ground.contype, conaffinity=ground.conaffinity, friction=np.array(ground.friction),
-                   material=ground.material)  # the plane's checker, so that videos show the terrain's shape
+    contact = dict(contype=ground.contype, conaffinity=ground.conaffinity, friction=np.array(ground.friction))
+    material = ground.material  # the plane's checker: videos show the ground's shape
     spec.delete(ground)
+    if isinstance(terrain, HeightMap):
+        _add_ramp_map(spec, terrain, {**contact, "material": material})
+        return spec
+    low, high = terrain.surface_range()
+    for k, (origin, samples) in enumerate(terrain.fields()):
+        _add_hfield(spec, f"terrain_field_{k}", samples, terrain.scale, origin, {**contact, "material": material})
+    meshes: dict[bytes, str] = {}  # one mesh per distinct solid (the grid's 60 pyramids are 20 shapes)
+    for k, vertices in enumerate(terrain.solids):
+        centre = vertices.mean(0)
+        local = np.ascontiguousarray(vertices - centre)
+        name = meshes.setdefault(np.round(local, 9).tobytes(), f"terrain_solid_{len(meshes)}")
+        if name not in [m.name for m in spec.meshes]:
+            spec.add_mesh(name=name, uservert=local.ravel())
+        spec.worldbody.add_geom(name=f"terrain_solid_{k}", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, pos=centre,
+                                rgba=height_colour(float(vertices[:, 2].max()), low, high), **contact)
+    if pool:
+        table = pool_table(terrain)
+        floor = spec.worldbody.add_body(name=FLOOR, mocap=True, pos=[0.0, 0.0, float(table.floor.min())])
+        floor.add_geom(name=FLOOR, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05], material=material, **contact)
+        for k in range(table.slots):
+            body = spec.worldbody.add_body(name=f"{POOL}{k}", mocap=True, pos=[0.0, 0.0, -1e3])
+            body.add_geom(name=f"{POOL}{k}", type=mujoco.mjtGeom.mjGEOM_BOX, size=[PARKED_HALF] * 3,
+                          rgba=[0.55, 0.6, 0.65, 1.0], **contact)
+    else:
+        spec.worldbody.add_geom(name=FLOOR, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05], material=material,
+                                pos=[0.0, 0.0, low - 0.01], **contact)  # beyond the map, below all of it
+        boxes = terrain.boxes
+        for k in range(len(boxes)):
+            spec.worldbody.add_geom(name=f"terrain_box_{k}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=boxes.centre[k],
+                                    quat=boxes.quat[k], size=boxes.half[k],
+                                    rgba=height_colour(boxes.top[k], low, high), **contact)
+    return spec
+
+
+def height_colour(z: float, low: float, high: float) -> list[float]:
+    """rgba of a surface at height z: blue-grey low to sand high, so neighbouring steps differ."""
+    stops = np.array([[0.35, 0.45, 0.6], [0.55, 0.65, 0.5], [0.85, 0.75, 0.55]])
+    t = 0.5 if high - low < 1e-6 else float(np.clip((z - low) / (high - low), 0.0, 1.0))
+    k = min(int(t * 2), 1)
+    rgb = stops[k] + (stops[k + 1] - stops[k]) * (t * 2 - k)
+    shade = 0.85 + 0.15 * (round(z / 0.01) % 2)  # a step of one riser in the ramp still shows
+    return [*(rgb * shade), 1.0]
+
+
+def pool_ids(model: mujoco.MjModel) -> dict | None:
+    """Where a pool scene's floor and slots are: body, mocap and geom ids (None: no pool)."""
+    try:
+        floor = model.body(FLOOR).id
+    except KeyError:
+        return None
+    slots = []
+    while True:
+        try:
+            slots.append(model.body(f"{POOL}{len(slots)}").id)
+        except KeyError:
+            break
+    bodies = np.array(slots, dtype=np.int64)
+    return {
+        "floor_mocap": int(model.body_mocapid[floor]),
+        "body": bodies,
+        "mocap": model.body_mocapid[bodies].astype(np.int64),
+        "geom": np.array([model.body_geomadr[b] for b in bodies], dtype=np.int64),
+        "bvh": model.body_bvhadr[bodies].astype(np.int64),
+    }
+
+
+def _add_ramp_map(spec, terrain: HeightMap, contact: dict) -> None:
+    """The former ground: hfield geoms of at most HFIELD_CHUNK quads a side over the whole map.
+    Why chunks: MuJoCo Warp blew up far from one large hfield's centre and not on small ones
+    (docs/decisions.md); neighbouring chunks share their edge samples, so the surface is one."""
     heights = terrain.heights.cpu().numpy()
     nx, ny = heights.shape
     origin = terrain.origin.cpu().numpy().astype(np.float64)
-    scale = terrain.scale
-    if terrain.boxed is None:
-        fields = [(0, nx - 1, 0, ny - 1)]
-    else:
-        boxed = terrain.boxed.cpu().numpy()
-        for k, (i0, i1, j0, j1, top) in enumerate(terrain_boxes(heights, boxed)):
-            lo, hi = origin + (np.array([i0, j0]) - 0.5) * scale, origin + (np.array([i1, j1]) - 0.5) * scale
-            # down past every neighbour's surface, so that the solids meet under each riser
-            floor = float(heights[max(i0 - 1, 0) : i1 + 1, max(j0 - 1, 0) : j1 + 1].min()) - BOX_DEPTH
-            spec.worldbody.add_geom(
-                name=f"ground_box_{k}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[*(lo + hi) / 2, (top + floor) / 2],
-                size=[*(hi - lo) / 2, (top - floor) / 2], **contact,
-            )
-        # quad (i, j) spans cell centres i..i+1, j..j+1: a height field wherever a corner is not a box
-        field_quads = ~(boxed[:-1, :-1] & boxed[1:, :-1] & boxed[:-1, 1:] & boxed[1:, 1:])
-        fields = [(i0, i1, j0, j1) for i0, i1, j0, j1, _ in _cover(np.zeros(field_quads.shape), field_quads, None)]
-    even = terrain.boxed is not None  # all height field: the chunks as before boxes came, bit for bit
-    chunks = [(a0, a1, b0, b1) for i0, i1, j0, j1 in fields
-              for a0, a1 in _split(i0, i1, even) for b0, b1 in _split(j0, j1, even)]
+    edges = lambda q1: [*range(0, q1, HFIELD_CHUNK), q1]  # noqa: E731
+    chunks = [(a0, a1, b0, b1) for a0, a1 in zip(edges(nx - 1)[:-1], edges(nx - 1)[1:])
+              for b0, b1 in zip(edges(ny - 1)[:-1], edges(ny - 1)[1:])]
     for k, (i0, i1, j0, j1) in enumerate(chunks):
-        name = "ground" if len(chunks) == 1 and not even else f"ground_{k}"
-        _add_hfield(spec, name, heights[i0 : i1 + 1, j0 : j1 + 1], scale, origin + np.array([i0, j0]) * scale, contact)
-    return spec.compile()
-
-
-def terrain_boxes(heights: np.ndarray, boxed: np.ndarray) -> list[tuple[int, int, int, int, float]]:
-    """Boxes (i0, i1, j0, j1, top) covering cells [i0, i1) x [j0, j1) of the map up to `top`: the
-    boxed cells' surface exactly, from few boxes.
-
-    Built from the height map, not from the generator's parameters, so every boxable map works and
-    the surface is the map's by construction. Greedy, per height from the lowest: each box starts at
-    the first uncovered cell of that height and grows as far as the cells of that height (not yet
-    covered) or higher ones allow. Boxes may reach under higher cells, where they are hidden: a
-    stair pyramid is one nested box per step, a stepped pit four per ring (a ring has a hole)."""
-    return _cover(heights, boxed, BOX_MAX_CELLS)
-
-
-def _cover(heights: np.ndarray, mask: np.ndarray, max_cells: int | None) -> list[tuple[int, int, int, int, float]]:
-    """Rectangles of cells [i0, i1) x [j0, j1) at height h: every masked cell of height h in exactly
-    one rectangle of height h, each rectangle inside masked cells of height >= h, sides <= max_cells."""
-    cap = max_cells or max(heights.shape)
-    out = []
-    cells = np.flatnonzero(mask)
-    values = heights.ravel()[cells]
-    order = np.argsort(values, kind="stable")
-    cells, values = cells[order], values[order]
-    levels, starts = np.unique(values, return_index=True)
-    for h, start, stop in zip(levels, starts, [*starts[1:], len(values)]):
-        i, j = np.divmod(cells[start:stop], heights.shape[1])
-        a, b = i.min(), j.min()
-        window = np.s_[a : i.max() + 1, b : j.max() + 1]  # a rectangle reaching past the level's cells gains none
-        mine = np.zeros((i.max() + 1 - a, j.max() + 1 - b), dtype=bool)
-        mine[i - a, j - b] = True
-        todo = mine.copy()
-        free = mask[window] & (heights[window] >= h)
-        r = 0
-        while True:
-            while r < len(todo) and not todo[r].any():
-                r += 1
-            if r == len(todo):
-                break
-            c = int(np.argmax(todo[r]))
-            best = None
-            for j_first in (True, False):  # grow along one axis, then the other; keep what covers more
-                if j_first:
-                    c1 = c + _run(free[r, c : c + cap])
-                    r1 = r + _run(free[r : r + cap, c:c1].all(1))
-                else:
-                    r1 = r + _run(free[r : r + cap, c])
-                    c1 = c + _run(free[r:r1, c : c + cap].all(0))
-                gain = int(todo[r:r1, c:c1].sum())
-                if best is None or gain > best[0]:
-                    best = (gain, r1, c1)
-            _, r1, c1 = best
-            todo[r:r1, c:c1] = False
-            free[r:r1, c:c1] &= ~mine[r:r1, c:c1]  # cells of this height get one box; higher ones may get more
-            out.append((int(a + r), int(a + r1), int(b + c), int(b + c1), float(h)))
-    return out
-
-
-def _run(flags: np.ndarray) -> int:
-    """Length of the leading run of True."""
-    return len(flags) if flags.all() else int(np.argmin(flags))
-
-
-def _split(q0: int, q1: int, even: bool) -> list[tuple[int, int]]:
-    """[q0, q1) in pieces of at most HFIELD_CHUNK: near-equal ones, or full ones and the rest."""
-    if even:
-        n = -(-(q1 - q0) // HFIELD_CHUNK)
-        edges = [q0 + round(k * (q1 - q0) / n) for k in range(n + 1)]
-    else:
-        edges = [*range(q0, q1, HFIELD_CHUNK), q1]
-    return list(zip(edges[:-1], edges[1:]))
+        name = "ground" if len(chunks) == 1 else f"ground_{k}"
+        _add_hfield(spec, name, heights[i0 : i1 + 1, j0 : j1 + 1], terrain.scale,
+                    origin + np.array([i0, j0]) * terrain.scale, contact)
 
 
 def _add_hfield(spec, name: str, heights: np.ndarray, scale: float, origin: np.ndarray, contact: dict) -> None:

@@ -27,6 +27,8 @@ from mujica import robot
 from mujica import rotations
 from mujica.sim.base import ResetState, runaway
 from mujica.sim.layout import layout
+from mujica.sim.pool import TerrainPool
+from mujica.sim.scene import PARKED_HALF, PLACE_SUBSTEPS, pool_ids, pool_table
 
 MAX_ACCELERATION = 1e10  # MuJoCo's mjMAXVAL: its CPU BADQACC check, applied per world here
 
@@ -37,6 +39,7 @@ _BATCHED_FIELDS = (
     "geom_friction", "body_mass", "body_ipos", "actuator_gainprm", "actuator_forcerange",
     "body_subtreemass", "body_invweight0", "dof_invweight0", "actuator_acc0",
 )
+_POOL_FIELDS = ("geom_size", "geom_aabb", "geom_rbound")  # a pool scene's boxes: each world's own sizes
 
 
 def default_device() -> str:
@@ -57,6 +60,8 @@ class WarpSimulator:
     nconmax: contacts per world on average (the pool holds num_envs * nconmax, shared by all worlds);
     njmax: constraint rows per world (a world with more has failed: take_failed reports it).
     graph: capture the substep in a CUDA graph (CUDA only; ignored on the CPU device).
+    ground: the Ground a pool scene was built from (mujica/sim/scene.py): each world's pool is placed
+    from it, as on the CPU backend.
     """
 
     def __init__(
@@ -68,6 +73,7 @@ class WarpSimulator:
         njmax: int | None = None,
         graph: bool = True,
         num_threads: int = 0,  # accepted for make_simulator's common signature; Warp's CPU device has its own
+        ground=None,
     ):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
@@ -86,8 +92,10 @@ class WarpSimulator:
 
         nconmax, njmax = pool_sizes(m, nconmax, njmax)
         self.layout = layout(m)  # first: a model in the wrong order is refused before it goes on the device
+        ids = pool_ids(m)
+        batched = _BATCHED_FIELDS + (_POOL_FIELDS if ids is not None else ())
         with self._scope():
-            self.m = mjw.put_model(m, batch_sizes={name: num_envs for name in _BATCHED_FIELDS})
+            self.m = mjw.put_model(m, batch_sizes={name: num_envs for name in batched})
             self.d = mjw.make_data(m, nworld=num_envs, nconmax=nconmax, njmax=njmax)
 
         dev = self.device
@@ -132,6 +140,16 @@ class WarpSimulator:
         self._diverged_total = torch.zeros((), dtype=torch.long, device=dev)  # on device: no sync to count
         self._reset_mask = torch.zeros(num_envs, dtype=torch.bool, device=dev)
         self._reset_mask_wp = wp.from_torch(self._reset_mask)
+        self._pool = None
+        if ids is not None:
+            table = pool_table(ground)
+            if table is None or table.slots != len(ids["geom"]):
+                raise ValueError("this model is a pool scene: pass the Ground it was built from (ground=...)")
+            self._pool_ids = {k: torch.as_tensor(v, device=dev) for k, v in ids.items() if k not in ("bvh", "body")}
+            self._mocap_pos, self._mocap_quat = wp.to_torch(d.mocap_pos), wp.to_torch(d.mocap_quat)
+            self._geom_size, self._geom_aabb = wp.to_torch(self.m.geom_size), wp.to_torch(self.m.geom_aabb)
+            self._geom_rbound = wp.to_torch(self.m.geom_rbound)
+            self._pool = TerrainPool(table, ground.boxes, num_envs, dev, dtype=torch.float32, parked_half=PARKED_HALF)
 
         with self._scope():
             mjw.step(self.m, self.d)  # compiles (or loads) every kernel of the step before any capture
@@ -164,6 +182,27 @@ class WarpSimulator:
         else:
             with self._scope():
                 fn(self.m, self.d)
+
+    def _place(self, rows: torch.Tensor | None = None, windows: torch.Tensor | None = None) -> None:
+        """Place the pools of `rows` (None: every world, which rewrites unchanged ones as they were and
+        spares a host sync) for their bases' squares or the given ones: per-world mocap poses and box
+        sizes, on the device."""
+        pool = self._pool
+        if pool is None:
+            return
+        base = self._qpos[:, 0:2]
+        if rows is None:
+            rows = torch.arange(self.num_envs, device=self.device)
+        if windows is None:
+            windows = pool.windows(base[rows], rows)
+        p = pool.placement(rows, windows)
+        r, ids = rows[:, None], self._pool_ids
+        self._mocap_pos[rows, ids["floor_mocap"]] = p["floor"]
+        self._mocap_pos[r, ids["mocap"]] = p["pos"]
+        self._mocap_quat[r, ids["mocap"]] = p["quat"]
+        self._geom_size[r, ids["geom"]] = p["half"]
+        self._geom_aabb[r, ids["geom"], 1] = p["half"]  # (centre, half size) in the geom's frame
+        self._geom_rbound[r, ids["geom"]] = p["half"].norm(dim=-1)
 
     # --- state -------------------------------------------------------------------------------
     @property
@@ -230,13 +269,21 @@ class WarpSimulator:
     # --- stepping ----------------------------------------------------------------------------
     def step(self, ctrl: torch.Tensor, nstep: int = 1) -> None:
         self._ctrl.copy_(ctrl)
-        if self._graph and nstep not in self._step_graphs:
-            self._step_graphs[nstep] = self._capture(lambda: [mjw.step(self.m, self.d) for _ in range(nstep)])
+        done = 0
+        while done < nstep:  # a pool holds what a robot reaches in PLACE_SUBSTEPS: placed again after as many
+            n = min(nstep - done, PLACE_SUBSTEPS)
+            self._place()
+            self._substeps(n)
+            done += n
+
+    def _substeps(self, n: int) -> None:
+        if self._graph and n not in self._step_graphs:
+            self._step_graphs[n] = self._capture(lambda: [mjw.step(self.m, self.d) for _ in range(n)])
         if self._graph:
-            wp.capture_launch(self._step_graphs[nstep], stream=self._stream)
+            wp.capture_launch(self._step_graphs[n], stream=self._stream)
         else:
             with self._scope():
-                for _ in range(nstep):
+                for _ in range(n):
                     mjw.step(self.m, self.d)
 
     def take_failed(self) -> torch.Tensor:
@@ -296,6 +343,7 @@ class WarpSimulator:
             self._qvel[rows] = qvel
         self._failed[rows] = False
         self._reported[rows] = False
+        self._place(rows)  # the reset cleared their pools; the ground at the new place, before any contact
         self._forward_only(rows)
 
     def state_dict(self) -> dict:
@@ -306,6 +354,7 @@ class WarpSimulator:
             "friction": self._friction.clone(), "body_mass": self._body_mass.clone(), "body_ipos": self._body_ipos.clone(),
             "motor_gain": self.motor_gain.clone(), "gainprm": self.actuator_gainprm.clone(),
             "forcerange": self.actuator_forcerange.clone(), "diverged_total": self.diverged_total,
+            "pool": None if self._pool is None else self._pool.state_dict(),
         })
         return state
 
@@ -325,6 +374,10 @@ class WarpSimulator:
         self._reported.zero_()
         self._overflow.zero_()
         self._diverged_total.fill_(int(state["diverged_total"]))
+        if self._pool is not None:  # the squares the pools were placed for
+            self._pool.load_state_dict(state["pool"])
+            placed = (self._pool.window[:, 0] >= 0).nonzero().flatten()
+            self._place(placed, self._pool.window[placed])
 
     def _set_const(self) -> None:
         """Constants derived from mass and COM (subtree masses, inverse weights of the contact
