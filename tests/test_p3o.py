@@ -334,8 +334,8 @@ def test_envelope_loss_pulls_the_mean_action_inside_the_envelope_only_where_moto
         s.clear()
         return excess
 
-    def excess_before_and_after(active):
-        agent = make_agent(envelope_loss_coef=1.0, learning_rate=1e-2, schedule="fixed", entropy_coef=0.0)
+    def excess_before_and_after(active, **fields):
+        agent = make_agent(envelope_loss_coef=1.0, learning_rate=1e-2, schedule="fixed", entropy_coef=0.0, **fields)
         before = mean_excess(agent)
         for i in range(15):
             envelope_rollout(agent, offset=1.5, active=active, seed=i)
@@ -346,6 +346,8 @@ def test_envelope_loss_pulls_the_mean_action_inside_the_envelope_only_where_moto
     before, after = excess_before_and_after(torch.ones(4))
     assert before > 0.8 and after < 0.1 * before  # torques 1.5 against 0.9: 1.2 summed over 2 joints at the start
     before, after = excess_before_and_after(torch.zeros(4))  # no robot with its motors on: nothing to pull
+    assert after > 0.8
+    before, after = excess_before_and_after(torch.ones(4), kappa_hold_iterations=20)  # off while kappa is held
     assert after > 0.8
     plain = make_agent(num_costs=2)
     assert plain.storage.envelope is None and "envelope_excess" not in rollout_and_update(plain, seed=1)

@@ -11,6 +11,7 @@ from mujica import robot
 from mujica.env import EnvConfig, MujicaEnv
 from mujica.env.curriculum import Curriculum, CurriculumConfig, commanded_displacement
 from mujica.env.skills import CLIMB, SKILLS
+from mujica.config import ConfigError
 from mujica.learn.p3o import P3O, P3OConfig, p3o_loss
 
 from test_skills import mixed_grid
@@ -73,8 +74,74 @@ def test_an_ideal_tracker_is_never_demoted_and_a_standing_robot_is():
     assert lagged_by_path > 0.2  # the path-length rule demoted a large share of them
     cur.levels[:] = start
     cur.update(torch.arange(n), torch.zeros(n), ideal, survived, 8.0, torch.zeros(n, dtype=torch.bool))
-    moving = ideal > 0.5
+    moving = ideal >= CurriculumConfig().min_target
     assert bool((cur.levels[moving] == 4).all())  # standing still when told to move: down
+    assert bool((cur.levels[~moving] == 5).all())  # a target under min_target moves no robot
+
+
+def _heading_law_episodes(n: int, generator: torch.Generator, episode_s: float = 20.0, dt: float = 0.02):
+    """(displacement, ideal displacement) of ideal trackers of training's moving commands (the heading
+    law, mujica.env.skills), a draw at the start and every resample_time_s, as the env draws them."""
+    from mujica.env.config import CommandConfig
+    from mujica.env.skills import heading_commands, heading_draw
+
+    c = CommandConfig()
+    yaw = torch.pi * (2.0 * torch.rand(n, generator=generator) - 1.0)
+    xy, ideal, direction = torch.zeros(n, 2), torch.zeros(n, 2), torch.zeros(n)
+    steps, every = round(episode_s / dt), round(c.resample_time_s / dt)
+    for t in range(steps):
+        if t % every == 0:
+            draw = heading_draw(c, n, generator, torch.full((n,), t == 0), direction)
+            direction = draw["direction"]
+        cmd = heading_commands(c, draw["travel"], draw["heading"], draw["spin"], yaw)
+        ideal += commanded_displacement(yaw, cmd, dt)  # the env's sum (mujica/env/env.py)
+        cos, sin = torch.cos(yaw), torch.sin(yaw)  # the tracker's own motion: its body-frame command, exactly
+        xy += torch.stack([cos * cmd[:, 0] - sin * cmd[:, 1], sin * cmd[:, 0] + cos * cmd[:, 1]], 1) * dt
+        yaw = yaw + cmd[:, 2] * dt
+    return xy.norm(dim=1), ideal.norm(dim=1)
+
+
+def test_under_trainings_commands_an_ideal_tracker_is_promoted_and_a_standing_robot_demoted():
+    """On every row a curriculum moves by distance: moving's five terrains under the heading law, the
+    pits under climbing's law (a world-fixed speed of 0.5-1 m/s for its 20 s episode)."""
+    from mujica.terrain import ORDINARY_TERRAINS
+
+    n, g = 4000, torch.Generator().manual_seed(0)
+    distance, ideal = _heading_law_episodes(n, g)
+    assert torch.allclose(distance, ideal, atol=1e-3)  # the env's sum is the tracker's own displacement
+    climb = (0.5 + 0.5 * torch.rand(n, generator=g)) * 20.0
+    rows = [("move", t) for t in ORDINARY_TERRAINS] + [("climb", "pit")]
+    for skill, terrain in rows:
+        d = climb if skill == "climb" else distance
+        shares = {}
+        for name, covered in (("ideal", d), ("standing", torch.zeros(n))):
+            cur = Curriculum(CurriculumConfig(), [skill], [terrain], n, 20, g, [False])
+            cur.levels[:] = 5
+            cur.update(torch.arange(n), covered, d, torch.ones(n), 8.0, torch.zeros(n, dtype=torch.bool))
+            shares[name] = ((cur.levels > 5).float().mean().item(), (cur.levels < 5).float().mean().item())
+        assert shares["ideal"][0] >= 0.95 and shares["ideal"][1] <= 0.05, (skill, terrain, shares)
+        assert shares["standing"][1] >= 0.9, (skill, terrain, shares)
+
+
+def test_the_heading_law_asks_for_every_direction_and_stand_still():
+    """Forward, sideways and backwards in the body frame, steering and spinning, and exact zeros."""
+    from mujica.env.config import CommandConfig
+    from mujica.env.skills import heading_commands, heading_draw
+
+    c, n, g = CommandConfig(), 20000, torch.Generator().manual_seed(1)
+    draw = heading_draw(c, n, g, torch.ones(n, dtype=torch.bool), torch.zeros(n))
+    yaw = draw["heading"].nan_to_num(0.0)  # a robot that has turned to its target heading
+    cmd = heading_commands(c, draw["travel"], draw["heading"], draw["spin"], yaw)
+    moving = cmd[:, :2].norm(dim=1) > 0
+    angle = torch.atan2(cmd[moving, 1], cmd[moving, 0]).abs()
+    for lo, hi in ((0.0, 0.5), (1.2, 1.9), (2.6, 3.15)):  # ahead, to the side, behind
+        assert ((angle >= lo) & (angle < hi)).float().mean() > 0.1
+    zero = (cmd.abs().sum(1) == 0).float().mean()
+    assert 0.08 < zero < 0.12  # stand_fraction's exact zeros
+    steer = ~torch.isnan(draw["heading"])
+    assert abs(steer.float().mean() - c.heading_fraction * (1 - c.stand_fraction)) < 0.02
+    assert torch.allclose(cmd[steer, 2], torch.zeros(int(steer.sum())), atol=1e-5)  # on its heading: no turn
+    assert cmd[~steer & moving, 2].abs().max() > 0.9  # the spinning draws turn at up to 1 rad/s
 
 
 def test_the_env_sums_the_ideal_trackers_displacement(small_cfg):
@@ -302,6 +369,23 @@ def test_kappa_holds_at_its_start_before_the_ramp():
         _rollout(held, torch.ones(4, 2))
         assert held.update()["kappa"] == 0.0
     assert held.kappa == 1.0  # no ramp after the hold: the full weight at once
+
+
+def test_only_the_held_constraints_wait():
+    """kappa_held: the second constraint waits out the hold at kappa_start, the first ramps at once."""
+    agent = _agent(kappa=1.0, kappa_start=0.0, kappa_hold_iterations=3, kappa_ramp_iterations=2,
+                   kappa_held=(False, True))
+    seen = []
+    for _ in range(6):
+        _rollout(agent, torch.ones(4, 2))
+        info = agent.update()
+        seen += [info["kappa_0"], info["kappa_1"]]
+    assert seen == pytest.approx([0.0, 0.0, 0.5, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 0.5, 1.0, 1.0])
+    with pytest.raises(ConfigError, match="kappa_held"):
+        _agent(kappa_held=(True,))
+    from mujica.learn.p3o import P3OConfig
+
+    assert P3OConfig().kappa_held == ()  # every constraint held alike, as before the field
 
 
 # --- recovery's goal is reachable: the standing pose's own sag, the curriculum under exploration noise ---------

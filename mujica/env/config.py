@@ -13,14 +13,31 @@ from mujica.terrain import TerrainConfig
 
 @dataclasses.dataclass
 class CommandConfig(Config):
-    """Velocity commands (vx, vy, wz), resampled during the episode."""
+    """Velocity commands (vx, vy, wz) in the body frame, resampled during the episode, by one of two laws:
+    - heading (legged_gym's heading commands, made straight): each episode a direction of travel in the
+      world, each draw a speed from zero_below to max_lin_speed; the yaw rate steers to a target heading (wz =
+      heading_gain x its error, within ang_vel_z) in heading_fraction of the draws, else it is a
+      constant rate from ang_vel_z; stand_fraction of the draws are exactly zero. The body-frame
+      (vx, vy) follows the robot's heading every step, so the travel is straight in the world and an
+      ideal tracker's displacement is what it was asked to cover: the curriculum can compare with it.
+      Forward, sideways and backwards all come: the target heading is drawn apart from the travel.
+    - yaw_rate: (vx, vy, wz) uniform in the ranges, constant between draws (the former law: its
+      circles kept ideal trackers near the spawn area, and the curriculum low)."""
 
-    lin_vel_x: tuple[float, float] = param((-1.0, 1.0), doc="m/s; the paper evaluates moving at 1 m/s")
-    lin_vel_y: tuple[float, float] = param((-1.0, 1.0), doc="m/s; omnidirectional, same range as x")
+    law: str = param("heading", choices=("heading", "yaw_rate"), absent="yaw_rate",
+                     doc="heading: straight travel, steered or spinning (see the class); yaw_rate: uniform (vx, vy, wz)")
+    lin_vel_x: tuple[float, float] = param((-1.0, 1.0), doc="m/s, the yaw_rate law; the paper evaluates moving at 1 m/s")
+    lin_vel_y: tuple[float, float] = param((-1.0, 1.0), doc="m/s, the yaw_rate law; omnidirectional, same range as x")
     ang_vel_z: tuple[float, float] = param((-1.0, 1.0), doc="rad/s; legged_gym's default range")
     max_lin_speed: float = param(1.0, gt=0, doc="m/s: |(vx, vy)| is capped here, so 'up to 1 m/s' in any direction")
     resample_time_s: float = param(10.0, gt=0, doc="legged_gym: twice per 20 s episode")
-    zero_below: float = param(0.2, ge=0, doc="|v_xy| below this becomes 0 (legged_gym): stand-still examples")
+    zero_below: float = param(0.2, ge=0, doc="m/s: yaw_rate law, |v_xy| below this becomes 0 (legged_gym: stand-still "
+                              "examples); heading law, the slowest speed drawn (its stand-still is stand_fraction's)")
+    heading_fraction: float = param(0.75, ge=0, le=1, doc="heading law: the share of draws steering to a heading; "
+                                    "the rest spin at a constant rate (trains yaw-rate tracking while travelling)")
+    heading_gain: float = param(0.5, ge=0, doc="1/s: wz = gain x heading error (legged_gym's 0.5; the evaluation's)")
+    stand_fraction: float = param(0.1, ge=0, le=1, doc="heading law: the share of draws that are exactly zero: a "
+                                  "policy that creeps under a zero command (v6: 0.28 m/s) has too few of them")
 
     def validate(self) -> None:
         for name in ("lin_vel_x", "lin_vel_y", "ang_vel_z"):

@@ -1,13 +1,16 @@
 """Terrain curriculum (paper, Sec. V-A, after Rudin et al. 2022): every robot has a row (its skill and
 terrain) and a level (its column); at the end of each episode it moves up, down or stays.
 
-Moving and climbing go up when the robot tracked its command for long enough and far enough:
-it covered at least `promote_distance` of the tile size (legged_gym: half a tile, i.e. it left the
-tile's centre and crossed into rougher ground) and survived at least `promote_time` of the episode.
-They go down when the distance covered was below `demote_ratio` of what the command asked for: the
-displacement an ideal tracker would have made (`commanded_displacement`, the body-frame command
-turned by the robot's heading every step), not the path length, which is longer on the arcs that
-yaw-rate commands draw and would demote half of the perfect trackers.
+Moving and climbing are judged against what their commands asked: the displacement an ideal
+tracker would have made (`commanded_displacement`, the body-frame command turned by the robot's
+heading every step), capped at `promote_distance` of the tile size (legged_gym's half tile: the
+robot left the tile's centre and crossed into its terrain) - the target. A robot goes up when it
+covered `promote_ratio` of the target and survived `promote_time` of the episode, down when it covered
+less than `demote_ratio` of it; an episode whose target is under `min_target` m (a stand-still
+command) moves it neither way. Promotion and demotion thus compare like with like: an ideal tracker
+is promoted whatever its command, a robot standing still demoted (rule "displacement"). The former
+rule ("tile") promoted at the half tile whatever the command, which under the yaw-rate law an ideal
+tracker could not reach in ~48 % of episodes.
 Rows whose skill is promoted by its goal (recovery: mujica/env/skills.py `standing`, upright near the
 standing posture) go up when the episode ended at the goal, and down otherwise. Past the top level a robot goes to a random level, as Isaac Lab does, so the hardest
 tiles stay populated without everything piling up there. A fraction `rehearse_fraction` of the moving
@@ -28,7 +31,13 @@ from mujica.config import Config, param
 class CurriculumConfig(Config):
     enabled: bool = param(True)
     max_init_level: int = param(5, ge=1, doc="legged_gym: robots start on the five easiest levels")
-    promote_distance: float = param(0.5, gt=0, doc="fraction of the tile size covered (legged_gym: half)")
+    rule: str = param("displacement", choices=("displacement", "tile"), absent="tile",
+                      doc="displacement: up and down against the ideal tracker's displacement (see the module); "
+                          "tile: up at promote_distance of the tile whatever the command (legged_gym's)")
+    promote_distance: float = param(0.5, gt=0, doc="fraction of the tile size: the target's cap (legged_gym: half)")
+    promote_ratio: float = param(0.8, gt=0, le=1, doc="displacement rule: the share of the target to cover")
+    min_target: float = param(1.0, ge=0, doc="m: a target below this moves no robot (a stand-still command "
+                              "leaves the spawn area's 1 m half-width untested)")
     promote_time: float = param(0.8, gt=0, le=1, doc="fraction of the episode survived")
     demote_ratio: float = param(0.5, gt=0, le=1, doc="legged_gym: below half the commanded distance")
     rehearse_fraction: float = param(0.0, ge=0, le=1, doc="moving rows: the share of episode ends sent to a random "
@@ -66,8 +75,14 @@ class Curriculum:
             return
         c = self.cfg
         by_goal = self.by_goal[env_ids]
-        tracked = (distance >= c.promote_distance * tile_size) & (survived_fraction >= c.promote_time)
-        lagged = distance < c.demote_ratio * commanded_distance
+        if c.rule == "displacement":
+            target = commanded_distance.clamp(max=c.promote_distance * tile_size)
+            counts = target >= c.min_target
+            tracked = counts & (distance >= c.promote_ratio * target) & (survived_fraction >= c.promote_time)
+            lagged = counts & (distance < c.demote_ratio * target)
+        else:
+            tracked = (distance >= c.promote_distance * tile_size) & (survived_fraction >= c.promote_time)
+            lagged = distance < c.demote_ratio * commanded_distance
         up = torch.where(by_goal, at_goal, tracked)
         down = torch.where(by_goal, ~at_goal, lagged & ~tracked)
         levels = self.levels[env_ids] + up.long() - down.long()

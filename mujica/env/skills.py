@@ -33,14 +33,24 @@ if TYPE_CHECKING:
 
 # --- command samplers: (n, 3) body-frame commands for the robots env_ids ---------------------------
 def move_commands(env: "MujicaEnv", env_ids: torch.Tensor, mine: torch.Tensor) -> torch.Tensor:
-    """(vx, vy, wz) uniform in the configured ranges, |v_xy| capped, small speeds set to 0."""
+    """The moving law of `CommandConfig`: heading (the travel in `env.move_direction` and `env.move_travel`, the yaw rule in
+    `env.move_heading` / `env.move_spin`, turned into body-frame commands by `follow_move_commands`) or
+    yaw_rate ((vx, vy, wz) uniform in the ranges, |v_xy| capped, small speeds set to 0)."""
     c, n = env.cfg.commands, len(env_ids)
-    lo = torch.tensor([c.lin_vel_x[0], c.lin_vel_y[0], c.ang_vel_z[0]])
-    hi = torch.tensor([c.lin_vel_x[1], c.lin_vel_y[1], c.ang_vel_z[1]])
-    cmd = lo + (hi - lo) * torch.rand(n, 3, generator=env.generator)
-    speed = cmd[:, :2].norm(dim=1, keepdim=True)
-    cmd[:, :2] *= (speed >= c.zero_below).float() * (c.max_lin_speed / speed.clamp(min=c.max_lin_speed))
-    return cmd
+    if c.law == "yaw_rate":
+        lo = torch.tensor([c.lin_vel_x[0], c.lin_vel_y[0], c.ang_vel_z[0]])
+        hi = torch.tensor([c.lin_vel_x[1], c.lin_vel_y[1], c.ang_vel_z[1]])
+        cmd = lo + (hi - lo) * torch.rand(n, 3, generator=env.generator)
+        speed = cmd[:, :2].norm(dim=1, keepdim=True)
+        cmd[:, :2] *= (speed >= c.zero_below).float() * (c.max_lin_speed / speed.clamp(min=c.max_lin_speed))
+        return cmd
+    new_episode = env.episode_length_buf[env_ids] == 0  # the travel's direction is the episode's: drawn at its start
+    draw = heading_draw(c, n, env.generator, new_episode, env.move_direction[env_ids])
+    env.move_direction[env_ids] = draw["direction"]
+    env.move_travel[env_ids] = torch.where(mine[:, None], draw["travel"], 0.0)
+    env.move_heading[env_ids] = torch.where(mine, draw["heading"], torch.nan)
+    env.move_spin[env_ids] = torch.where(mine, draw["spin"], 0.0)
+    return torch.zeros(n, 3)  # follow_move_commands fills them in
 
 
 def climb_commands(env: "MujicaEnv", env_ids: torch.Tensor, mine: torch.Tensor) -> torch.Tensor:
@@ -80,7 +90,44 @@ def recover_commands(env: "MujicaEnv", env_ids: torch.Tensor, mine: torch.Tensor
     robot is commanded too, and getting up is how it earns its tracking reward)."""
     if env.cfg.skills.recover.commanded:
         return move_commands(env, env_ids, mine)
+    env.move_travel[env_ids[mine]] = 0.0  # moving's rule, followed every step, then holds them still
+    env.move_heading[env_ids[mine]] = torch.nan
+    env.move_spin[env_ids[mine]] = 0.0
     return torch.zeros(len(env_ids), 3)
+
+
+def heading_draw(c, n: int, generator: torch.Generator, new_episode: torch.Tensor, direction: torch.Tensor) -> dict:
+    """One draw of the heading law (`CommandConfig`) for n robots: the travel's world direction (kept
+    from `direction` unless `new_episode`), its world velocity `travel` (n, 2), the target `heading`
+    (NaN: spinning) and the constant `spin` rate."""
+    u = torch.rand(n, 6, generator=generator)
+    direction = torch.where(new_episode, 2.0 * torch.pi * u[:, 0], direction)
+    speed = c.zero_below + (c.max_lin_speed - c.zero_below) * u[:, 1]  # stand-still comes from stand_fraction alone
+    stand = u[:, 2] < c.stand_fraction
+    speed = torch.where(stand, 0.0, speed)
+    steer = (u[:, 3] < c.heading_fraction) & ~stand
+    lo, hi = c.ang_vel_z
+    return {"direction": direction, "travel": torch.stack([torch.cos(direction), torch.sin(direction)], 1) * speed[:, None],
+            "heading": torch.where(steer, torch.pi * (2.0 * u[:, 4] - 1.0), torch.nan),
+            "spin": torch.where(steer | stand, 0.0, lo + (hi - lo) * u[:, 5])}
+
+
+def heading_commands(c, travel: torch.Tensor, heading: torch.Tensor, spin: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+    """(n, 3) body-frame commands of the heading law at the robots' yaw: the world travel turned into
+    the body frame, wz steering to the target heading (or the constant spin where it is NaN)."""
+    cos, sin = torch.cos(yaw), torch.sin(yaw)
+    vx, vy = travel.unbind(1)
+    error = torch.atan2(torch.sin(heading - yaw), torch.cos(heading - yaw))
+    wz = torch.where(torch.isnan(heading), spin, (c.heading_gain * error).clamp(*c.ang_vel_z))
+    return torch.stack([cos * vx + sin * vy, -sin * vx + cos * vy, wz], 1)
+
+
+def follow_move_commands(env: "MujicaEnv", ids: torch.Tensor) -> None:
+    """The heading law, every step (the yaw_rate law's commands stay as drawn)."""
+    c = env.cfg.commands
+    if c.law == "heading":
+        env.commands[ids] = heading_commands(c, env.move_travel[ids], env.move_heading[ids], env.move_spin[ids],
+                                             rotations.yaw(env.base_quat[ids]))
 
 
 def follow_climb_commands(env: "MujicaEnv", ids: torch.Tensor) -> None:
@@ -134,12 +181,13 @@ class Skill:
 
 REGISTRY = (
     Skill("move", start="standing", terminates_on_trunk_contact=True, costs=("dc_motor", "collision"),
-          commands=move_commands, goal=None, curriculum="distance"),
+          commands=move_commands, goal=None, curriculum="distance", follow_commands=follow_move_commands),
     Skill("climb", start="standing", terminates_on_trunk_contact=True, costs=("dc_motor", "collision"),
           commands=climb_commands, goal=on_platform, curriculum="distance", follow_commands=follow_climb_commands,
           on_reset=climb_reset, resamples_commands=False),  # a new direction could send it back over the pit
     Skill("recover", start="drop", terminates_on_trunk_contact=False, costs=("dc_motor",),
-          commands=recover_commands, goal=standing, curriculum="goal", curriculum_goal=in_standing_pose),
+          commands=recover_commands, goal=standing, curriculum="goal", curriculum_goal=in_standing_pose,
+          follow_commands=follow_move_commands),  # stage 2 commands recovery robots as moving's
 )
 SKILLS = tuple(s.name for s in REGISTRY)
 BY_NAME = {s.name: s for s in REGISTRY}

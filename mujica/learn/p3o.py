@@ -77,6 +77,9 @@ class P3OConfig(PPOConfig):
     kappa_hold_iterations: int = param(0, ge=0, doc="iterations kappa stays at kappa_start before its ramp begins: "
                                        "flipping over from the back is found only with the DC-motor penalty off "
                                        "(recovery alone: from ~350 iterations, docs/decisions.md)")
+    kappa_held: tuple[bool, ...] = param((), doc="which constraints the hold applies to, one flag each in the order "
+                                         "of cost_limits; (): every one. The others ramp from the first update: "
+                                         "recovery's DC-motor penalty held while moving's and climbing's apply")
     critic_warmup_iterations: int = param(0, ge=0, doc="updates at a run's start in which only the critics learn, "
                                           "the actor and its std frozen: a warm start from a policy file brings "
                                           "no critics, and their first random advantages would undo the policy")
@@ -107,7 +110,8 @@ class P3OConfig(PPOConfig):
                                           "averaged over motors-on robot-steps); not the paper's (0). The DC cost "
                                           "counts joints at the limit, flat deep in saturation, and recovery's first "
                                           "motors-on step, a few of ~25,000 robot-steps per update, never learned "
-                                          "away under it (docs/decisions.md)", absent=0.0)
+                                          "away under it (docs/decisions.md). Off during kappa's hold, as the held "
+                                          "constraints are: a flip needs peak torque", absent=0.0)
     anchor_coef: float = param(0.0, ge=0,
                                doc="weight of the squared distance, summed over actions and averaged over the batch, "
                                    "between the mean action and that of the actor the run's first update started "
@@ -138,7 +142,7 @@ def gae(rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor, last_v
 
 
 def p3o_loss(log_probs: torch.Tensor, old_log_probs: torch.Tensor, advantages: torch.Tensor,
-             cost_advantages: torch.Tensor, mean_costs: torch.Tensor, kappa: float, gamma: float,
+             cost_advantages: torch.Tensor, mean_costs: torch.Tensor, kappa: float | torch.Tensor, gamma: float,
              cost_limits: Sequence[float] | torch.Tensor, clip: float,
              cost_applies: torch.Tensor | None = None) -> tuple[torch.Tensor, dict]:
     """Policy part of the P3O loss, L_R + kappa * sum_i max{0, L_Ci + (1-gamma)(J_Ci - delta_i)}.
@@ -163,7 +167,7 @@ def p3o_loss(log_probs: torch.Tensor, old_log_probs: torch.Tensor, advantages: t
     j, delta = mean_costs / (1.0 - gamma), limits / (1.0 - gamma)
     excess = (1.0 - gamma) * (j - delta)
     gated = cost_surrogate + excess
-    penalty = kappa * torch.relu(gated).sum()
+    penalty = (kappa * torch.relu(gated)).sum()  # kappa: one weight, or one per constraint (K,)
     info = {"surrogate": surrogate, "cost_surrogate": cost_surrogate, "excess": excess,
             "gate_active": gated > 0, "penalty": penalty}
     return surrogate + penalty, {k: v.detach() for k, v in info.items()}
@@ -244,6 +248,8 @@ class P3O:
                  cost_critic_hidden_dims: Sequence[int] | None = None):
         if num_costs < 1 or len(cfg.cost_limits) != num_costs:
             raise ConfigError(f"P3OConfig.cost_limits has {len(cfg.cost_limits)} values for {num_costs} costs")
+        if cfg.kappa_held and len(cfg.kappa_held) != num_costs:
+            raise ConfigError(f"P3OConfig.kappa_held has {len(cfg.kappa_held)} flags for {num_costs} costs")
         if num_envs * num_steps < cfg.num_mini_batches:
             raise ConfigError(
                 f"P3OConfig.num_mini_batches = {cfg.num_mini_batches} exceeds the batch of {num_envs * num_steps}"
@@ -391,7 +397,8 @@ class P3O:
         batch = {n: getattr(s, n).flatten(0, 1) for n in names}
         # fixed for the whole update: J_C of this rollout, over the robot-steps each cost applies to
         mean_costs = s.raw_costs.flatten(0, 1).sum(0) / s.cost_applies.flatten(0, 1).sum(0).clamp(min=1.0)
-        kappa = self.kappa
+        kappa = torch.tensor(self.kappas, device=self.device)
+        envelope_coef = cfg.envelope_loss_coef * float(self.updates >= cfg.kappa_hold_iterations)  # off in the hold
         warming_up = self.updates < cfg.critic_warmup_iterations  # critics only: the actor's grads stay None
         if cfg.anchor_coef > 0 and self.anchor is None:
             self.anchor = copy.deepcopy(self.model.actor).requires_grad_(False)
@@ -425,7 +432,7 @@ class P3O:
                 if self.uses_envelope:
                     envelope_excess = self._envelope_excess(dist.mean, mb["envelope"], mb["envelope_active"])
                     if not warming_up:
-                        loss = loss + cfg.envelope_loss_coef * envelope_excess
+                        loss = loss + envelope_coef * envelope_excess
                     sums["envelope_excess"] += envelope_excess.item()
                 if self.anchor is not None:
                     anchor_distance = (dist.mean - mb["anchored"]).square().sum(-1).mean()
@@ -456,7 +463,10 @@ class P3O:
         n = cfg.num_learning_epochs * cfg.num_mini_batches
         out = {key: v / n for key, v in sums.items()}
         out["learning_rate"] = self.learning_rate
-        out["kappa"] = kappa
+        out["kappa"] = float(kappa.max())
+        if cfg.kappa_held:
+            for i in range(self.num_costs):
+                out[f"kappa_{i}"] = float(kappa[i])
         self.updates += 1
         for i in range(self.num_costs):
             out[f"mean_cost_{i}"] = mean_costs[i].item()
@@ -472,17 +482,27 @@ class P3O:
         excess = (desired - (hi - margin)).clamp(min=0.0) + ((lo + margin) - desired).clamp(min=0.0)
         return (excess.sum(-1) * active).sum() / active.sum().clamp(min=1.0)
 
+    def _ramp(self, hold: int) -> float:
+        """0 before `hold` updates, then linear to 1 over kappa_ramp_iterations (a step at 0)."""
+        ramped = self.updates - hold
+        if ramped < 0:
+            return 0.0
+        ramp = self.cfg.kappa_ramp_iterations
+        return 1.0 if ramped >= ramp else ramped / ramp
+
+    @property
+    def kappas(self) -> list[float]:
+        """Each constraint's penalty weight for the next update: kappa_start for kappa_hold_iterations
+        (the held ones; every one when kappa_held is empty), then ramped linearly to kappa."""
+        cfg = self.cfg
+        held = cfg.kappa_held or (True,) * self.num_costs
+        return [cfg.kappa_start + (cfg.kappa - cfg.kappa_start) * self._ramp(cfg.kappa_hold_iterations if h else 0)
+                for h in held]
+
     @property
     def kappa(self) -> float:
-        """The penalty weight of the next update: kappa_start for kappa_hold_iterations, then ramped
-        linearly to kappa."""
-        cfg = self.cfg
-        ramped = self.updates - cfg.kappa_hold_iterations
-        if ramped < 0:
-            return cfg.kappa_start
-        if ramped >= cfg.kappa_ramp_iterations:
-            return cfg.kappa
-        return cfg.kappa_start + (cfg.kappa - cfg.kappa_start) * ramped / cfg.kappa_ramp_iterations
+        """The largest penalty weight of the next update (every constraint's when none is held apart)."""
+        return max(self.kappas)
 
     # --- inference and checkpoints -------------------------------------------------------------
 
