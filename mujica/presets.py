@@ -14,7 +14,7 @@ from collections.abc import Callable
 
 from mujica.config import ConfigError
 from mujica.env.config import EnvConfig
-from mujica.learn.config import TrainConfig
+from mujica.learn.config import TrainConfig, constraint_scope
 from mujica.learn.estimator import EstimatorConfig
 from mujica.learn.selector import SelectorConfig, stage2_env
 
@@ -31,18 +31,43 @@ class Preset:
     paper: str = ""  # a method of the paper: its name and description there (Sec. V-B, V-C)
 
 
+# recovery's rewards for getting up from the back: R_gravity's sigma^2 1 -> 3 (the paper's form; its
+# slope on the back 0.043 -> 0.117 per rad) and the smoothness penalties a fifth, which on the back
+# outweighed what a small roll earns (docs/decisions.md, "Recovery from the back")
+GETUP_REWARDS = ("env.rewards.gravity_sigma_sq=3.0", "env.rewards.recover.action_rate=-0.002",
+                 "env.rewards.recover.joint_torques=-2e-5", "env.rewards.recover.joint_acc=-5e-8")
+# what the hand-made chain of v1-v6 learned, as one configuration trained from scratch (docs/decisions.md,
+# "One recipe"): each line a choice the paper does not make, its value there one --set away
+CPU_RECIPE = (
+    *GETUP_REWARDS,
+    # the DC-motor constraint per skill group, so recovery's first steps cannot spend moving's headroom
+    "constraints=('dc_motor@move+climb', 'dc_motor@recover', 'collision')", "p3o.cost_limits=(0.05, 0.10, 0.05)",
+    # kappa 3 (v4-v6), ramped in from 0 over 300 updates; recovery's DC-motor penalty held off for its first
+    # 700 (its flip is found only without it: ~350 updates of 512 recovery robots alone, 248 robots here)
+    "p3o.kappa=3.0", "p3o.kappa_start=0.0", "p3o.kappa_ramp_iterations=300", "p3o.kappa_hold_iterations=700",
+    "p3o.kappa_held=(False, True, False)",
+    # recovery's first motors-on steps, which the DC cost never learned away, after the hold (v6: 50, a fine-tune)
+    "p3o.envelope_loss_coef=20.0",
+    # a quarter of moving's episode ends rehearse an easier level: the evaluation's level 1 keeps being driven
+    "env.curriculum.rehearse_fraction=0.25",
+    # vertical risers from the first level: a 0.086 m wheel rolls up ~0.02 m, the evaluation's stairs keep 0.05
+    "env.terrain.stairs_first_rise=0.02",
+    # ~100 M environment steps (1,024 robots x 24 steps x 4,200 iterations): --minutes ends a session's share
+    "iterations=4200",
+)
+
+
 def _cpu() -> TrainConfig:
-    return TrainConfig(env=EnvConfig(ground="grid"))
+    return _with(TrainConfig(env=EnvConfig(ground="grid")), *CPU_RECIPE)
 
 
 def _paper() -> TrainConfig:
-    # legged_gym's rough-terrain MLPs: a GPU makes their update cheap
-    return TrainConfig(
-        env=EnvConfig(num_envs=4096, ground="grid"), iterations=30000,
-        actor_hidden_dims=(512, 256, 128), critic_hidden_dims=(512, 256, 128),
+    # the recipe at the paper's size; legged_gym's rough-terrain MLPs: a GPU makes their update cheap
+    cfg = dataclasses.replace(
+        _cpu(), iterations=30000, actor_hidden_dims=(512, 256, 128), critic_hidden_dims=(512, 256, 128),
         cost_critic_hidden_dims=(512, 256, 128),
-        estimator=EstimatorConfig(frame_dims=(128,), gru_hidden=128, reference_dims=(128,)),
-    )
+        estimator=EstimatorConfig(frame_dims=(128,), gru_hidden=128, reference_dims=(128,)))
+    return cfg.override("env.num_envs=4096")
 
 
 def _flat(**fields) -> Callable[[], TrainConfig]:
@@ -54,29 +79,10 @@ def _flat_kappa0() -> TrainConfig:
     return cfg.override("p3o.kappa=0.0")
 
 
-# recovery's rewards for getting up from the back: R_gravity's sigma^2 1 -> 3 (the paper's form; its
-# slope on the back 0.043 -> 0.117 per rad) and the smoothness penalties a fifth, which on the back
-# outweighed what a small roll earns (docs/decisions.md, "Recovery from the back")
-GETUP_REWARDS = ("env.rewards.gravity_sigma_sq=3.0", "env.rewards.recover.action_rate=-0.002",
-                 "env.rewards.recover.joint_torques=-2e-5", "env.rewards.recover.joint_acc=-5e-8")
-
-
 def _with(cfg: TrainConfig, *assignments: str) -> TrainConfig:
     for assignment in assignments:
         cfg = cfg.override(assignment)
     return cfg
-
-
-def _cpu_recovery() -> TrainConfig:
-    # recovery alone on its 8 rows (the grid's default); the DC-motor penalty held off until the flip
-    # is found (~350 iterations alone), then ramped in over 150
-    return _with(_cpu(), *GETUP_REWARDS, "env.num_envs=512", "env.terrain.move_rows=(0, 0, 0, 0, 0, 0)",
-                 "env.terrain.climb_rows=0",
-                 "p3o.kappa_start=0.0", "p3o.kappa_hold_iterations=350", "p3o.kappa_ramp_iterations=150")
-
-
-def _cpu_joint_warm() -> TrainConfig:
-    return _with(_cpu(), *GETUP_REWARDS)
 
 
 def _ppo() -> TrainConfig:
@@ -95,8 +101,11 @@ def _without_head(head: str) -> Callable[[], TrainConfig]:
 def _without_indicator(shared_reward: bool) -> Callable[[], TrainConfig]:
     def build() -> TrainConfig:
         cfg = _cpu().override("env.obs.skill_indicator=False")
-        if shared_reward:
-            cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, rewards=cfg.env.rewards.shared()))
+        if shared_reward:  # one reward for all: the smoothness terms at moving's weights, not recovery's get-up ones
+            r = cfg.env.rewards
+            smooth = {k: getattr(r.move, k) for k in ("action_rate", "joint_torques", "joint_acc")}
+            rewards = dataclasses.replace(r, recover=dataclasses.replace(r.recover, **smooth)).shared()
+            cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, rewards=rewards))
         return cfg
     return build
 
@@ -113,25 +122,24 @@ def _dreamwaq_p3o() -> TrainConfig:
 def _without_dc_constraint() -> TrainConfig:
     cfg = _cpu()
     motor = dataclasses.replace(cfg.env.motor, envelope=False, torque_cap=UNCONSTRAINED_TORQUE_CAP)
-    kept = tuple(c for c in cfg.constraints if c != "dc_motor")
-    limits = tuple(cfg.p3o.cost_limits[cfg.constraints.index(c)] for c in kept)
-    # a constraint and its limit go together (P3O refuses one without the other)
-    return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, motor=motor), constraints=kept,
-                               p3o=dataclasses.replace(cfg.p3o, cost_limits=limits))
+    kept = [i for i, c in enumerate(cfg.constraints) if constraint_scope(c)[0] != "dc_motor"]
+    pick = lambda values: tuple(values[i] for i in kept) if values else values  # noqa: E731
+    # a constraint, its limit and its hold flag go together (P3O refuses one without the other); no
+    # envelope, so no envelope loss
+    p3o = dataclasses.replace(cfg.p3o, cost_limits=pick(cfg.p3o.cost_limits), kappa_held=pick(cfg.p3o.kappa_held),
+                              envelope_loss_coef=0.0)
+    return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, motor=motor),
+                               constraints=pick(cfg.constraints), p3o=p3o)
 
 
 PRESETS = {p.name: p for p in (
     Preset("cpu", "stage 1 as the paper trains it (P3O + state estimator, all three skills on the terrain "
-                  "grid with its curriculum), sized for 2 CPU cores", _cpu),
-    Preset("paper", "the paper's stage 1 (Sec. V-A): 4,096 robots x 30,000 iterations, larger networks; "
-                    "for a GPU", _paper),
+                  "grid with its curriculum), sized for 2 CPU cores: one run from scratch, ~100 M steps, with "
+                  "the schedules the v1-v6 chain found (CPU_RECIPE)", _cpu),
+    Preset("paper", "the paper's stage 1 (Sec. V-A): the cpu recipe with 4,096 robots x 30,000 iterations and "
+                    "larger networks; for a GPU", _paper),
     Preset("ppo", "rsl_rl's PPO and runner, unmodified, on the cpu preset's grid: the paper's vanilla "
                   "baseline (actor on o_t, critic on the privileged state)", _ppo),
-    Preset("cpu-recovery", "stage 1, first part of the two-part cpu recipe: recovery alone (512 robots, its 8 "
-                           "rows) with the get-up rewards, the DC-motor penalty held off 350 iterations and "
-                           "ramped in over 150", _cpu_recovery),
-    Preset("cpu-joint-warm", "stage 1, second part: the cpu preset with the get-up rewards, started from a "
-                             "cpu-recovery checkpoint (--set \"init_from='RUN/model_N.pt'\")", _cpu_joint_warm),
     Preset("flat", "P3O + state estimator, omnidirectional moving only, on flat ground (bench learn, "
                    "bench constraint)", _flat()),
     Preset("flat-ppo", "rsl_rl's PPO on flat-ground moving (the baseline of bench learn, compare, "

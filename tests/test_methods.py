@@ -81,7 +81,7 @@ def test_every_method_differs_from_ours_only_in_what_it_names():
     assert changed["no-indicator-separate"] == {"env.obs.skill_indicator"}
     assert {"env.obs.skill_indicator"} < changed["no-indicator-shared"] <= {"env.obs.skill_indicator"} | reward_fields
     assert changed["no-dc-constraint"] == {"env.motor.envelope", "env.motor.torque_cap", "constraints",
-                                           "p3o.cost_limits"}
+                                           "p3o.cost_limits", "p3o.kappa_held", "p3o.envelope_loss_coef"}
 
 
 def _flat(d: dict, prefix: str = "") -> dict:
@@ -199,7 +199,7 @@ def test_dreamwaq_p3o_puts_a_beta_vae_in_place_of_our_estimator(runs):
     assert {"velocity_loss", "reconstruction_loss", "kl_loss", "total_loss", "velocity_error"} <= logged
     assert not logged & {"swav_loss", "collision_loss", "wheel_distance_loss", "collision_accuracy"}
     # the rest is ours: P3O with both constraints
-    assert theirs.num_costs == ours.num_costs == 2 and type(theirs.alg) is type(ours.alg)
+    assert theirs.num_costs == ours.num_costs == 3 and type(theirs.alg) is type(ours.alg)  # DC per skill group, collision
     # no state between steps: the window is its memory
     assert est.hidden_size == 0 and theirs.policy.hidden.shape == (theirs.env.num_envs, 0)
     policy = load_policy(policy_file(theirs))
@@ -336,9 +336,10 @@ def test_the_export_of_a_policy_without_the_indicator_ignores_the_indicator_fed_
 
 def test_shared_reward_gives_every_skill_the_union_and_separate_keeps_each_skills_own(runs):
     ours = runs["mujica"].env.skill_rewards
-    union = {}
+    union = {}  # a term the skills weight apart (recovery's get-up smoothness) at moving's weight
     for weights in ours.values():
-        union.update(weights)
+        for term, weight in weights.items():
+            union.setdefault(term, weight)
     shared = runs["no-indicator-shared"].env.skill_rewards
     assert all(weights == union for weights in shared.values()) and len(shared) == 3
     assert len(union) > max(len(w) for w in ours.values())  # the union is more than any one skill's
@@ -357,10 +358,10 @@ def test_the_shared_reward_refuses_terms_the_skills_weight_differently():
 # --- without the DC-motor constraint ------------------------------------------------------------------------
 def test_without_the_dc_constraint_p3o_has_one_cost_and_the_motors_no_envelope(runs):
     ours, free = runs["mujica"], runs["no-dc-constraint"]
-    assert ours.num_costs == 2 and len(ours.alg.cost_critics) == 2
+    assert ours.num_costs == 3 and len(ours.alg.cost_critics) == 3
     assert free.cfg.constraints == ("collision",) and free.num_costs == 1 and len(free.alg.cost_critics) == 1
     assert free.constraint_ids == [free.env.cost_names.index("collision")]
-    assert free.alg.cfg.cost_limits == (ours.cfg.p3o.cost_limits[1],)
+    assert free.alg.cfg.cost_limits == (ours.cfg.p3o.cost_limits[ours.cfg.constraints.index("collision")],)
     assert "/p3o/mean_cost_0" in free.last_log and "/p3o/mean_cost_1" not in free.last_log
     # the env still counts the DC-motor violations (Fig. 5's measure) though P3O no longer sees them
     assert "dc_motor" in free.env.cost_names
@@ -388,10 +389,10 @@ def test_constraints_are_costs_and_each_has_its_limit_before_a_run_folder_is_mad
     cfg = preset("mujica")
     for item in (*TINY_RUN, f"log_root={str(tmp_path)!r}", "constraints=('collision',)"):
         cfg = cfg.override(item)  # one --set at a time: a limit too many is only refused when P3O is built
-    with pytest.raises(ConfigError, match="cost_limits has 2 values for 1 costs"):
+    with pytest.raises(ConfigError, match="cost_limits has 3 values for 1 costs"):
         train(cfg)
     assert list(tmp_path.iterdir()) == []
-    train(cfg.override("p3o.cost_limits=(0.05,)"))  # and with its limit it trains
+    train(cfg.override("p3o.cost_limits=(0.05,)").override("p3o.kappa_held=(False,)"))  # and with its limit it trains
 
 
 def test_the_torque_cap_is_the_motors_limit_without_the_envelope_only():
@@ -420,7 +421,9 @@ def test_a_config_saved_before_the_method_fields_reads_as_ours():
         if isinstance(weights, dict):  # only the terms each skill had then
             for term in [t for t, w in weights.items() if w == 0.0 and not (skill == "move" and t == "leg_pose")]:
                 del weights[term]
-    assert TrainConfig.from_dict(json.loads(json.dumps(saved))) == preset("cpu")
+    # constraints absent meant the two costs over every skill, as before the recipe split them
+    assert TrainConfig.from_dict(json.loads(json.dumps(saved))) == dataclasses.replace(
+        preset("cpu"), constraints=TrainConfig().constraints)
 
 
 # --- mujica bench methods ------------------------------------------------------------------------------------

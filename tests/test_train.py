@@ -257,16 +257,17 @@ def test_a_constraint_scoped_to_skills_covers_those_skills_robots_only(tmp_path)
             tiny(tmp_path, constraints=bad, **{"p3o.cost_limits": (0.1,) * len(bad)})
 
 
-def test_the_two_part_cpu_recipe_differs_from_the_cpu_preset_in_its_named_fields_only():
+def test_the_cpu_preset_is_the_defaults_and_the_recipes_named_fields_only():
+    """One command from scratch: `--preset cpu` is TrainConfig's defaults on the grid changed in the
+    fields CPU_RECIPE names, each of them; the paper preset is that recipe at the paper's size."""
+    from mujica.env.config import EnvConfig
     from mujica.learn.checkpoint import config_differences
+    from mujica.learn.config import TrainConfig
+    from mujica.presets import CPU_RECIPE
 
-    cpu = preset("cpu").to_dict()
-    getup = {"env.rewards.gravity_sigma_sq", "env.rewards.recover.action_rate", "env.rewards.recover.joint_torques",
-             "env.rewards.recover.joint_acc"}
-    assert set(config_differences(cpu, preset("cpu-joint-warm").to_dict())) == getup
-    alone = preset("cpu-recovery")
-    assert set(config_differences(cpu, alone.to_dict())) == getup | {
-        "env.num_envs", "env.terrain.move_rows", "env.terrain.climb_rows",
-        "p3o.kappa_start", "p3o.kappa_hold_iterations", "p3o.kappa_ramp_iterations"}
-    assert sum(alone.env.terrain.move_rows) == alone.env.terrain.climb_rows == 0 and alone.p3o.kappa_start == 0.0
-    assert preset("cpu-joint-warm").env.rewards.gravity_sigma_sq == 3.0
+    named = {item.split("=", 1)[0] for item in CPU_RECIPE}
+    plain = TrainConfig(env=EnvConfig(ground="grid")).to_dict()
+    assert set(config_differences(plain, preset("cpu").to_dict())) == named
+    paper = preset("paper")
+    assert paper.env.num_envs == 4096 and paper.p3o.kappa_held == preset("cpu").p3o.kappa_held
+    assert preset("no-dc-constraint").constraints == ("collision",) and preset("no-dc-constraint").p3o.kappa_held == (False,)
