@@ -13,12 +13,35 @@ import dataclasses
 import math
 import os
 import re
+import tempfile
 import typing
 from typing import Any
 
 
 class ConfigError(ValueError):
-    """A config field is unknown, of the wrong type or out of range."""
+    """A config field is unknown, of the wrong type or out of range; bad input of any command, found
+    before its work starts. The command line prints it as one line, `label` first."""
+
+    label = "config error: "
+
+
+class JobError(RuntimeError):
+    """A job that cannot go on for a reason found while it ran (no robot on the link, every simulation
+    failed): the command line prints it as one line and exits 1."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """A stop by a signal other than SIGINT (SIGTERM, SIGHUP, ...), raised where Ctrl-C would raise
+    KeyboardInterrupt, so that outputs stay whole and the exit status says which (128 + signum)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def raise_interrupted(signum, frame) -> None:
+    """A signal handler: stop as Ctrl-C does."""
+    raise Interrupted(signum)
 
 
 _DEVICE = re.compile(r"^(auto|cpu|cuda(:\d+)?)$")
@@ -169,6 +192,10 @@ def check_output_dir(path: str, what: str) -> None:
         raise ConfigError(f"{what} '{path}': '{probe}' is a file, not a folder")
     if not os.access(probe, os.W_OK | os.X_OK):
         raise ConfigError(f"{what} '{path}': '{probe}' is not writable")
+    try:  # the access bits do not tell root, nor a read-only file system: try a file that vanishes on close
+        tempfile.TemporaryFile(dir=probe).close()
+    except OSError as err:
+        raise ConfigError(f"{what} '{path}': '{probe}' is not writable ({err.strerror})") from None
 
 
 def check_output_file(path: str, what: str, suffixes: tuple[str, ...] = ()) -> None:
