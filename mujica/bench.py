@@ -412,7 +412,7 @@ def bench_methods(methods: tuple[str, ...] | None = None, budget_minutes: float 
                            command=f"{command or 'mujica bench methods'}  # {key}")
             run_dir = runner.log_dir
             if runner.signalled:
-                result["stopped"] = key
+                result["stopped"], result["signal"] = key, runner.signalled
                 return result
         policy_path = os.path.join(run_dir, "policy.pt")
         if not os.path.isfile(policy_path):  # a session killed between its last checkpoint and its policy file

@@ -5,11 +5,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import shlex
+import signal
 import sys
 
-from mujica.config import ConfigError, check_output_file
+from mujica.config import ConfigError, JobError, check_output_file, raise_interrupted
 
 
 def _positive(kind, zero: bool = False):
@@ -30,7 +32,7 @@ _FIXED_ON_RESUME = {"preset": "--preset", "config": "--config", "num_envs": "--n
                     "set": "--set", "policy": "--policy"}
 
 
-def _train(args) -> None:
+def _train(args) -> int | None:
     from mujica.train import summary, train
 
     if args.resume is not None:
@@ -44,7 +46,9 @@ def _train(args) -> None:
         runner = train(cfg, iterations=args.iterations, minutes=args.minutes, command=_command_line())
     for line in summary(runner):
         print(line)
-    print(json.dumps({"run_dir": runner.log_dir, "iteration": runner.iteration, "checkpoint": runner.last_checkpoint}))
+    _emit({"run_dir": runner.log_dir, "iteration": runner.iteration, "checkpoint": runner.last_checkpoint})
+    if runner.signalled:  # saved and resumable, but not the iterations asked for
+        return 128 + runner.signalled
 
 
 def _command_line() -> str:
@@ -108,12 +112,13 @@ def _presets(args) -> None:
             print(f"{'':<{width}}  paper: \"{p.paper}\"")
 
 
-def _bench(args) -> None:
+def _bench(args) -> int | None:
     from mujica import bench
 
     if args.what == "methods":
-        print(json.dumps(_bench_methods(args)))
-        return
+        result = _bench_methods(args)
+        _emit(result)
+        return 128 + result["signal"] if result.get("stopped") else None  # stopped by a signal: not done
     num_envs = args.num_envs or 1024  # the cpu preset's robots
     if args.what in ("compare", "constraint"):
         out = args.out or f"{args.what}.png"
@@ -132,7 +137,7 @@ def _bench(args) -> None:
     else:
         result = bench.bench_learn(minutes=args.minutes, num_envs=num_envs, eval_seconds=args.eval_seconds,
                                    overrides=tuple(args.set), preset_name=args.preset or "flat")
-    print(json.dumps(result))
+    _emit(result)
 
 
 def _bench_methods(args) -> dict:
@@ -149,7 +154,7 @@ def _bench_methods(args) -> dict:
 def _ship(args) -> None:
     from mujica.ship import ship
 
-    print(json.dumps(ship(args.source, args.name, args.out, args.eval_dir, args.report, args.note)))
+    _emit(ship(args.source, args.name, args.out, args.eval_dir, args.report, args.note, force=args.force))
 
 
 def _curves(args) -> None:
@@ -164,7 +169,7 @@ def _curves(args) -> None:
     runs = parse_runs(args.runs)
     curves = learning_curves(runs, args.tasks, args.levels, args.robots, args.tags, args.out, args.every,
                              args.until, args.smooth, args.seed, args.sequential)
-    print(json.dumps({"out": args.out, "checkpoints": len(curves["scores"])}))
+    _emit({"out": args.out, "checkpoints": len(curves["scores"])})
 
 
 def _eval_config(args):
@@ -202,7 +207,7 @@ def _eval(args) -> None:
                                 selector=args.selector)
         if result["selector"]:
             print(f"{'sequential':<18} {describe(result['selector'])}")
-        print(json.dumps({k: result[k] for k in ("stages", "stage_success", "failures", "time_s")}))
+        _emit({k: result[k] for k in ("stages", "stage_success", "failures", "time_s")})
         return
     result = evaluate_policy(args.policy, out, cfg, label=args.label)
     for cell in result["cells"]:
@@ -210,7 +215,7 @@ def _eval(args) -> None:
               f"falls {cell['fall_rate']:.2f}  left lane {cell['off_lane_rate']:.2f}  violations {cell['violation_rate']:.4f}")
     for task, summary in (result["selector"] or {}).get("tasks", {}).items():
         print(f"{task:<18} {describe(summary)}")
-    print(json.dumps({"out": os.path.abspath(out), "time_s": result["time_s"], "cells": len(result["cells"])}))
+    _emit({"out": os.path.abspath(out), "time_s": result["time_s"], "cells": len(result["cells"])})
 
 
 def _report(args) -> None:
@@ -230,9 +235,9 @@ def _export(args) -> None:
     from mujica.deploy.export import export_onnx, export_selector_onnx
 
     if args.selector:  # a file of its own beside the policy's (export_selector_onnx says why)
-        print(json.dumps(export_selector_onnx(args.selector, args.out)))
+        _emit(export_selector_onnx(args.selector, args.out))
     else:
-        print(json.dumps(export_onnx(args.policy, args.out)))
+        _emit(export_onnx(args.policy, args.out))
 
 
 def _sim2sim(args) -> None:
@@ -480,6 +485,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--report", help="a mujica report folder to include (report.md and figures)")
     p.add_argument("--note", default="", help="one line for the card: what it can and cannot do yet")
     p.add_argument("--out", default="policies", help="the folder (default policies/)")
+    p.add_argument("--force", action="store_true", help="replace a NAME shipped there already (its whole set)")
     p.set_defaults(func=_ship)
 
     p = sub.add_parser("terrain", help="look at the terrain grid")
@@ -489,20 +495,51 @@ def main(argv: list[str] | None = None) -> None:
     p.set_defaults(func=_terrain)
 
     args = parser.parse_args(argv)
-    from mujica.learn.checkpoint import CheckpointError
-    from mujica.learn.runner import TrainingDiverged
-
+    previous = signal.signal(signal.SIGTERM, raise_interrupted)  # a kill stops as Ctrl-C does: outputs kept whole
     try:
         _resolve_names(args)
-        args.func(args)
-    except CheckpointError as err:
-        sys.exit(f"mujica: {err}")
-    except ConfigError as err:
-        sys.exit(f"mujica: config error: {err}")
-    except TrainingDiverged as err:
-        sys.exit(f"mujica: {err}")
-    except KeyboardInterrupt:
-        sys.exit("mujica: stopped at once; the last periodic checkpoint is in the run folder")
+        status = args.func(args)
+    except KeyboardInterrupt as err:  # Ctrl-C, or a signal made one (Interrupted)
+        signum = getattr(err, "signum", signal.SIGINT)
+        kept = "; ".join(getattr(err, "__notes__", [])) or STOPPED.get(args.command, "it did not finish")
+        print(f"mujica {args.command}: stopped by {signal.Signals(signum).name}: {kept}", file=sys.stderr)
+        sys.exit(128 + signum)
+    except ConfigError as err:  # bad input, found before any work: one line
+        sys.exit(f"mujica: {err.label}{err}")
+    except JobError as err:  # the job could not go on: one line
+        sys.exit(f"mujica {args.command}: {err}")
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    if status:
+        sys.exit(status)
+
+
+# what an interrupted command leaves, where the code that was stopped added no note of its own
+STOPPED = {"eval": "nothing was written to --out (an evaluation is written whole at its end)",
+           "report": "the report folder is as it was", "ship": "nothing was shipped: --out is as it was",
+           "export": "no file was written", "play": "no video was written", "sim2sim": "no video was written",
+           "curves": "nothing was written", "terrain": "nothing was written", "presets": "nothing was written",
+           "train": "no run folder was made", "train-selector": "no run folder was made"}
+
+
+def _unfinished(command: str, why: str, code: int = 1) -> int:
+    """A job that ran but did not finish: its summary is out; one line why, and a non-zero status."""
+    print(f"mujica {command}: {why}", file=sys.stderr)
+    return code
+
+
+def _emit(result) -> None:
+    """A command's result as one line of JSON; a non-finite number (no measurement) is written null."""
+    def clean(x):
+        if isinstance(x, float) and not math.isfinite(x):
+            return None
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(v) for v in x]
+        return x
+
+    print(json.dumps(clean(result), allow_nan=False))
 
 
 if __name__ == "__main__":

@@ -23,7 +23,7 @@ import time
 
 import torch
 
-from mujica.config import ConfigError, check_output_dir
+from mujica.config import ConfigError, Interrupted, check_output_dir
 from mujica.learn import checkpoint
 from mujica.learn.config import TrainConfig, learner_device
 from mujica.learn.policy import load_policy, read_warm_start, resolve_policy, save_policy
@@ -155,12 +155,12 @@ def prepare(cfg: TrainConfig | SelectorConfig | None = None, resume: str | None 
 @contextlib.contextmanager
 def _stop_on_signals():
     """A first SIGINT / SIGTERM asks the run to stop after the current iteration; a second one
-    stops at once. Yields the 'asked to stop' test."""
+    stops at once. Yields the test 'asked to stop by which signal' (0: not asked)."""
     asked = []
 
     def handler(signum, frame):
         if asked:
-            raise KeyboardInterrupt
+            raise KeyboardInterrupt if signum == signal.SIGINT else Interrupted(signum)
         asked.append(signum)
         print(f"\n{signal.Signals(signum).name}: saving after this iteration (again to stop at once)", flush=True)
 
@@ -171,7 +171,7 @@ def _stop_on_signals():
     except ValueError:  # not the main thread: signals stay as they are
         previous = {}
     try:
-        yield lambda: bool(asked)
+        yield lambda: asked[0] if asked else 0
     finally:
         for sig, old in previous.items():
             signal.signal(sig, old)
@@ -183,10 +183,16 @@ def train(cfg: TrainConfig | SelectorConfig | None = None, resume: str | None = 
     a signal; checkpoint the last iteration and write the policy file. `resume` is a run folder or
     checkpoint to continue (its own configuration is used; `iterations` may raise the total).
     `command`: the command line, appended to the run's commands.txt with the time and iteration.
-    Returns the runner; `runner.stopped` is True when it ended early (time or signal)."""
+    Returns the runner; `runner.stopped` is True when it ended early (time or signal), `runner.signalled`
+    the number of the signal that stopped it (0: none)."""
     if minutes is not None and not minutes > 0:
         raise ConfigError(f"--minutes must be > 0, got {minutes}")
-    runner, log_dir, branched_from = prepare(cfg, resume, iterations)
+    try:
+        runner, log_dir, branched_from = prepare(cfg, resume, iterations)
+    except KeyboardInterrupt as err:  # building the environment takes a while: the run folder comes after it
+        err.add_note("stopped before the run began: no run folder was made" if resume is None
+                     else f"stopped before the resume began: '{resume}' is as it was")
+        raise
     if command is not None:  # every session of a run, as typed: what a shipped policy cites
         with open(os.path.join(log_dir, COMMANDS_FILE), "a") as f:
             f.write(f"{time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())}  iteration {runner.iteration}  {command}\n")
@@ -199,7 +205,14 @@ def train(cfg: TrainConfig | SelectorConfig | None = None, resume: str | None = 
     deadline = None if minutes is None else time.monotonic() + 60.0 * minutes
     with _stop_on_signals() as signalled:
         should_stop = lambda: signalled() or (deadline is not None and time.monotonic() >= deadline)  # noqa: E731
-        stopped = runner.learn_until(total, should_stop)
+        try:
+            stopped = runner.learn_until(total, should_stop)
+        except KeyboardInterrupt as err:  # the second signal: no checkpoint of this iteration
+            last = runner.last_checkpoint
+            err.add_note(f"stopped at once: the last checkpoint is {last} (mujica "
+                         f"{'train-selector' if isinstance(runner.train_cfg, SelectorConfig) else 'train'} --resume "
+                         f"{log_dir})" if last else f"stopped at once, before the first checkpoint: {log_dir} holds none")
+            raise
         runner.stopped, runner.signalled = stopped, signalled()
     runner.log_dir = log_dir
     if runner.last_checkpoint is not None and isinstance(runner.train_cfg, SelectorConfig):
@@ -215,7 +228,7 @@ def summary(runner) -> list[str]:
     log_dir = runner.log_dir
     lines = []
     if runner.signalled:
-        lines.append(f"stopped by a signal after iteration {runner.iteration}")
+        lines.append(f"stopped by a signal ({signal.Signals(runner.signalled).name}) after iteration {runner.iteration}")
     stage2 = isinstance(runner.train_cfg, SelectorConfig)
     lines += [f"run folder:  {log_dir}", f"checkpoint:  {runner.last_checkpoint}",
               f"{'selector:' if stage2 else 'policy:':<13}{os.path.join(log_dir, SELECTOR_FILE if stage2 else POLICY_FILE)}",

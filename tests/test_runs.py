@@ -137,9 +137,16 @@ def test_checkpoints_are_written_atomically(tmp_path, monkeypatch):
 
 
 # --- stopping: signals, time, divergence -----------------------------------------------------------
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_a_signal_saves_a_checkpoint_and_says_how_to_resume(tmp_path, sig):
-    args = [sys.executable, "-m", "mujica.cli", "train", *cli_args(tmp_path, "iterations=100000", "save_interval=1000")]
+SHIPPED_POLICY = os.path.join(os.path.dirname(__file__), "..", "policies", "flat_move_p3o.pt")
+
+
+@pytest.mark.parametrize("command, sig", [("train", signal.SIGINT), ("train", signal.SIGTERM),
+                                          ("train-selector", signal.SIGTERM)])
+def test_a_signal_saves_a_checkpoint_says_how_to_resume_and_exits_non_zero(tmp_path, command, sig):
+    """Stopped by a signal, the run is saved and resumable, but not the iterations asked for: 128 + signum."""
+    policy = ["--policy", SHIPPED_POLICY] if command == "train-selector" else []
+    args = [sys.executable, "-m", "mujica.cli", command, *policy,
+            *cli_args(tmp_path, "iterations=100000", "save_interval=1000")]
     err = open(tmp_path / "stderr", "w+")
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=err, text=True,
                             env={**os.environ, "OMP_NUM_THREADS": "1"})
@@ -150,11 +157,12 @@ def test_a_signal_saves_a_checkpoint_and_says_how_to_resume(tmp_path, sig):
     proc.send_signal(sig)
     out, _ = proc.communicate(timeout=120)
     stderr = open(tmp_path / "stderr").read()
-    assert proc.returncode == 0, stderr
-    assert "Traceback" not in stderr and "stopped by a signal" in out and "mujica train --resume" in out
+    assert proc.returncode == 128 + sig, stderr
+    assert "Traceback" not in stderr and "stopped by a signal" in out and f"mujica {command} --resume" in out
     run_dir = json.loads(out.strip().splitlines()[-1])["run_dir"]
     path, _, header = checkpoint.latest_checkpoint(run_dir)
-    assert header["iteration"] >= 2 and os.path.exists(os.path.join(run_dir, "policy.pt"))
+    assert header["iteration"] >= 2
+    assert os.path.exists(os.path.join(run_dir, "selector.pt" if command == "train-selector" else "policy.pt"))
 
 
 def test_minutes_is_a_wall_time_budget_with_a_final_checkpoint(tmp_path):

@@ -32,6 +32,8 @@ _NAME = re.compile(r"^model_(\d+)\.pt$")
 class CheckpointError(ConfigError):
     """A checkpoint is missing, unreadable, foreign, of another schema or does not fit the run."""
 
+    label = ""  # the message names the file and what is wrong with it
+
 
 def atomic_save(obj, path: str) -> None:
     """Write `obj` with torch.save so that `path` holds the old file or the whole new one, on disk

@@ -24,6 +24,7 @@ from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 from mujica import robot
+from mujica.config import JobError
 from mujica.learn import checkpoint
 from mujica.learn.config import TrainConfig, constraint_scope
 from mujica.learn.estimator import EstimatorLearner
@@ -34,7 +35,7 @@ if TYPE_CHECKING:
     from mujica.env.env import MujicaEnv
 
 
-class TrainingDiverged(RuntimeError):
+class TrainingDiverged(JobError):
     """Training cannot go on: every robot's simulation failed, or a loss or weight is not finite."""
 
 

@@ -34,7 +34,7 @@ from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 from mujica import robot
-from mujica.config import Config, ConfigError, check_device_name, nested, param
+from mujica.config import Config, ConfigError, JobError, check_device_name, nested, param
 from mujica.env import observations
 from mujica.env.config import ClimbRewards, EnvConfig, MoveRewards, RecoverRewards, SkillRewards
 from mujica.env.rewards import tilt
@@ -514,7 +514,7 @@ class SelectorRunner:
                 for key, value in log.items():
                     logs[key].append(float(value))
         if bool(all_failed):
-            raise RuntimeError(f"stage 2 stopped in iteration {self.iteration + 1}: every robot's simulation failed in "
+            raise JobError(f"stage 2 stopped in iteration {self.iteration + 1}: every robot's simulation failed in "
                                f"one step; the last good checkpoint is {self.last_checkpoint or 'none yet'}")
         alg.compute_returns(obs)
         out = {key: sum(v) / len(v) for key, v in logs.items()}
@@ -625,7 +625,7 @@ class SelectorRunner:
                 learned = time.perf_counter()
                 bad = [k for k, v in losses.items() if not math.isfinite(v)]
                 if bad:
-                    raise RuntimeError(f"stage 2 stopped in iteration {self.iteration + 1}: non-finite {bad[0]}; the "
+                    raise JobError(f"stage 2 stopped in iteration {self.iteration + 1}: non-finite {bad[0]}; the "
                                        f"last good checkpoint is {self.last_checkpoint or 'none yet'}")
                 self.wall_s += learned - start
                 self._log(logs, losses, collected - start, learned - collected)
