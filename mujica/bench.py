@@ -428,10 +428,11 @@ def bench_methods(methods: tuple[str, ...] | None = None, budget_minutes: float 
         if _evaluated(eval_dir, run["budget"], sequential):
             continue
         label = f"{run['method']} seed {run['seed']}"
-        evaluate_policy(run["policy"], eval_dir, eval_cfg, label=label, quiet=quiet)
+        # not of the policy as it is now (_evaluated): replaced
+        evaluate_policy(run["policy"], eval_dir, eval_cfg, label=label, quiet=quiet, force=True)
         if sequential:
             run_sequential(run["policy"], eval_dir, episodes=sequential_episodes, cfg=eval_cfg, label=label,
-                           quiet=quiet)
+                           quiet=quiet, force=True)
     result["eval_dirs"] = eval_dirs
     result["report"] = write_report(eval_dirs, os.path.join(out, "report"))
     return result

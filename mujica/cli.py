@@ -204,12 +204,12 @@ def _eval(args) -> None:
     if args.sequential:
         result = run_sequential(args.policy, out, episodes=args.episodes, cfg=cfg, label=args.label, seed=args.course_seed,
                                 indicator="selector" if args.selector else args.indicator or "oracle",
-                                selector=args.selector)
+                                selector=args.selector, force=args.force)
         if result["selector"]:
             print(f"{'sequential':<18} {describe(result['selector'])}")
         _emit({k: result[k] for k in ("stages", "stage_success", "failures", "time_s")})
         return
-    result = evaluate_policy(args.policy, out, cfg, label=args.label)
+    result = evaluate_policy(args.policy, out, cfg, label=args.label, force=args.force)
     for cell in result["cells"]:
         print(f"{cell['task']:<18} level {cell['level']:>2}  success {cell['success']:.2f} +- {cell['success_std']:.2f}  "
               f"falls {cell['fall_rate']:.2f}  left lane {cell['off_lane_rate']:.2f}  violations {cell['violation_rate']:.4f}")
@@ -372,6 +372,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--num-threads", type=int, help="physics threads (default: one per core)")
     p.add_argument("--label", help="the policy's name in reports (default: its run folder)")
     p.add_argument("--out", help="output folder (default ./eval)")
+    p.add_argument("--force", action="store_true", help="replace an evaluation in --out (else refused), and one of "
+                                                        "another policy there")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="EvalConfig overrides, e.g. "
                    "task.climb_speed=0.8")
     p.set_defaults(func=_eval)

@@ -283,6 +283,8 @@ def test_sequential_writes_the_stage_table(policies, tmp_path):
     (["--levels", "0"], "evaluation level 0 is outside 1-10"),
     (["--levels", "11"], "evaluation level 11 is outside 1-10"),
     (["--indicator", "sometimes"], "indicator"),
+    (["--levels", "1", "1"], "level 1 is given twice"),
+    (["--tasks", "slope_moving", "slope_moving"], "task slope_moving is given twice"),
 ])
 def test_eval_refuses_bad_input_in_one_line_before_any_work(policies, tmp_path, capsys, args, message):
     with pytest.raises(SystemExit) as exit_:
@@ -304,6 +306,41 @@ def test_eval_refuses_a_file_that_is_not_a_policy_and_an_output_that_is_a_file(t
         cli.main(["eval", "--policy", policies["p3o"], "--out", str(blocker / "e")])
     with pytest.raises(ConfigError, match="indicator"):
         run_sequential(policies["p3o"], str(tmp_path / "s"), indicator="maybe")
+
+
+def _files(folder) -> dict:
+    return {f: open(os.path.join(folder, f), "rb").read() for f in sorted(os.listdir(folder))}
+
+
+def test_eval_never_replaces_an_evaluation_nor_mixes_two_policies_in_a_folder_unless_forced(policies, tmp_path):
+    cfg = EvalConfig(tasks=("slope_recovery",), levels=(1,), seeds=1, robots=1, num_threads=1)
+    out = str(tmp_path / "eval")
+    evaluate_policy(policies["p3o"], out, cfg, quiet=True)
+    before = _files(out)
+    with pytest.raises(ConfigError, match="holds an evaluation already .*results.json.*--force"):
+        evaluate_policy(policies["p3o"], out, cfg, quiet=True)
+    with pytest.raises(ConfigError, match="holds an evaluation of another policy .*one policy per folder"):
+        run_sequential(policies["ppo"], out, episodes=1, cfg=cfg, quiet=True)
+    assert _files(out) == before
+    run_sequential(policies["p3o"], out, episodes=1, cfg=cfg, quiet=True)  # the same policy's course: beside it
+    assert set(_files(out)) == {"results.json", "results.csv", "torque_speed.npz", "sequential.json"}
+    evaluate_policy(policies["ppo"], out, cfg, quiet=True, force=True)  # forced: the other policy's pieces go
+    assert set(_files(out)) == {"results.json", "results.csv", "torque_speed.npz"}
+    assert json.loads(_files(out)["results.json"])["policy"]["algo"] == "ppo"
+
+
+def test_an_interrupted_eval_writes_nothing_not_even_its_folder_and_says_so(policies, tmp_path, monkeypatch, capsys):
+    import mujica.evaluate.run as run
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(run, "run_task", interrupted)
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(["eval", "--policy", policies["p3o"], "--out", str(tmp_path / "e"), "--quick"])
+    assert exit_.value.code == 130 and not (tmp_path / "e").exists()
+    last = capsys.readouterr().err.strip().splitlines()[-1]  # after the progress bar's
+    assert last == "mujica eval: stopped by SIGINT: nothing was written to --out (an evaluation is written whole at its end)"
 
 
 def test_report_and_video_from_a_real_evaluation(policies, tmp_path):

@@ -13,7 +13,8 @@ selector and, per task, how it chose (mujica/evaluate/switching.py: the share of
 switches, how fast it answers a fall with recovery and a wall with climbing).
 
 Writes `results.json`, `results.csv` and `torque_speed.npz` (thigh joints' angle, speed, applied and
-desired torque, subsampled) into the output folder.
+desired torque, subsampled) into the output folder, all at once at the end (mujica/evaluate/folder.py:
+an evaluation there already, or one of another policy, is refused unless forced).
 """
 
 from __future__ import annotations
@@ -33,9 +34,11 @@ from mujica import robot
 from mujica.config import Config, ConfigError, check_output_dir, nested, param
 from mujica.env.config import EnvConfig
 from mujica.evaluate.tasks import EVAL_LEVELS, TASK, TASKS, TaskConfig, check_tasks, command_script, place_robots, task_layout
+from mujica.evaluate.folder import check_out
 from mujica.evaluate.switching import ChoiceLog
-from mujica.learn.policy import SIM_DT, Policy, load_policy, policy_env_config
+from mujica.learn.policy import SIM_DT, Policy, load_policy, policy_env_config, policy_fingerprint
 from mujica.learn.selector import Selector, check_pairing, fallen, load_selector
+from mujica.output import staged_set
 
 RESULTS_FORMAT, RESULTS_SCHEMA = "mujica-eval", 1
 EVAL_SEED_BASE = 1000  # evaluation seed s runs environment seed 1000 + s: apart from training's seeds
@@ -236,13 +239,17 @@ def summarize_cells(task: str, levels: list[int], runs: list[dict]) -> list[dict
     return cells
 
 
-def check_inputs(policy_path: str, out_dir: str, cfg: EvalConfig) -> tuple[Policy, Selector | None]:
-    """Everything that can be wrong, before any work: the policy file, the tasks, the folder, and the
-    selector's file and its pairing with the policy."""
+def check_inputs(policy_path: str, out_dir: str, cfg: EvalConfig, piece: str = "results",
+                 force: bool = False) -> tuple[Policy, Selector | None, list[str]]:
+    """Everything that can be wrong, before any work: the policy file, the tasks, the folder (an
+    evaluation there already, or another policy's: refused unless `force`), and the selector's file and
+    its pairing with the policy. Returns the policy, the selector and the entries of the folder the
+    evaluation will replace."""
     check_tasks(cfg.tasks, cfg.levels)
     check_output_dir(out_dir, "--out")
     policy = load_policy(policy_path)
-    return policy, check_selector(cfg.selector, policy, policy_path) if cfg.selector else None
+    replace = check_out(out_dir, piece, policy_record(policy_path, policy), force)
+    return policy, check_selector(cfg.selector, policy, policy_path) if cfg.selector else None, replace
 
 
 def check_selector(selector_path: str, policy: Policy, policy_path: str) -> Selector:
@@ -258,22 +265,16 @@ def selector_record(path: str, selector: Selector) -> dict:
             "trained_over": selector.spec["policy"]["path"]}
 
 
-def write_atomic(path: str, text: str) -> None:
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
 def evaluate_policy(policy_path: str, out_dir: str, cfg: EvalConfig | None = None, label: str | None = None,
-                    quiet: bool = False) -> dict:
-    """Run the protocol; write results.json, results.csv and torque_speed.npz into out_dir."""
+                    quiet: bool = False, force: bool = False) -> dict:
+    """Run the protocol; write results.json, results.csv and torque_speed.npz into out_dir, together at
+    the end (nothing, not even the folder, when it is stopped). An evaluation there already, or one of
+    another policy, is refused before any work unless `force` (then replaced)."""
     from mujica.evaluate.torque_speed import summarize
 
     cfg = cfg or EvalConfig()
-    policy, selector = check_inputs(policy_path, out_dir, cfg)
+    policy, selector, replace = check_inputs(policy_path, out_dir, cfg, "results", force)
     spec = policy.spec
-    os.makedirs(out_dir, exist_ok=True)
     tasks = [TASK[name] for name in cfg.tasks]
     total = sum(episode_steps(spec, cfg, task) for task in tasks) * cfg.seeds
     start = time.perf_counter()
@@ -296,31 +297,33 @@ def evaluate_policy(policy_path: str, out_dir: str, cfg: EvalConfig | None = Non
             keep = np.sort(rng.choice(count, size=min(count, cfg.torque_samples), replace=False))
             for key, value in pooled.items():
                 arrays[f"{task.name}/{key}"] = value[keep].astype(np.float32)
-    npz = os.path.join(out_dir, "torque_speed.npz")
-    np.savez_compressed(f"{npz}.tmp.npz", **arrays)
-    os.replace(f"{npz}.tmp.npz", npz)
-    results = {
-        "format": RESULTS_FORMAT, "schema": RESULTS_SCHEMA,
-        "policy": policy_record(policy_path, policy, label),
-        "protocol": {"tasks": list(cfg.tasks), "levels": list(cfg.levels), "seeds": list(range(cfg.seeds)),
-                     "robots": cfg.robots, "backend": cfg.backend, "indicator": cfg.indicator, "sampled": cfg.sampled,
-                     "quick": (cfg.seeds, tuple(cfg.levels), cfg.robots) == (QUICK["seeds"], QUICK["levels"], QUICK["robots"]),
-                     "config": cfg.to_dict()},
-        "time_s": round(time.perf_counter() - start, 1),
-        "diverged": diverged,
-        "cells": cells,
-        "torque_speed": {"file": "torque_speed.npz", "share_outside": summarize(npz)},
-        "selector": None if selector is None else {**selector_record(cfg.selector, selector), "tasks": switching},
-    }
-    write_atomic(os.path.join(out_dir, "results.json"), json.dumps(results, indent=1))
-    _write_csv(os.path.join(out_dir, "results.csv"), cells)
+    with staged_set(out_dir, replace, last=("results.json",)) as stage:  # the folder's set, whole or not at all
+        npz = os.path.join(stage, "torque_speed.npz")
+        np.savez_compressed(npz, **arrays)
+        results = {
+            "format": RESULTS_FORMAT, "schema": RESULTS_SCHEMA,
+            "policy": policy_record(policy_path, policy, label),
+            "protocol": {"tasks": list(cfg.tasks), "levels": list(cfg.levels), "seeds": list(range(cfg.seeds)),
+                         "robots": cfg.robots, "backend": cfg.backend, "indicator": cfg.indicator, "sampled": cfg.sampled,
+                         "quick": (cfg.seeds, tuple(cfg.levels), cfg.robots) == (QUICK["seeds"], QUICK["levels"], QUICK["robots"]),
+                         "config": cfg.to_dict()},
+            "time_s": round(time.perf_counter() - start, 1),
+            "diverged": diverged,
+            "cells": cells,
+            "torque_speed": {"file": "torque_speed.npz", "share_outside": summarize(npz)},
+            "selector": None if selector is None else {**selector_record(cfg.selector, selector), "tasks": switching},
+        }
+        with open(os.path.join(stage, "results.json"), "w") as f:
+            f.write(json.dumps(results, indent=1))
+        _write_csv(os.path.join(stage, "results.csv"), cells)
     return results
 
 
 def policy_record(path: str, policy: Policy, label: str | None = None) -> dict:
-    """What an evaluation file says of its policy: path, label, algorithm, training budget."""
+    """What an evaluation file says of its policy: path, label, algorithm, the fingerprint of its
+    networks (what tells two policies apart, whatever their paths), training budget."""
     return {"path": os.path.abspath(path), "label": label or _label(path), "algo": policy.spec.get("algo"),
-            "budget": policy.budget}
+            "fingerprint": policy_fingerprint(policy), "budget": policy.budget}
 
 
 def _label(path: str) -> str:
@@ -334,8 +337,7 @@ CSV_FIELDS = ("task", "level", "success", "success_std", "fall_rate", "off_lane_
 
 
 def _write_csv(path: str, cells: list[dict]) -> None:
-    tmp = f"{path}.tmp"
-    with open(tmp, "w", newline="") as f:
+    with open(path, "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=CSV_FIELDS)
         writer.writeheader()
         for cell in cells:
@@ -343,4 +345,3 @@ def _write_csv(path: str, cells: list[dict]) -> None:
             row.update(cell["estimator"] or {})
             writer.writerow({k: ("" if v is None or (isinstance(v, float) and math.isnan(v)) else v)
                              for k, v in row.items() if k in CSV_FIELDS})
-    os.replace(tmp, path)

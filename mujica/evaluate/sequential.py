@@ -36,11 +36,13 @@ from mujica.config import ConfigError, check_output_dir
 from mujica.env.rewards import tilt
 from mujica.env.skills import SKILLS
 from mujica.env.success import is_on_platform, is_standing
-from mujica.evaluate.run import EvalConfig, check_selector, env_config, policy_record, selector_record, write_atomic
+from mujica.evaluate.folder import check_out
+from mujica.evaluate.run import EvalConfig, check_selector, env_config, policy_record, selector_record
 from mujica.evaluate.switching import ChoiceLog, choice_shares
 from mujica.evaluate.tasks import LEAD, TASK, climb_commands, move_commands, training_level
 from mujica.learn.policy import load_policy
 from mujica.learn.selector import fallen, load_selector
+from mujica.output import staged_set
 from mujica.terrain import STEP_WIDTH, Feature, Layout, pit_depth, stairs_step_height
 
 STAGES = ("stair_recovery", "stair_climbing", "platform_climbing")
@@ -117,9 +119,10 @@ def selector_choices(choices: ChoiceLog, stages: torch.Tensor, dt: float) -> dic
 
 def run_sequential(policy_path: str, out_dir: str, episodes: int = 100, indicator: str = "oracle",
                    cfg: EvalConfig | None = None, stage_window_s: float = 3.0, label: str | None = None,
-                   seed: int = 0, quiet: bool = False, selector: str | None = None) -> dict:
-    """Run the course `episodes` times (one robot each, all at once); write sequential.json.
-    indicator "selector": the selector file `selector` chooses zeta."""
+                   seed: int = 0, quiet: bool = False, selector: str | None = None, force: bool = False) -> dict:
+    """Run the course `episodes` times (one robot each, all at once); write sequential.json at the end.
+    indicator "selector": the selector file `selector` chooses zeta. A sequential.json there already,
+    or an evaluation of another policy, is refused before any work unless `force` (then replaced)."""
     from mujica.env import MujicaEnv
 
     if indicator not in INDICATORS:
@@ -131,6 +134,7 @@ def run_sequential(policy_path: str, out_dir: str, episodes: int = 100, indicato
     cfg = cfg or EvalConfig()
     stage1 = load_policy(policy_path)
     spec = stage1.spec
+    replace = check_out(out_dir, "sequential", policy_record(policy_path, stage1), force)
     if selector:
         check_selector(selector, stage1, policy_path)
     start_time = time.perf_counter()
@@ -216,6 +220,7 @@ def run_sequential(policy_path: str, out_dir: str, episodes: int = 100, indicato
         "selector": None if chooser is None else {**selector_record(selector, chooser),
                                                   **selector_choices(choices, torch.stack(stages), dt)},
     }
-    os.makedirs(out_dir, exist_ok=True)
-    write_atomic(os.path.join(out_dir, "sequential.json"), json.dumps(results, indent=1))
+    with staged_set(out_dir, replace) as stage:  # the folder made, and the file written, only now
+        with open(os.path.join(stage, "sequential.json"), "w") as f:
+            f.write(json.dumps(results, indent=1))
     return results

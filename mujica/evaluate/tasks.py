@@ -108,6 +108,10 @@ def check_tasks(tasks, levels) -> None:
         raise ConfigError(f"evaluation level {odd[0]} is outside 1-10")
     if not tasks or not levels:
         raise ConfigError("no tasks or no levels to evaluate")
+    for what, given in (("task", list(tasks)), ("level", list(levels))):
+        twice = [x for k, x in enumerate(given) if x in given[:k]]
+        if twice:  # each would be run, and counted, twice
+            raise ConfigError(f"{what} {twice[0]} is given twice")
 
 
 def task_layout(task: Task, levels: list[int], cfg: TaskConfig) -> Layout:
