@@ -13,10 +13,10 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import shutil
 
 from mujica.config import ConfigError, check_output_dir
+from mujica.evaluate.report import report_files
 from mujica.learn import checkpoint
 from mujica.learn.policy import load_policy, save_policy
 from mujica.learn.selector import SELECTOR_ALGO, load_selector, save_selector
@@ -39,14 +39,6 @@ def _describe(out_dir: str, name: str, present: list[str]) -> str:
         return f"{', '.join(present)}: {what} shipped from {card.get('source', 'an unknown source')}"
     except (OSError, ValueError, AttributeError):
         return ", ".join(present)
-
-
-def report_files(report_dir: str) -> list[str]:
-    """report.md and the figures it shows: what a report is (older figures in its folder are not)."""
-    with open(os.path.join(report_dir, "report.md")) as f:
-        text = f.read()
-    figures = dict.fromkeys(re.findall(r"!\[[^\]]*\]\(([^)\s]+)\)", text))
-    return ["report.md", *(f for f in figures if os.path.isfile(os.path.join(report_dir, f)))]
 
 
 def ship(source: str, name: str, out_dir: str = "policies", eval_dir: str | None = None,

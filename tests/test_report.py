@@ -192,7 +192,7 @@ def test_training_seeds_of_a_method_become_one_line_with_their_spread(tmp_path):
     assert any(line.startswith(row) for line in text.splitlines()), row
     assert "| vanilla-ppo | 2 | 0.13 ± 0.00 |" in text  # equal seeds (0.5 - 0.08 k over levels 1-6): no spread
     assert "| solo | 1 | 0.13 | 0.13 |" in text  # one seed: no spread to show
-    evals = [report._load(f) for f in folders[:2]]
+    evals = [ev for f in folders[:2] for ev in report._load(f)]
     report._assign_labels(evals)
     cells = report._method_cells(evals, "slope_recovery")
     # level 1: seeds 0.92 and 0.72; sample std of two values = |a - b| / sqrt(2)
@@ -220,3 +220,27 @@ def test_out_dir_that_cannot_be_created_raises(tmp_path):
     (tmp_path / "file").write_text("")
     with pytest.raises(ConfigError):
         report.write_report([good], str(tmp_path / "file" / "out"))
+
+
+def test_a_sequential_result_of_another_policy_is_not_credited_to_the_folder_s_evaluation(tmp_path):
+    seq = {"stages": ["stair_recovery", "stair_climbing", "platform_climbing"], "episodes": 10,
+           "stage_success": [0.5, 0.4, 0.3], "indicator": "oracle",
+           "policy": {"path": "runs/other/model.pt", "label": "other", "fingerprint": "f2"}}
+    results = _results("evaluated", "p3o", 1, 1.0, False)
+    results["policy"]["fingerprint"] = "f1"
+    text = open(report.write_report([_folder(tmp_path, "mixed", results, seq)], str(tmp_path / "r"))).read()
+    assert "| oracle indicator | other | 50% | 40% | 30% | 10 |" in text  # the course's own policy
+    assert "| evaluated | 50%" not in text
+    same = dict(seq, policy=dict(results["policy"]))  # the same policy's course stays its row
+    text = open(report.write_report([_folder(tmp_path, "one", results, same)], str(tmp_path / "r2"))).read()
+    assert "| oracle indicator | evaluated | 50% | 40% | 30% | 10 |" in text
+
+
+def test_a_report_written_over_an_older_one_leaves_none_of_its_figures(tmp_path):
+    out = tmp_path / "report"
+    out.mkdir()
+    (out / "report.md").write_text("# old\n\n![old](torque_speed_gone.png)\n")
+    (out / "torque_speed_gone.png").write_bytes(b"old figure")
+    (out / "notes.txt").write_text("mine")  # not the report's: kept
+    report.write_report([_folder(tmp_path, "a", _results("a", "p3o", 1, 1.0, False))], str(out))
+    assert sorted(os.listdir(out)) == ["notes.txt", "report.md", "success_vs_level.png"]

@@ -18,8 +18,10 @@ import re
 
 import numpy as np
 
-from mujica.config import ConfigError
+from mujica.config import ConfigError, check_output_dir
 from mujica.evaluate import torque_speed
+from mujica.evaluate.folder import same_policy
+from mujica.output import staged_set
 
 FORMAT, SCHEMA = "mujica-eval", 1
 LEVELS = range(1, 11)
@@ -66,12 +68,14 @@ def _read_json(path: str, folder: str) -> dict:
     return data
 
 
-def _load(folder: str) -> Evaluation:
+def _load(folder: str) -> list[Evaluation]:
+    """The folder's evaluation; two when its sequential.json is of another policy than its results.json
+    (each row is then credited to the policy its own file names)."""
     path, seq_path = os.path.join(folder, "results.json"), os.path.join(folder, "sequential.json")
     if not os.path.isfile(path):
         if not os.path.isfile(seq_path):
             raise ConfigError(f"{folder}: no results.json or sequential.json (not a `mujica eval` folder)")
-        return Evaluation(folder, None, _load_sequential(seq_path, folder), None, None)
+        return [Evaluation(folder, None, _load_sequential(seq_path, folder), None, None)]
     results = _read_json(path, folder)
     if results.get("format") != FORMAT or results.get("schema") != SCHEMA:
         raise ConfigError(f"{folder}: results.json is format {results.get('format')!r} schema "
@@ -87,7 +91,9 @@ def _load(folder: str) -> Evaluation:
         shares = torque_speed.summarize(npz)  # recomputed: the samples are the ground truth
     else:
         npz, shares = None, ts.get("share_outside") or None
-    return Evaluation(folder, results, sequential, npz, shares)
+    if sequential is not None and not same_policy(results.get("policy"), sequential.get("policy")):
+        return [Evaluation(folder, results, None, npz, shares), Evaluation(folder, None, sequential, None, None)]
+    return [Evaluation(folder, results, sequential, npz, shares)]
 
 
 def _load_sequential(path: str, folder: str) -> dict:
@@ -481,18 +487,29 @@ def _torque_section(evals: list[Evaluation], figures: dict[str, str]) -> str | N
 # ---------------------------------------------------------------- entry point
 
 
+def report_files(report_dir: str) -> list[str]:
+    """report.md and the figures it shows: what a report is (older figures in its folder are not)."""
+    with open(os.path.join(report_dir, "report.md")) as f:
+        text = f.read()
+    figures = dict.fromkeys(re.findall(r"!\[[^\]]*\]\(([^)\s]+)\)", text))
+    return ["report.md", *(f for f in figures if os.path.basename(f) == f and os.path.isfile(os.path.join(report_dir, f)))]
+
 def write_report(eval_dirs: list[str], out_dir: str) -> str:
     """Read every evaluation folder, then write report.md and its figures into out_dir.
     Returns the path of report.md. Bad folders raise ConfigError before anything is written."""
     if not eval_dirs:
         raise ConfigError("no evaluation folders given")
-    evals = [_load(d) for d in eval_dirs]  # all checks first: a bad folder writes nothing
+    evals = [ev for d in eval_dirs for ev in _load(d)]  # all checks first: a bad folder writes nothing
     _assign_labels(evals)
     scored = [ev for ev in evals if ev.results is not None]  # the others hold a sequential.json alone
-    try:
-        os.makedirs(out_dir, exist_ok=True)
-    except OSError as e:
-        raise ConfigError(f"{out_dir}: cannot create the report folder ({e})") from None
+    check_output_dir(out_dir, "--out")
+    old = report_files(out_dir) if os.path.isfile(os.path.join(out_dir, "report.md")) else []
+    with staged_set(out_dir, replace=old, last=("report.md",)) as stage:  # an older report's figures go with it
+        _write(evals, scored, stage)
+    return os.path.join(out_dir, "report.md")
+
+
+def _write(evals: list[Evaluation], scored: list[Evaluation], out_dir: str) -> None:
 
     figures = {}
     groups = _by_method(scored)
@@ -519,7 +536,5 @@ def write_report(eval_dirs: list[str], out_dir: str) -> str:
         _selector_section(evals),
         _torque_section(scored, figures),
     ]
-    path = os.path.join(out_dir, "report.md")
-    with open(path, "w") as f:
+    with open(os.path.join(out_dir, "report.md"), "w") as f:
         f.write("\n\n".join(s for s in sections if s) + "\n")
-    return path
