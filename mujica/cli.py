@@ -227,8 +227,8 @@ def _report(args) -> None:
 def _play(args) -> None:
     from mujica.evaluate.play import play
 
-    print(json.dumps(play(args.policy, args.task, args.level, out=args.out, viewer=args.viewer, seed=args.seed,
-                          fps=args.fps, seconds=args.seconds, selector=args.selector)))
+    _emit(play(args.policy, args.task, args.level, out=args.out, viewer=args.viewer, seed=args.seed, fps=args.fps,
+               seconds=args.seconds, selector=args.selector))
 
 
 def _export(args) -> None:

@@ -63,10 +63,10 @@ def atomic_file(path: str, keep_partial: bool = False) -> Iterator[str]:
     partial file removed, or with `keep_partial` kept as NAME.partial.SUFFIX (a video up to the stop)."""
     folder, base = os.path.split(os.path.abspath(path))
     stem, suffix = os.path.splitext(base)
-    os.makedirs(folder, exist_ok=True)
-    if keep_partial:
-        tmp = os.path.join(folder, f"{stem}.partial{suffix}")
+    if keep_partial:  # made by its writer (a video recorder), folder included, or not at all
+        tmp = os.path.join(os.path.dirname(path), f"{stem}.partial{suffix}")  # named as the user named `path`
     else:
+        os.makedirs(folder, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{stem}.", suffix=f".tmp{suffix}", dir=folder)
         os.close(fd)
     try:
@@ -76,7 +76,7 @@ def atomic_file(path: str, keep_partial: bool = False) -> Iterator[str]:
         if not kept and os.path.lexists(tmp):
             os.remove(tmp)
         unchanged = f"'{path}' is as it was" if os.path.exists(path) else f"'{path}' was not written"
-        _noted(err, f"the partial file is '{os.path.relpath(tmp)}'; {unchanged}" if kept else unchanged)
+        _noted(err, f"the partial file is '{tmp}'; {unchanged}" if kept else unchanged)
         raise
     if os.path.isfile(tmp):
         os.chmod(tmp, 0o644)  # mkstemp's owner-only mode: an output is meant to be read by others

@@ -9,6 +9,7 @@ says how it chose (mujica/evaluate/switching.py).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 
@@ -19,21 +20,44 @@ from mujica.evaluate.switching import ChoiceLog
 from mujica.evaluate.tasks import TASK, check_tasks, training_level
 from mujica.learn.policy import load_policy
 from mujica.learn.selector import fallen, load_selector
+from mujica.output import atomic_file
 
 
 def play(policy_path: str, task: str, level: int, out: str | None = None, viewer: bool = False, seed: int = 0,
          fps: int = 25, seconds: float | None = None, width: int = 640, height: int = 480,
          cfg: EvalConfig | None = None, selector: str | None = None) -> dict:
     """One episode of `task` at evaluation `level`; returns its record (success, fall, ...). `selector`:
-    a selector file that chooses the skill indicator (default: the task's skill)."""
+    a selector file that chooses the skill indicator (default: the task's skill). The video `out` is
+    written as NAME.partial.mp4 and renamed onto `out` once the episode is whole: a stopped one leaves
+    `out` as it was and the partial video named so."""
+    if out is not None:
+        check_output_file(out, "--out", (".mp4",))
+    with atomic_file(out, keep_partial=True) if out is not None else contextlib.nullcontext() as video:
+        return {**_episode(policy_path, task, level, video, viewer, seed, fps, seconds, width, height, cfg, selector),
+                "out": out}
+
+
+def check_fps(fps: int, policy_dt: float) -> None:
+    """A video frame rate the policy's steps divide (50, 25, 10, ... at 50 Hz), refused in one line."""
+    from mujica.evaluate.video import frame_every
+
+    try:
+        frame_every(policy_dt, fps)
+    except ValueError as err:
+        raise ConfigError(f"--fps {fps}: {err}") from None
+
+
+def _episode(policy_path: str, task: str, level: int, out: str | None = None, viewer: bool = False, seed: int = 0,
+             fps: int = 25, seconds: float | None = None, width: int = 640, height: int = 480,
+             cfg: EvalConfig | None = None, selector: str | None = None) -> dict:
     from mujica.evaluate.video import VideoRecorder, frame_every, open_viewer
 
     check_tasks([task], [level])
     if out is None and not viewer:
         raise ConfigError("play needs --out FILE.mp4 or --viewer")
-    if out is not None:
-        check_output_file(out, "--out", (".mp4",))
     stage1 = load_policy(policy_path)
+    if out is not None:
+        check_fps(fps, stage1.spec["control_dt"])
     if selector:
         check_selector(selector, stage1, policy_path)
     cfg = dataclasses.replace(cfg or EvalConfig(), levels=(level,), robots=1, num_threads=1)
