@@ -169,7 +169,7 @@ def _curves(args) -> None:
     runs = parse_runs(args.runs)
     curves = learning_curves(runs, args.tasks, args.levels, args.robots, args.tags, args.out, args.every,
                              args.until, args.smooth, args.seed, args.sequential)
-    _emit({"out": args.out, "checkpoints": len(curves["scores"])})
+    _emit({"out": args.out, "checkpoints": len(curves["scores"]), "skipped": len(curves["skipped"])})
 
 
 def _eval_config(args):

@@ -102,3 +102,45 @@ def test_curves_needs_something_to_show(tiny_runs, tmp_path):
     with pytest.raises(SystemExit, match="needs --tasks or --sequential to score checkpoints, --tags to plot, or both"):
         cli.main(["curves", tiny_runs["p3o"].log_dir, "--out", str(tmp_path / "c.png")])
     assert not (tmp_path / "c.png").exists()
+
+
+def test_an_unreadable_checkpoint_is_skipped_and_the_scores_are_written_as_they_come(tiny_runs, tmp_path, monkeypatch,
+                                                                                      capsys):
+    """One broken checkpoint costs only itself; a stop keeps every score computed before it."""
+    import mujica.evaluate.curves as curves_module
+
+    run = str(tmp_path / "run")
+    shutil.copytree(tiny_runs["p3o"].log_dir, run)
+    with open(os.path.join(run, "model_1.pt"), "wb") as f:
+        f.write(b"half a checkpoint")
+    shutil.copy(os.path.join(run, "model_2.pt"), os.path.join(run, "model_3.pt"))
+    real, calls = curves_module.score_checkpoint, []
+
+    def stopped_at_the_third(path, *args):
+        calls.append(path)
+        if path.endswith("model_3.pt"):
+            raise KeyboardInterrupt  # Ctrl-C while the last checkpoint is scored
+        return real(path, *args)
+
+    monkeypatch.setattr(curves_module, "score_checkpoint", stopped_at_the_third)
+    out = str(tmp_path / "c.png")
+    with pytest.raises(KeyboardInterrupt) as caught:
+        learning_curves(parse_runs([f"a={run}"]), ["slope_recovery"], [1], robots=1, tags=[], out=out)
+    assert "the scores of 1 checkpoints are in" in caught.value.__notes__[0]
+    assert len(calls) == 3  # the broken one tried and skipped, the run went on to the next
+    saved = json.load(open(tmp_path / "c.json"))
+    assert [s["iteration"] for s in saved["scores"]] == [2]
+    assert [s["iteration"] for s in saved["skipped"]] == [1] and "cannot be read" in saved["skipped"][0]["why"]
+    assert "skipped iteration 1" in capsys.readouterr().err
+    assert (tmp_path / "c.csv").read_text().count("\n") == 2 and not os.path.exists(out)
+
+
+def test_a_tag_no_run_logged_is_refused_in_one_line_before_any_scoring(tiny_runs, tmp_path):
+    from mujica import cli
+
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(["curves", tiny_runs["p3o"].log_dir, "--tasks", "slope_recovery", "--tags", "nosuchtag",
+                  "--out", str(tmp_path / "c.png")])
+    message = str(exit_.value)
+    assert message.startswith("mujica: config error: --tags 'nosuchtag': no run logged it") and "\n" not in message
+    assert os.listdir(tmp_path) == []

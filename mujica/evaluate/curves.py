@@ -20,12 +20,14 @@ import dataclasses
 import fnmatch
 import json
 import os
+import sys
 
 import numpy as np
 
 from mujica.config import ConfigError
 from mujica.evaluate.sequential import STAGES
-from mujica.learn.checkpoint import checkpoint_files
+from mujica.learn.checkpoint import CheckpointError, checkpoint_files
+from mujica.output import atomic_file
 
 SEQUENTIAL = "sequential"  # the course's scores among a checkpoint's tasks
 
@@ -130,47 +132,80 @@ def learning_curves(runs: dict[str, list[str]], tasks: list[str], levels: list[i
     """Score every checkpoint (none without tasks) on evaluation seed `seed`, plot success per task
     (one panel per task and level) and the tags (trailing mean over `smooth` iterations) against
     environment steps, up to iteration `until`; writes `out` (.png), and beside it .json and .csv with
-    the numbers. A checkpoint chosen by these scores is then evaluated on other seeds: `mujica eval
-    --seeds N` uses 0..N-1, so choosing on seed 0 would choose on the report's own episodes."""
+    the numbers, those two after every checkpoint scored (a stop keeps what was scored). A checkpoint
+    that cannot be read is skipped with a warning (`skipped`). A tag no run logged is refused before any
+    work. A checkpoint chosen by these scores is then evaluated on other seeds: `mujica eval --seeds N`
+    uses 0..N-1, so choosing on seed 0 would choose on the report's own episodes."""
     from tqdm import tqdm
 
+    curves = {"tasks": tasks, "levels": levels, "robots": robots, "scores": [], "skipped": [],
+              "tags": tag_series(runs, tags, until, smooth), "labels": list(runs), "until": until, "smooth": smooth,
+              "seed": seed, "sequential": sequential}
+    stem = os.path.splitext(out)[0]
     todo = [(label, folder, it, path) for label, folders in runs.items() for folder in folders
             for it, path in (checkpoints(folder, every, until) if tasks or sequential else [])]
-    scores = []
-    for label, folder, it, path in tqdm(todo, desc="checkpoints", unit="ckpt"):
-        scores.append({"label": label, "run": folder, "iteration": it,
-                       **score_checkpoint(path, tasks, levels, robots, seed, sequential)})
-    curves = {"tasks": tasks, "levels": levels, "robots": robots, "scores": scores, "tags": {},
-              "labels": list(runs), "until": until, "smooth": smooth, "seed": seed, "sequential": sequential}
+    try:
+        for label, folder, it, path in tqdm(todo, desc="checkpoints", unit="ckpt"):
+            try:
+                score = score_checkpoint(path, tasks, levels, robots, seed, sequential)
+            except CheckpointError as err:  # one bad file does not cost the others' scores
+                tqdm.write(f"mujica curves: skipped iteration {it} of {folder}: {err}", file=sys.stderr)
+                curves["skipped"].append({"label": label, "run": folder, "iteration": it, "why": str(err)})
+                continue
+            curves["scores"].append({"label": label, "run": folder, "iteration": it, **score})
+            _write_numbers(curves, stem)
+    except KeyboardInterrupt as err:
+        if curves["scores"]:
+            err.add_note(f"the scores of {len(curves['scores'])} checkpoints are in {stem}.json and {stem}.csv; "
+                         f"no plot was written")
+        raise
+    _plot(curves, out)
+    _write_numbers(curves, stem)
+    return curves
+
+
+def tag_series(runs: dict[str, list[str]], tags: list[str], until: int | None, smooth: int) -> dict:
+    """{tag: [{label, run, steps, values}]} of every run that logged it; a tag none logged is refused."""
+    series: dict[str, list] = {}
+    logged: set[str] = set()
     for label, folders in runs.items():
-        for folder in folders:
+        for folder in folders if tags else []:
             scalars = read_scalars(folder)
+            logged |= set(scalars)
             steps = steps_per_iteration(folder)
             for tag in tags:
-                series = scalar(scalars, tag)
-                if series is not None:
-                    keep = series[0] <= until if until is not None else np.ones(len(series[0]), dtype=bool)
-                    curves["tags"].setdefault(tag, []).append(
-                        {"label": label, "run": folder, "steps": ((series[0][keep] + 1) * steps).tolist(),
-                         "values": smoothed(series[1][keep], smooth).tolist()})
-    _plot(curves, out)
-    stem = os.path.splitext(out)[0]
-    with open(f"{stem}.json", "w") as f:
+                found = scalar(scalars, tag)
+                if found is not None:
+                    keep = found[0] <= until if until is not None else np.ones(len(found[0]), dtype=bool)
+                    series.setdefault(tag, []).append(
+                        {"label": label, "run": folder, "steps": ((found[0][keep] + 1) * steps).tolist(),
+                         "values": smoothed(found[1][keep], smooth).tolist()})
+    missing = [t for t in tags if t not in series]
+    if missing:
+        known = sorted(logged)
+        raise ConfigError(f"--tags {missing[0]!r}: no run logged it (they log e.g. {', '.join(known[:4])}"
+                          f"{', ...' if len(known) > 4 else ''})")
+    return series
+
+
+def _write_numbers(curves: dict, stem: str) -> None:
+    """The scores (and tags) as .json and as .csv rows, each file replaced whole."""
+    tasks, sequential = curves["tasks"], curves["sequential"]
+    with atomic_file(f"{stem}.json") as tmp, open(tmp, "w") as f:
         json.dump(curves, f, indent=1)
-    with open(f"{stem}.csv", "w", newline="") as f:
+    with atomic_file(f"{stem}.csv") as tmp, open(tmp, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["label", "run", "iteration", "env_steps", "task", "level", "success", "violation_rate", "fall_rate",
                     "fall_response"])
-        for s in scores:
+        for s in curves["scores"]:
             for task in tasks:
-                for k, level in enumerate(levels):
+                for k, level in enumerate(curves["levels"]):
                     w.writerow([s["label"], s["run"], s["iteration"], s["steps"], task, level, s[task]["success"][k],
                                 s[task]["violation_rate"][k], s[task]["fall_rate"][k], s[task].get("fall_response")])
             if sequential:  # one row per course stage, its stage-wise success
                 for k, stage in enumerate(STAGES):
                     w.writerow([s["label"], s["run"], s["iteration"], s["steps"], SEQUENTIAL, stage,
                                 s[SEQUENTIAL]["success"][k], "", "", s[SEQUENTIAL]["fall_response"]])
-    return curves
 
 
 def steps_per_iteration(run_dir: str) -> int:
