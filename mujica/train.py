@@ -38,7 +38,8 @@ def check_runnable(cfg: TrainConfig | SelectorConfig) -> None:
             raise ConfigError("config field 'SelectorConfig.policy' must name the stage-1 policy (--policy)")
         path = resolve_policy(cfg.policy)
         if not os.path.isfile(path):
-            raise checkpoint.CheckpointError(f"--policy '{cfg.policy}': no policy file or checkpoint there")
+            where = checkpoint.folder_hint(path) if os.path.isdir(path) else ""
+            raise checkpoint.CheckpointError(f"--policy '{cfg.policy}': no policy file or checkpoint there{where}")
     for field, name in (("device", cfg.device), ("env.sim_device", cfg.env.sim_device)):
         if name.startswith("cuda") and not torch.cuda.is_available():
             raise ConfigError(f"{field}={name!r}: this machine has no CUDA device")

@@ -60,3 +60,29 @@ def test_ctrl_c_during_play_keeps_the_old_video_and_names_the_partial_one(tmp_pa
     import imageio.v3 as imageio
 
     assert 0 < imageio.imread(partial).shape[0] < 200  # a playable video of what was recorded, not 20 s
+
+
+# --- load errors that name the cause -------------------------------------------------------------
+def test_a_wrong_file_is_named_for_what_it_is_and_what_to_pass_instead(tiny_runs, tiny_selector, tmp_path):
+    import glob
+
+    selector_pt, policy_pt = tiny_selector
+    stage2_checkpoint = sorted(glob.glob(os.path.join(os.path.dirname(selector_pt), "model_*.pt")))[-1]
+    run = tiny_runs["p3o"].log_dir
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(open(policy_pt, "rb").read()[:20_000])
+    cases = [
+        (["--policy", policy_pt, "--selector", policy_pt],
+         f"'{policy_pt}' is a stage-1 policy file, not a skill selector: give it as --policy"),
+        (["--policy", stage2_checkpoint],
+         f"'{stage2_checkpoint}' is a stage-2 (skill selector) checkpoint, not a policy: give it as --selector, "
+         f"with the policy it drives, '{policy_pt}', as --policy"),
+        (["--policy", str(truncated)], f"'{truncated}' cannot be read as a policy file: truncated or corrupt"),
+        (["--policy", run], f"'{run}' is a folder, not a policy file: pass its policy.pt "
+                            f"('{os.path.join(run, 'policy.pt')}') as --policy"),
+    ]
+    for args, expected in cases:
+        with pytest.raises(SystemExit) as exit_:
+            cli.main(["eval", *args, "--out", str(tmp_path / "e")])
+        assert _one_line(exit_).startswith(f"mujica: {expected}"), (args, str(exit_.value))
+    assert not (tmp_path / "e").exists()

@@ -119,26 +119,42 @@ def save_checkpoint(path: str, state: dict, *, algo: str, config: dict, iteratio
 
 
 SELECTOR_FORMAT = "mujica-selector"  # a stage-2 selector file (learn/selector.py), which a policy reader refuses by name
+SELECTOR_ALGO = "selector"  # a stage-2 checkpoint's header algo, likewise
+RUN_FILES = {"policy.pt": "--policy", "selector.pt": "--selector"}  # what a finished run folder holds, for which option
+
+
+def folder_hint(path: str) -> str:
+    """What to pass instead of a folder: its policy or selector file, else its newest checkpoint."""
+    found = [f"its {name} ('{os.path.join(path, name)}') as {option}" for name, option in RUN_FILES.items()
+             if os.path.isfile(os.path.join(path, name))]
+    if not found and (files := checkpoint_files(path)):
+        found = [f"one of its checkpoints, e.g. '{files[-1][1]}'"]
+    return f": pass {' or '.join(found)}" if found else ""
 
 
 def read_file(path: str, what: str, map_location=None):
-    """The object torch saved in one of our own files; CheckpointError when missing or unreadable."""
+    """The object torch saved in one of our own files; CheckpointError in one line when it is missing,
+    a folder (naming the file in it to pass), or unreadable (truncated, or no file torch wrote)."""
+    if os.path.isdir(path):
+        raise CheckpointError(f"'{path}' is a folder, not a {what} file{folder_hint(path)}")
     if not os.path.isfile(path):
         raise CheckpointError(f"no {what} file '{path}'")
     try:
         return torch.load(path, weights_only=False, map_location=map_location)  # our own files only
-    except Exception as err:
-        raise CheckpointError(f"'{path}' cannot be read ({type(err).__name__}: {err})") from err
+    except Exception as err:  # torch raises many kinds for a truncated or foreign file
+        with open(path, "rb") as f:
+            head = f.read(4)
+        begun = head == b"PK\x03\x04" or head[:1] == b"\x80"  # torch's zip archive, or its older pickle
+        why = ("empty" if not head else "truncated or corrupt (copied or written only in part?)" if begun
+               else "not a file torch saved")
+        detail = str(err).strip().splitlines()[0].split(". ")[0][:120] if str(err).strip() else ""
+        raise CheckpointError(f"'{path}' cannot be read as a {what} file: {why} ({type(err).__name__}"
+                              f"{': ' + detail if detail else ''})") from err
 
 
 def load_checkpoint(path: str, map_location=None) -> tuple[dict, dict]:
     """(state, header) of a checkpoint; CheckpointError with one line saying why it cannot be used."""
-    if not os.path.isfile(path):
-        raise CheckpointError(f"no checkpoint file '{path}'")
-    try:
-        state = torch.load(path, weights_only=False, map_location=map_location)  # our own files only
-    except Exception as err:  # torch raises many kinds for a truncated or foreign file
-        raise CheckpointError(f"checkpoint '{path}' cannot be read ({type(err).__name__}: {err})") from err
+    state = read_file(path, "checkpoint", map_location)
     return state, checked_header(state, path)
 
 

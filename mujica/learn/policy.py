@@ -20,8 +20,8 @@ from mujica import robot
 from mujica.config import ConfigError
 from mujica.env import observations
 from mujica.env.config import EnvConfig, ObsConfig, RandomizationConfig
-from mujica.learn.checkpoint import (SELECTOR_FORMAT, WARM_START_FIELDS, CheckpointError, atomic_save, load_checkpoint,
-                                     load_warm_start, read_file)
+from mujica.learn.checkpoint import (SELECTOR_ALGO, SELECTOR_FORMAT, WARM_START_FIELDS, CheckpointError, atomic_save,
+                                     checked_header, load_warm_start, read_file)
 from mujica.learn.estimator import ContextEstimator, EstimatorConfig, ObservationHistory, StateEstimator, make_estimator
 from mujica.motor import MotorConfig
 
@@ -290,7 +290,11 @@ def load_policy(path: str, num_envs: int = 1, device: str = "cpu", sampled: bool
         parts = (state["spec"], state["actor"], state["normalizer"], state["estimator"], state["noise_std"])
         budget = state["budget"]
     else:
-        state, header = load_checkpoint(path, map_location=device)
+        header = checked_header(state, path)
+        if header["algo"] == SELECTOR_ALGO:  # its config is a SelectorConfig: say what it is, not what it lacks
+            drives = (state.get("spec") or {}).get("policy", {}).get("path")
+            raise CheckpointError(f"'{path}' is a stage-2 (skill selector) checkpoint, not a policy: give it as "
+                                  f"--selector" + (f", with the policy it drives, '{drives}', as --policy" if drives else ""))
         parts = _from_checkpoint(state, header)
         budget = header["budget"]
     policy = _build(*parts, num_envs=num_envs, device=device, sampled=sampled, seed=seed)

@@ -41,12 +41,12 @@ from mujica.env.rewards import tilt
 from mujica.env.skills import MOVE, RECOVER, SKILLS
 from mujica.env.success import standing
 from mujica.learn import checkpoint
-from mujica.learn.checkpoint import SELECTOR_FORMAT, CheckpointError, atomic_save
+from mujica.learn.checkpoint import SELECTOR_ALGO, SELECTOR_FORMAT, CheckpointError, atomic_save
 from mujica.learn.p3o import PPOConfig
-from mujica.learn.policy import Policy, load_policy, policy_env_config, policy_fingerprint, resolve_policy
+from mujica.learn.policy import (POLICY_FORMAT, Policy, load_policy, policy_env_config, policy_fingerprint,
+                                 resolve_policy)
 
 SELECTOR_SCHEMA = 1
-SELECTOR_ALGO = "selector"  # the checkpoint header's algo
 NUM_SKILLS = len(SKILLS)
 SELECTOR_OBS = observations.INDICATOR_INDEX  # o_t without zeta (its last value): 57
 FALLEN_TILT = 1.0  # rad: a base tilted more than this, or on the ground, has fallen (the test)
@@ -725,10 +725,14 @@ def load_selector(path: str, num_envs: int = 1, device: str = "cpu", sampled: bo
             raise CheckpointError(f"selector '{path}' is of schema {state['schema']}, this mujica reads "
                                   f"{SELECTOR_SCHEMA}: written by a newer mujica")
         spec, mlp_state, norm_state, budget = state["spec"], state["mlp"], state["normalizer"], state["budget"]
+    elif isinstance(state, dict) and state.get("format") == POLICY_FORMAT:
+        raise CheckpointError(f"'{path}' is a stage-1 policy file, not a skill selector: give it as --policy "
+                              f"(a selector is a stage-2 run's selector.pt, from mujica train-selector)")
     else:
-        state, header = checkpoint.load_checkpoint(path, map_location=device)
+        header = checkpoint.checked_header(state, path)
         if header["algo"] != SELECTOR_ALGO:
-            raise CheckpointError(f"'{path}' is a stage-1 ({header['algo']}) checkpoint, not a selector's")
+            raise CheckpointError(f"'{path}' is a stage-1 ({header['algo']}) checkpoint, not a selector's: give it "
+                                  f"as --policy (a selector is a stage-2 run's selector.pt)")
         spec, budget = state["spec"], header["budget"]
         actor = state["ppo"]["actor_state_dict"]
         mlp_state = {k.removeprefix("mlp."): v for k, v in actor.items() if k.startswith("mlp.")}
