@@ -51,6 +51,10 @@ LEG_JOINT_RANGES = (
     + (_HIP_RANGE, (-0.5236, 4.5379), _CALF_RANGE) * 2  # RR, RL
 )
 
+# The policy's control period on the robot (s): 50 Hz, 4 steps of the MJCF's 0.005 s physics; what
+# deploy runs and an exported policy must state.
+CONTROL_DT = 0.02
+
 # Peak torque (N*m) and no-load speed (rad/s): URDF effort and velocity limits.
 PEAK_TORQUE = (23.7, 23.7, 35.55) * 4 + (23.7,) * 4
 NO_LOAD_SPEED = (30.1, 30.1, 20.07) * 4 + (30.1,) * 4

@@ -16,6 +16,7 @@ import numpy as np
 import onnxruntime as ort
 
 from mujica.config import ConfigError
+from mujica.deploy.metadata import check_policy_metadata
 
 ONNX_FORMAT = "mujica-onnx"
 ONNX_SCHEMA = 2
@@ -23,7 +24,8 @@ READS_SCHEMAS = (1, 2)  # schema 1 exports have no hidden state (window memory):
 
 
 class OnnxPolicyError(ConfigError):
-    """The file is missing, not an ONNX model, not a mujica export, or of another schema."""
+    """The file is missing, not an ONNX model, not a mujica export, of another schema, or its metadata
+    states other physical facts than the robot's (mujica/deploy/metadata.py)."""
 
 
 def _indicator_index(spec: dict) -> int:
@@ -75,6 +77,8 @@ class OnnxPolicy:
     def __init__(self, path: str, threads: int = 1):
         self.path = path
         self.session, meta = open_export(path, "policy", ONNX_FORMAT, READS_SCHEMAS, OnnxPolicyError, threads)
+        # the numbers the loop and the safety layer will use, checked against the robot's before anything moves
+        check_policy_metadata(meta, self.session.get_modelmeta().custom_metadata_map, path, OnnxPolicyError)
         self.metadata = meta
         self.spec: dict = meta["spec"]
         self.budget: dict = meta["budget"]
