@@ -17,17 +17,18 @@ from __future__ import annotations
 import collections
 import dataclasses
 import logging
+import math
 import time
 
 import numpy as np
 import torch
 
 from mujica import robot, rotations
-from mujica.config import ConfigError
+from mujica.config import ConfigError, JobError
 from mujica.deploy.safety import Mode, SafetyLayer
 from mujica.deploy.types import LowCmd, LowState, RobotInterface
 from mujica.env import observations
-from mujica.env.config import ObsConfig
+from mujica.env.config import CommandConfig, ObsConfig
 
 SKILL_NAMES = ("move", "climb", "recover")
 
@@ -49,6 +50,31 @@ class Segment:
     skill: str | None = None  # the operator's explicit skill; None: the selector's choice (move without one)
 
 
+@dataclasses.dataclass(frozen=True)
+class CommandLimits:
+    """The commands a policy was trained on: each axis's range and the planar speed's cap."""
+
+    vx: tuple[float, float]
+    vy: tuple[float, float]
+    wz: tuple[float, float]
+    max_speed: float
+
+    def why_not(self, command: tuple[float, float, float]) -> str | None:
+        """Why a command is outside them, or None."""
+        for name, value, (low, high) in zip(("vx", "vy", "wz"), command, (self.vx, self.vy, self.wz)):
+            if not math.isfinite(value) or not low <= value <= high:
+                return f"{name} {value:g} is outside the policy's command range [{low:g}, {high:g}]"
+        if math.hypot(command[0], command[1]) > self.max_speed + 1e-9:
+            return f"planar speed {math.hypot(command[0], command[1]):g} m/s is over the policy's {self.max_speed:g} m/s"
+        return None
+
+
+def command_limits(spec: dict) -> CommandLimits:
+    """The policy's command ranges, from its spec (files written before it recorded them: training's defaults)."""
+    c = CommandConfig.from_dict(spec["commands"]) if spec.get("commands") else CommandConfig()
+    return CommandLimits(tuple(c.lin_vel_x), tuple(c.lin_vel_y), tuple(c.ang_vel_z), c.max_lin_speed)
+
+
 class Script:
     """Commands and skill over time: the segment whose start is the latest before t holds."""
 
@@ -61,9 +87,11 @@ class Script:
         self.segments = sorted(segments, key=lambda s: s.start_s)
 
     @classmethod
-    def parse(cls, text: str) -> "Script":
+    def parse(cls, text: str, limits: CommandLimits | None = None) -> "Script":
         """'T:vx,vy,wz[:skill];...', e.g. '0:0,0,0;1:0.5,0,0;6:0.5,0,0.5:climb' (a segment without a
-        skill leaves it to the selector, or to move without one)."""
+        skill leaves it to the selector, or to move without one). T: seconds, finite and >= 0; the
+        commands within `limits` (default: training's command ranges)."""
+        limits = limits or command_limits({})
         segments = []
         for part in filter(None, (p.strip() for p in text.split(";"))):
             fields = part.split(":")
@@ -74,6 +102,11 @@ class Script:
                 segments.append(Segment(float(fields[0]), command, fields[2] if len(fields) == 3 else None))
             except (ValueError, IndexError):
                 raise ConfigError(f"command script segment '{part}': expected 'T:vx,vy,wz[:skill]'") from None
+            start = segments[-1].start_s
+            why = (f"its time {start:g} s must be finite and >= 0" if not (math.isfinite(start) and start >= 0)
+                   else limits.why_not(command))
+            if why:
+                raise ConfigError(f"command script segment '{part}': {why}")
         return cls(segments)
 
     def at(self, t: float) -> Segment:
@@ -95,13 +128,14 @@ class DeployLoop:
     logged as one line "t=... skill FROM -> TO (by whom)" and kept in `skill_switches`."""
 
     def __init__(self, policy, link: RobotInterface, script: Script, safety: SafetyLayer | None = None,
-                 stand_s: float = 2.0, selector=None):
+                 stand_s: float = 2.0, selector=None, epoch: float = 0.0):
         spec = policy.spec
         check_layout(spec)
         if selector is not None:
             selector.check_pairing(policy)
         self.policy, self.link, self.script, self.spec, self.selector = policy, link, script, spec, selector
-        self.safety = safety or SafetyLayer(spec, stand_s=stand_s)
+        self.safety = safety or SafetyLayer(spec, stand_s=stand_s, epoch=epoch)
+        self.epoch = self.safety.epoch  # logged times count from it (a robot's clock: the program's start)
         self.dt = float(spec["control_dt"])
         self.obs_cfg = ObsConfig.from_dict(spec["observation"]["scales"])
         action = spec["action"]
@@ -147,14 +181,21 @@ class DeployLoop:
             skill, by = self.selector.skills[chosen], "selector"
         else:
             skill, by = "move", "default"
+        t = now - self.epoch
         if self.skill is None:
-            self._log(f"t={now:.2f} skill {skill} ({by})")
+            self._log(f"t={t:.2f} skill {skill} ({by})")
         elif skill != self.skill:
-            self.skill_switches.append((now, self.skill, skill, by))
-            self._log(f"t={now:.2f} skill {self.skill} -> {skill} ({by})")
+            self.skill_switches.append((t, self.skill, skill, by))
+            self._log(f"t={t:.2f} skill {self.skill} -> {skill} ({by})")
         self.skill = skill
         self.skill_steps[skill] += 1
         return skill
+
+    def faults(self) -> list[str]:
+        """The safety layer's stops that were not the operator's (a stale link, a non-finite number, an
+        emergency stop): when there is one, the job did not finish."""
+        return [f"t={t:.2f} {a.name} -> {b.name}: {why}" for t, a, b, why in self.safety.transitions
+                if b in (Mode.DAMPING, Mode.ESTOP) and why != "stop"]
 
     def skill_summary(self) -> dict:
         """The fraction of policy steps run with each skill and the switches between them."""
@@ -231,8 +272,8 @@ class DeployLoop:
             if state is not None and clock() - state.stamp <= self.safety.stale_s:
                 return
             if clock() > end:
-                raise ConfigError(f"no LowState from the robot within {timeout_s:g} s: check --interface and --domain, "
-                                  "and that the robot (or `python -m mujica.deploy.dds`) is running")
+                raise JobError(f"no LowState from the robot within {timeout_s:g} s: check --interface and --domain, "
+                               "and that the robot (or `python -m mujica.deploy.dds`) is running")
             self.link.write(LowCmd.zero_torque())
             if advance is not None:
                 advance(self.dt)

@@ -136,6 +136,7 @@ def policy_spec(env: EnvConfig, *, algo: str, actor_hidden_dims, estimator: Esti
                    "legs": "position target = default + scale * action", "wheels": "velocity target = scale * action"},
         "motor": {**m.to_dict(), "peak_torque": list(robot.PEAK_TORQUE), "no_load_speed": list(robot.NO_LOAD_SPEED)},
         "control_dt": env.decimation * 0.005,
+        "commands": env.commands.to_dict(),  # the range it was trained on: what a deploy script may ask
         "randomization": env.randomization.to_dict(),  # what the evaluation reproduces
         "skill_indicators": {"move": s.move.indicator, "climb": s.climb.indicator, "recover": s.recover.indicator},
         "actor_hidden_dims": list(actor_hidden_dims),
