@@ -27,6 +27,17 @@ def _positive(kind, zero: bool = False):
 
 
 
+def _domain_id(text: str) -> int:
+    """A DDS domain id: 0-232, the range the DDS standard's port mapping allows."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if not 0 <= value <= 232:
+        raise argparse.ArgumentTypeError(f"a DDS domain id is 0-232, got {value}")
+    return value
+
+
 # flags of `mujica train` that a resume may not change: the run's own configuration is used
 _FIXED_ON_RESUME = {"preset": "--preset", "config": "--config", "num_envs": "--num-envs", "backend": "--backend",
                     "set": "--set", "policy": "--policy"}
@@ -240,62 +251,75 @@ def _export(args) -> None:
         _emit(export_onnx(args.policy, args.out))
 
 
-def _sim2sim(args) -> None:
+def _sim2sim(args) -> int | None:
     from mujica.deploy.sim2sim import sim2sim
 
-    print(json.dumps(sim2sim(args.onnx, script=args.script, seconds=args.seconds, task=args.terrain, level=args.level,
-                             lying=not args.standing, out=args.out, viewer=args.viewer, realtime=args.realtime,
-                             selector_onnx=args.selector_onnx)))
+    result = sim2sim(args.onnx, script=args.script, seconds=args.seconds, task=args.terrain, level=args.level,
+                     lying=not args.standing, out=args.out, viewer=args.viewer, realtime=args.realtime,
+                     selector_onnx=args.selector_onnx)
+    _emit(result)
+    if result["faults"]:  # the safety layer took the robot from the policy: the run did not do its job
+        return _unfinished("sim2sim", f"the safety layer stopped the policy: {result['faults'][0]}")
+    return None
 
 
-def _deploy(args) -> None:
+def _deploy(args) -> int | None:
     import logging
-    import signal
     import time
 
-    from mujica.deploy.loop import DeployLoop, Gamepad, Keyboard, Script
+    from mujica.deploy.loop import DeployLoop, Gamepad, Keyboard, Script, check_layout, command_limits
     from mujica.deploy.onnx_policy import OnnxPolicy
     from mujica.deploy.onnx_selector import OnnxSelector
 
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
-    policy = OnnxPolicy(args.onnx)  # every check before the link opens
+    epoch = time.monotonic()  # the log's times count from the program's start, not the machine's boot
+    # mujica's own lines at INFO; a library's notes (PyOpenGL's, when MUJOCO_GL is set) are not the robot's
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(message)s")
+    logging.getLogger("mujica").setLevel(logging.INFO)
+    policy = OnnxPolicy(args.onnx)  # every check before the link opens: the file's facts against the robot's
+    check_layout(policy.spec)
     selector = OnnxSelector(args.selector_onnx) if args.selector_onnx else None
     if selector is not None:
         selector.check_pairing(policy)
-    script = Script.parse(args.script)
+    script = Script.parse(args.script, command_limits(policy.spec))
     from mujica.deploy.dds import DdsLink
 
-    def interrupt(signum, frame):
-        raise KeyboardInterrupt
-
-    for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT):  # a closed terminal or a kill: damping first
-        signal.signal(sig, interrupt)
-    signal.signal(signal.SIGTSTP, signal.SIG_IGN)  # Ctrl-Z would freeze the robot on its last command
     link = DdsLink(domain_id=args.domain, interface=args.interface)
-    loop = DeployLoop(policy, link, script, stand_s=args.stand_s, selector=selector)
-    keyboard = None
-    if args.keyboard:
-        loop.script = keyboard = Keyboard(loop)
-        print("keys: " + Keyboard.KEYS)
-    elif args.gamepad:
-        loop.script = Gamepad(loop, args.gamepad)
+    # a closed terminal or a kill: damping first (the handlers are set back at the end)
+    previous = {sig: signal.signal(sig, raise_interrupted) for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT)}
+    previous[signal.SIGTSTP] = signal.signal(signal.SIGTSTP, signal.SIG_IGN)  # Ctrl-Z would freeze the robot
+    previous[signal.SIGINT] = signal.getsignal(signal.SIGINT)
+    loop = keyboard = stopped = None
     timing = {}
     try:
+        loop = DeployLoop(policy, link, script, stand_s=args.stand_s, selector=selector, epoch=epoch)
+        if args.keyboard:
+            loop.script = keyboard = Keyboard(loop)
+            print("keys: " + Keyboard.KEYS)
+        elif args.gamepad:
+            loop.script = Gamepad(loop, args.gamepad)
         timing = loop.run(args.seconds)
-    except KeyboardInterrupt:
-        timing = loop.timing()
-    finally:
+    except KeyboardInterrupt as err:
+        stopped, timing = err, loop.timing() if loop is not None else {}
+    finally:  # whatever happened: damping, then the link closed
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut the damping short
-        loop.safety.stop(time.monotonic())
-        for _ in range(int(round(1.0 / loop.dt))):  # a second of damping before the link closes
-            link.write(loop.safety.command(time.monotonic(), link.read()))
-            time.sleep(loop.dt)
+        if loop is not None:
+            loop.safety.stop(time.monotonic())
+            for _ in range(int(round(1.0 / loop.dt))):  # a second of damping before the link closes
+                link.write(loop.safety.command(time.monotonic(), link.read()))
+                time.sleep(loop.dt)
         link.close()
         if keyboard is not None:
             keyboard.close()
-    print(json.dumps({"timing": timing, "transitions": [f"t={t:.2f} {a.name} -> {b.name}: {why}"
-                                                         for t, a, b, why in loop.safety.transitions],
-                      **loop.skill_summary()}))
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    _emit({"timing": timing, "transitions": [f"t={t:.2f} {a.name} -> {b.name}: {why}"
+                                             for t, a, b, why in loop.safety.transitions], **loop.skill_summary()})
+    if stopped is not None:
+        stopped.add_note("the robot got a second of damping, then the link was closed")
+        raise stopped
+    if loop.faults():  # the safety layer took the robot from the policy before the time was up
+        return _unfinished("deploy", f"the safety layer stopped the policy: {loop.faults()[0]}")
+    return None
 
 
 def _terrain(args) -> None:
@@ -413,7 +437,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--script", default="0:0.5,0,0", help=script_help)
     p.add_argument("--seconds", type=positive_float, default=10.0, help="stand-up (2 s) included")
     p.add_argument("--terrain", help="an evaluation task's terrain, e.g. stairs_moving (default flat)")
-    p.add_argument("--level", type=int, default=1, help="its evaluation level 1-10")
+    p.add_argument("--level", type=int, help="its evaluation level 1-10 (default 1; needs --terrain)")
     p.add_argument("--standing", action="store_true", help="start standing (default: lying, motors off)")
     p.add_argument("--realtime", action="store_true", help="pace the loop at 50 Hz on the wall clock")
     p.add_argument("--viewer", action="store_true", help="MuJoCo's viewer (needs a display)")
@@ -424,7 +448,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--onnx", required=True)
     p.add_argument("--selector-onnx", help=selector_help)
     p.add_argument("--interface", default="lo", help="the network interface the robot is on (e.g. eth0); lo: the emulator")
-    p.add_argument("--domain", type=int, default=0, help="DDS domain id")
+    p.add_argument("--domain", type=_domain_id, default=0, help="DDS domain id (0-232)")
     p.add_argument("--script", default="0:0,0,0", help=script_help)
     p.add_argument("--keyboard", action="store_true", help="commands and skill from single keys instead of the script")
     p.add_argument("--gamepad", nargs="?", const="/dev/input/js0", help="commands from a gamepad (Linux joystick device)")

@@ -27,6 +27,7 @@ import dataclasses
 import math
 import os
 import signal
+import socket
 import struct
 import sys
 import threading
@@ -39,7 +40,8 @@ try:
     import cyclonedds.idl as idl
     import cyclonedds.idl.annotations as annotate
     import cyclonedds.idl.types as types
-    from cyclonedds.core import GuardCondition, InstanceState, ReadCondition, SampleState, ViewState, WaitSet
+    from cyclonedds.core import (DDSException, GuardCondition, InstanceState, ReadCondition, SampleState, ViewState,
+                                 WaitSet)
     from cyclonedds.domain import Domain, DomainParticipant
     from cyclonedds.pub import DataWriter
     from cyclonedds.sub import DataReader
@@ -48,6 +50,7 @@ except ImportError as err:  # one clear line instead of a traceback deep in an i
     raise ImportError("mujica.deploy.dds needs the 'cyclonedds' package: pip install cyclonedds") from err
 
 from mujica import robot
+from mujica.config import ConfigError
 from mujica.deploy.emulator import Emulator
 from mujica.deploy.types import LowCmd, LowState
 
@@ -60,6 +63,7 @@ LOWLEVEL = 0xFF
 MODE_SERVO, MODE_OFF = 0x01, 0x00
 POS_STOP_F, VEL_STOP_F = 2.146e9, 16000.0
 STATE_RATE_HZ = 500.0
+MAX_DOMAIN_ID = 232  # the DDS standard's port mapping: domain ids 0-232
 
 
 # --- Unitree's message types (unitree_go::msg::dds_) -------------------------------------------------
@@ -324,10 +328,19 @@ def _config(interface: str) -> str:
 
 def participant(domain_id: int, interface: str) -> DomainParticipant:
     """A participant in `domain_id` on network interface `interface`. A domain's configuration is
-    fixed for the process on first use, so a second interface for the same domain id is refused."""
+    fixed for the process on first use, so a second interface for the same domain id is refused.
+    An interface this machine lacks, a domain id outside 0-232 or a domain DDS cannot join: ConfigError."""
+    names = [name for _, name in socket.if_nameindex()]
+    if interface not in names:
+        raise ConfigError(f"--interface {interface!r}: no such network interface here ({', '.join(names)})")
+    if not 0 <= domain_id <= MAX_DOMAIN_ID:
+        raise ConfigError(f"--domain {domain_id}: a DDS domain id is 0-{MAX_DOMAIN_ID}")
     with _domains_lock:
         if domain_id not in _domains:
-            _domains[domain_id] = (Domain(domain_id, _config(interface)), interface)
+            try:
+                _domains[domain_id] = (Domain(domain_id, _config(interface)), interface)
+            except DDSException as err:
+                raise ConfigError(f"DDS cannot join domain {domain_id} on interface {interface!r}: {err}") from None
         elif _domains[domain_id][1] != interface:
             raise ValueError(f"DDS domain {domain_id} already runs on interface {_domains[domain_id][1]!r} "
                              f"in this process, not {interface!r}")

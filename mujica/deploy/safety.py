@@ -14,7 +14,8 @@ What it guarantees, checked every step in this order:
   6. Then limited so the PD torque they imply at the latest state lies inside the DC-motor envelope
      the policy was trained with (`mujica.motor.torque_limits`), in STAND_UP and POLICY alike; the
      torque limit wins over the joint range when the two disagree. 5 and 6 are clamps, not faults.
-Every mode change is logged as one line "t=... FROM -> TO: reason" and kept in `transitions`.
+Every mode change is logged as one line "t=... FROM -> TO: reason" and kept in `transitions`, t in
+seconds since `epoch` (the program's start on a robot's monotonic clock).
 """
 
 from __future__ import annotations
@@ -78,7 +79,7 @@ class SafetyLayer:
 
     def __init__(self, spec: dict, stand_s: float = 2.0, stale_s: float = 0.05, damping_kd: float = 2.0,
                  log: Callable[[str], None] | None = None, *, auto_engage: bool = True, stand_kp: float = 70.0,
-                 stand_kd: float = 5.0):
+                 stand_kd: float = 5.0, epoch: float = 0.0):
         if stand_s < 0 or stale_s <= 0 or damping_kd < 0:
             raise ValueError(f"need stand_s >= 0, stale_s > 0, damping_kd >= 0: got {stand_s}, {stale_s}, {damping_kd}")
         action = spec["action"]
@@ -92,6 +93,7 @@ class SafetyLayer:
         # on its rear calves; Unitree's Go2-W stand-up example uses kp 70 / kd 5 (0.38 m, upright)
         self.stand_kp, self.stand_kd = stand_kp, stand_kd
         self._log = log or logging.getLogger("mujica.deploy.safety").info
+        self.epoch = epoch  # the clock's reading at the program's start: logs and transitions count from it
         self._lock = threading.RLock()  # emergency_stop may come from another thread; ESTOP must not be overwritten
         self._mode = Mode.ZERO_TORQUE
         self.transitions: list[tuple[float, Mode, Mode, str]] = []
@@ -110,7 +112,7 @@ class SafetyLayer:
     def start(self, now: float) -> bool:
         """ZERO_TORQUE (or DAMPING, after a fault or stop) -> STAND_UP; refused in any other mode."""
         if self._mode not in (Mode.ZERO_TORQUE, Mode.DAMPING):
-            self._log(f"t={now:.3f} start refused: in {self._mode.name}")
+            self._log(f"t={now - self.epoch:.3f} start refused: in {self._mode.name}")
             return False
         self._stand_t0 = self._stand_q0 = None  # taken at the first step, from the angles read then
         return self._transition(now, Mode.STAND_UP, "start")
@@ -121,7 +123,7 @@ class SafetyLayer:
             return True
         if self._mode is not Mode.STAND_UP or not self._stand_done(now):
             why = "stand-up not finished" if self._mode is Mode.STAND_UP else f"in {self._mode.name}, not STAND_UP"
-            self._log(f"t={now:.3f} engage_policy refused: {why}")
+            self._log(f"t={now - self.epoch:.3f} engage_policy refused: {why}")
             return False
         return self._transition(now, Mode.POLICY, "policy engaged", expect=Mode.STAND_UP)
 
@@ -178,8 +180,8 @@ class SafetyLayer:
             if frm is to or (frm is Mode.ESTOP and not force) or (expect is not None and frm is not expect):
                 return frm is to
             self._mode = to
-            self.transitions.append((now, frm, to, reason))
-            self._log(f"t={now:.3f} {frm.name} -> {to.name}: {reason}")
+            self.transitions.append((now - self.epoch, frm, to, reason))
+            self._log(f"t={now - self.epoch:.3f} {frm.name} -> {to.name}: {reason}")
             return True
 
     def _fault(self, now: float, reason: str) -> LowCmd:

@@ -6,6 +6,7 @@ on flat ground or an evaluation task's terrain; a headless video, MuJoCo's viewe
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 
@@ -14,11 +15,12 @@ import numpy as np
 
 from mujica.config import ConfigError, check_output_file
 from mujica.deploy.emulator import Emulator, LocalLink
-from mujica.deploy.loop import DeployLoop, Script
+from mujica.deploy.loop import DeployLoop, Script, command_limits
 from mujica.deploy.onnx_policy import OnnxPolicy
 from mujica.deploy.onnx_selector import OnnxSelector
 from mujica.deploy.safety import Mode
 from mujica.motor import MotorConfig
+from mujica.output import atomic_file
 
 SETTLE_S = 1.0  # s after each command change that the tracking error does not count
 
@@ -30,19 +32,30 @@ def _body_velocity(data: mujoco.MjData) -> np.ndarray:
     return rot.reshape(3, 3).T @ data.qvel[0:3]
 
 
-def sim2sim(onnx: str, script: str = "0:0.5,0,0", seconds: float = 10.0, task: str | None = None, level: int = 1,
-            lying: bool = True, stand_s: float = 2.0, out: str | None = None, viewer: bool = False, fps: int = 25,
-            realtime: bool = False, seed: int = 0, selector_onnx: str | None = None) -> dict:
+def sim2sim(onnx: str, script: str = "0:0.5,0,0", seconds: float = 10.0, task: str | None = None,
+            level: int | None = None, lying: bool = True, stand_s: float = 2.0, out: str | None = None,
+            viewer: bool = False, fps: int = 25, realtime: bool = False, seed: int = 0,
+            selector_onnx: str | None = None) -> dict:
     """Run `seconds` of the deploy loop (stand-up included) and score the policy's tracking of the
     script's commands: the mean planar speed error after each change's first second. With
     `selector_onnx` the selector chooses the skill where the script names none; the summary gives the
-    fraction of policy steps run with each skill and the switches either way."""
-    from mujica.sim.scene import build_model
-
-    plan = Script.parse(script)
+    fraction of policy steps run with each skill and the switches either way. `level`: the terrain's
+    (default 1), refused without `task`. The video `out` is renamed into place only when whole."""
+    if task is None and level is not None:
+        raise ConfigError(f"--level {level} needs --terrain: on flat ground there is no level")
     if out is not None:
         check_output_file(out, "--out", (".mp4",))
-    policy = OnnxPolicy(onnx)
+    with atomic_file(out, keep_partial=True) if out is not None else contextlib.nullcontext() as video:
+        return {**_run(onnx, script, seconds, task, 1 if level is None else level, lying, stand_s, video, viewer, fps,
+                       realtime, seed, selector_onnx), "out": out}
+
+
+def _run(onnx: str, script: str, seconds: float, task: str | None, level: int, lying: bool, stand_s: float,
+         out: str | None, viewer: bool, fps: int, realtime: bool, seed: int, selector_onnx: str | None) -> dict:
+    from mujica.sim.scene import build_model
+
+    policy = OnnxPolicy(onnx)  # its metadata checked against the robot's first
+    plan = Script.parse(script, command_limits(policy.spec))
     selector = OnnxSelector(selector_onnx) if selector_onnx is not None else None
     if selector is not None:
         selector.check_pairing(policy)  # before the scene is built
@@ -108,13 +121,14 @@ def sim2sim(onnx: str, script: str = "0:0.5,0,0", seconds: float = 10.0, task: s
             recorder.close()
         if handle is not None:
             handle.close()
-    mean_v = np.mean(speeds, axis=0) if speeds else np.full(2, np.nan)
+    mean_v = np.mean(speeds, axis=0) if speeds else None  # no policy step after a settled command: none measured
     return {
         "onnx": onnx, "selector_onnx": selector_onnx, "task": task, "level": level if task else None,
         "seconds": seconds,
         "tracking_error": round(float(np.mean(errors)), 4) if errors else None,
-        "mean_velocity": [round(float(x), 4) for x in mean_v],
+        "mean_velocity": None if mean_v is None else [round(float(x), 4) for x in mean_v],
         "final_mode": loop.safety.mode.name, "base_height": round(float(emulator.base_height), 4),
         "transitions": [f"t={t:.2f} {a.name} -> {b.name}: {why}" for t, a, b, why in loop.safety.transitions],
+        "faults": loop.faults(),
         "limited_joint_steps": loop.safety.limited_total, **loop.skill_summary(), "timing": timing, "out": out,
     }
