@@ -225,3 +225,28 @@ def test_deploy_exits_non_zero_when_the_robot_goes_quiet_and_the_safety_layer_da
     transitions = json.loads(out.strip().splitlines()[-1])["transitions"]
     assert "POLICY -> DAMPING: stale state" in transitions[-1], transitions
     assert err.strip().splitlines()[-1].startswith("mujica deploy: the safety layer stopped the policy: t=")
+
+
+def test_sim2sim_exits_1_when_the_safety_layer_takes_the_robot_from_the_policy(tmp_path, capsys):
+    """A policy whose weights are NaN (a damaged export): its targets are refused, the robot damped, and
+    the run says it did not do its job."""
+    import json
+
+    import numpy as np
+    import onnx
+    from onnx import numpy_helper
+
+    model = onnx.load(FLAT_ONNX)
+    for init in model.graph.initializer:
+        if init.data_type == onnx.TensorProto.FLOAT:
+            init.CopyFrom(numpy_helper.from_array(np.full(numpy_helper.to_array(init).shape, np.nan, np.float32),
+                                                  init.name))
+    broken = str(tmp_path / "nan.onnx")
+    onnx.save(model, broken)
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(["sim2sim", "--onnx", broken, "--standing", "--seconds", "2.2"])
+    assert exit_.value.code == 1
+    out, err = capsys.readouterr()
+    assert json.loads(out.strip().splitlines()[-1])["final_mode"] == "DAMPING"
+    assert err.strip().splitlines()[-1].startswith("mujica sim2sim: the safety layer stopped the policy: t=2.")
+    assert "non-finite" in err.strip().splitlines()[-1]

@@ -165,6 +165,29 @@ def test_a_signal_saves_a_checkpoint_says_how_to_resume_and_exits_non_zero(tmp_p
     assert os.path.exists(os.path.join(run_dir, "selector.pt" if command == "train-selector" else "policy.pt"))
 
 
+def test_a_second_signal_before_the_first_checkpoint_says_there_is_none(tmp_path):
+    """Stopped at once in its first iteration, a stage-2 run names its folder and says it holds no checkpoint
+    (not 'the last periodic checkpoint is in the run folder')."""
+    args = [sys.executable, "-m", "mujica.cli", "train-selector", "--policy", SHIPPED_POLICY,
+            *cli_args(tmp_path, "iterations=100000", "save_interval=1000", "num_steps_per_env=400")]
+    err = open(tmp_path / "stderr", "w+")
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=err, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    deadline = time.monotonic() + 120
+    while "0/100000" not in open(tmp_path / "stderr").read():  # the first iteration is under way
+        assert proc.poll() is None and time.monotonic() < deadline, open(tmp_path / "stderr").read()
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    proc.communicate(timeout=120)
+    stderr = open(tmp_path / "stderr").read()
+    assert proc.returncode in (130, -signal.SIGINT) and "Traceback" not in stderr, stderr
+    (run_dir,) = [os.path.join(tmp_path, "runs", d) for d in os.listdir(tmp_path / "runs")]
+    assert stderr.strip().splitlines()[-1] == ("mujica train-selector: stopped by SIGINT: stopped at once, before the "
+                                               f"first checkpoint: {run_dir} holds none")
+    assert checkpoint.checkpoint_files(run_dir) == []
+
+
 def test_minutes_is_a_wall_time_budget_with_a_final_checkpoint(tmp_path):
     runner = train(tiny(tmp_path, "iterations=100000", "save_interval=1000"), minutes=0.001)
     assert runner.stopped and runner.iteration == 1
