@@ -547,7 +547,10 @@ def main(argv: list[str] | None = None) -> None:
     # Ctrl-C or a kill ends the loop and prints the summary, even where the parent left SIGINT ignored
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, signal.default_int_handler)
-    server = DdsEmulatorServer(Emulator(lying=not a.standing), a.domain, a.interface).start()
+    try:
+        server = DdsEmulatorServer(Emulator(lying=not a.standing), a.domain, a.interface).start()
+    except ConfigError as err:  # a missing interface, a domain DDS cannot join: one line
+        raise SystemExit(f"python -m mujica.deploy.dds: {err}") from None
     print(f"emulated Go2-W on DDS domain {a.domain}, interface {a.interface}", flush=True)
     try:
         end = None if a.seconds is None else time.monotonic() + a.seconds
