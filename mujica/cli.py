@@ -27,17 +27,6 @@ def _positive(kind, zero: bool = False):
 
 
 
-def _domain_id(text: str) -> int:
-    """A DDS domain id: 0-232, the range the DDS standard's port mapping allows."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if not 0 <= value <= 232:
-        raise argparse.ArgumentTypeError(f"a DDS domain id is 0-232, got {value}")
-    return value
-
-
 # flags of `mujica train` that a resume may not change: the run's own configuration is used
 _FIXED_ON_RESUME = {"preset": "--preset", "config": "--config", "num_envs": "--num-envs", "backend": "--backend",
                     "set": "--set", "policy": "--policy"}
@@ -312,10 +301,12 @@ def _deploy(args) -> int | None:
             keyboard.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    _emit({"timing": timing, "transitions": [f"t={t:.2f} {a.name} -> {b.name}: {why}"
-                                             for t, a, b, why in loop.safety.transitions], **loop.skill_summary()})
+    if loop is not None:
+        _emit({"timing": timing, "transitions": [f"t={t:.2f} {a.name} -> {b.name}: {why}"
+                                                 for t, a, b, why in loop.safety.transitions], **loop.skill_summary()})
     if stopped is not None:
-        stopped.add_note("the robot got a second of damping, then the link was closed")
+        stopped.add_note("the robot got a second of damping, then the link was closed" if loop is not None
+                         else "the link was closed before the robot was commanded")
         raise stopped
     if loop.faults():  # the safety layer took the robot from the policy before the time was up
         return _unfinished("deploy", f"the safety layer stopped the policy: {loop.faults()[0]}")
@@ -448,7 +439,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--onnx", required=True)
     p.add_argument("--selector-onnx", help=selector_help)
     p.add_argument("--interface", default="lo", help="the network interface the robot is on (e.g. eth0); lo: the emulator")
-    p.add_argument("--domain", type=_domain_id, default=0, help="DDS domain id (0-232)")
+    p.add_argument("--domain", type=int, default=0, help="DDS domain id (0-232)")
     p.add_argument("--script", default="0:0,0,0", help=script_help)
     p.add_argument("--keyboard", action="store_true", help="commands and skill from single keys instead of the script")
     p.add_argument("--gamepad", nargs="?", const="/dev/input/js0", help="commands from a gamepad (Linux joystick device)")

@@ -178,11 +178,14 @@ def test_sim2sim_refuses_a_level_without_a_terrain_and_prints_strict_json(capsys
     assert result["mean_velocity"] is None and result["tracking_error"] is None and result["faults"] == []
 
 
-def test_deploy_names_a_missing_interface_in_one_line_and_leaves_the_process_s_signals_as_they_were():
+def test_deploy_names_a_missing_interface_or_a_bad_domain_in_one_line_and_leaves_the_signals_as_they_were():
     before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGTSTP)}
     with pytest.raises(SystemExit) as exit_:
         cli.main(["deploy", "--onnx", FLAT_ONNX, "--interface", "nosuch0", "--seconds", "1"])
     assert _one_line(exit_).startswith("mujica: config error: --interface 'nosuch0': no such network interface here (")
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(["deploy", "--onnx", FLAT_ONNX, "--domain", "999", "--seconds", "1"])
+    assert _one_line(exit_) == "mujica: config error: --domain 999: a DDS domain id is 0-232"
     assert {sig: signal.getsignal(sig) for sig in before} == before
 
 
