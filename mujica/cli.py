@@ -5,11 +5,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import shlex
+import signal
 import sys
 
-from mujica.config import ConfigError, check_output_file
+from mujica.config import ConfigError, JobError, check_output_file, raise_interrupted
 
 
 def _positive(kind, zero: bool = False):
@@ -30,7 +32,7 @@ _FIXED_ON_RESUME = {"preset": "--preset", "config": "--config", "num_envs": "--n
                     "set": "--set", "policy": "--policy"}
 
 
-def _train(args) -> None:
+def _train(args) -> int | None:
     from mujica.train import summary, train
 
     if args.resume is not None:
@@ -44,7 +46,9 @@ def _train(args) -> None:
         runner = train(cfg, iterations=args.iterations, minutes=args.minutes, command=_command_line())
     for line in summary(runner):
         print(line)
-    print(json.dumps({"run_dir": runner.log_dir, "iteration": runner.iteration, "checkpoint": runner.last_checkpoint}))
+    _emit({"run_dir": runner.log_dir, "iteration": runner.iteration, "checkpoint": runner.last_checkpoint})
+    if runner.signalled:  # saved and resumable, but not the iterations asked for
+        return 128 + runner.signalled
 
 
 def _command_line() -> str:
@@ -108,12 +112,13 @@ def _presets(args) -> None:
             print(f"{'':<{width}}  paper: \"{p.paper}\"")
 
 
-def _bench(args) -> None:
+def _bench(args) -> int | None:
     from mujica import bench
 
     if args.what == "methods":
-        print(json.dumps(_bench_methods(args)))
-        return
+        result = _bench_methods(args)
+        _emit(result)
+        return 128 + result["signal"] if result.get("stopped") else None  # stopped by a signal: not done
     num_envs = args.num_envs or 1024  # the cpu preset's robots
     if args.what in ("compare", "constraint"):
         out = args.out or f"{args.what}.png"
@@ -132,7 +137,7 @@ def _bench(args) -> None:
     else:
         result = bench.bench_learn(minutes=args.minutes, num_envs=num_envs, eval_seconds=args.eval_seconds,
                                    overrides=tuple(args.set), preset_name=args.preset or "flat")
-    print(json.dumps(result))
+    _emit(result)
 
 
 def _bench_methods(args) -> dict:
@@ -149,7 +154,7 @@ def _bench_methods(args) -> dict:
 def _ship(args) -> None:
     from mujica.ship import ship
 
-    print(json.dumps(ship(args.source, args.name, args.out, args.eval_dir, args.report, args.note)))
+    _emit(ship(args.source, args.name, args.out, args.eval_dir, args.report, args.note, force=args.force))
 
 
 def _curves(args) -> None:
@@ -164,7 +169,7 @@ def _curves(args) -> None:
     runs = parse_runs(args.runs)
     curves = learning_curves(runs, args.tasks, args.levels, args.robots, args.tags, args.out, args.every,
                              args.until, args.smooth, args.seed, args.sequential)
-    print(json.dumps({"out": args.out, "checkpoints": len(curves["scores"])}))
+    _emit({"out": args.out, "checkpoints": len(curves["scores"]), "skipped": len(curves["skipped"])})
 
 
 def _eval_config(args):
@@ -199,18 +204,18 @@ def _eval(args) -> None:
     if args.sequential:
         result = run_sequential(args.policy, out, episodes=args.episodes, cfg=cfg, label=args.label, seed=args.course_seed,
                                 indicator="selector" if args.selector else args.indicator or "oracle",
-                                selector=args.selector)
+                                selector=args.selector, force=args.force)
         if result["selector"]:
             print(f"{'sequential':<18} {describe(result['selector'])}")
-        print(json.dumps({k: result[k] for k in ("stages", "stage_success", "failures", "time_s")}))
+        _emit({k: result[k] for k in ("stages", "stage_success", "failures", "time_s")})
         return
-    result = evaluate_policy(args.policy, out, cfg, label=args.label)
+    result = evaluate_policy(args.policy, out, cfg, label=args.label, force=args.force)
     for cell in result["cells"]:
         print(f"{cell['task']:<18} level {cell['level']:>2}  success {cell['success']:.2f} +- {cell['success_std']:.2f}  "
               f"falls {cell['fall_rate']:.2f}  left lane {cell['off_lane_rate']:.2f}  violations {cell['violation_rate']:.4f}")
     for task, summary in (result["selector"] or {}).get("tasks", {}).items():
         print(f"{task:<18} {describe(summary)}")
-    print(json.dumps({"out": os.path.abspath(out), "time_s": result["time_s"], "cells": len(result["cells"])}))
+    _emit({"out": os.path.abspath(out), "time_s": result["time_s"], "cells": len(result["cells"])})
 
 
 def _report(args) -> None:
@@ -222,75 +227,90 @@ def _report(args) -> None:
 def _play(args) -> None:
     from mujica.evaluate.play import play
 
-    print(json.dumps(play(args.policy, args.task, args.level, out=args.out, viewer=args.viewer, seed=args.seed,
-                          fps=args.fps, seconds=args.seconds, selector=args.selector)))
+    _emit(play(args.policy, args.task, args.level, out=args.out, viewer=args.viewer, seed=args.seed, fps=args.fps,
+               seconds=args.seconds, selector=args.selector))
 
 
 def _export(args) -> None:
     from mujica.deploy.export import export_onnx, export_selector_onnx
 
     if args.selector:  # a file of its own beside the policy's (export_selector_onnx says why)
-        print(json.dumps(export_selector_onnx(args.selector, args.out)))
+        _emit(export_selector_onnx(args.selector, args.out))
     else:
-        print(json.dumps(export_onnx(args.policy, args.out)))
+        _emit(export_onnx(args.policy, args.out))
 
 
-def _sim2sim(args) -> None:
+def _sim2sim(args) -> int | None:
     from mujica.deploy.sim2sim import sim2sim
 
-    print(json.dumps(sim2sim(args.onnx, script=args.script, seconds=args.seconds, task=args.terrain, level=args.level,
-                             lying=not args.standing, out=args.out, viewer=args.viewer, realtime=args.realtime,
-                             selector_onnx=args.selector_onnx)))
+    result = sim2sim(args.onnx, script=args.script, seconds=args.seconds, task=args.terrain, level=args.level,
+                     lying=not args.standing, out=args.out, viewer=args.viewer, realtime=args.realtime,
+                     selector_onnx=args.selector_onnx)
+    _emit(result)
+    if result["faults"]:  # the safety layer took the robot from the policy: the run did not do its job
+        return _unfinished("sim2sim", f"the safety layer stopped the policy: {result['faults'][0]}")
+    return None
 
 
-def _deploy(args) -> None:
+def _deploy(args) -> int | None:
     import logging
-    import signal
     import time
 
-    from mujica.deploy.loop import DeployLoop, Gamepad, Keyboard, Script
+    from mujica.deploy.loop import DeployLoop, Gamepad, Keyboard, Script, check_layout, command_limits
     from mujica.deploy.onnx_policy import OnnxPolicy
     from mujica.deploy.onnx_selector import OnnxSelector
 
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
-    policy = OnnxPolicy(args.onnx)  # every check before the link opens
+    epoch = time.monotonic()  # the log's times count from the program's start, not the machine's boot
+    # mujica's own lines at INFO; a library's notes (PyOpenGL's, when MUJOCO_GL is set) are not the robot's
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(message)s")
+    logging.getLogger("mujica").setLevel(logging.INFO)
+    policy = OnnxPolicy(args.onnx)  # every check before the link opens: the file's facts against the robot's
+    check_layout(policy.spec)
     selector = OnnxSelector(args.selector_onnx) if args.selector_onnx else None
     if selector is not None:
         selector.check_pairing(policy)
-    script = Script.parse(args.script)
+    script = Script.parse(args.script, command_limits(policy.spec))
     from mujica.deploy.dds import DdsLink
 
-    def interrupt(signum, frame):
-        raise KeyboardInterrupt
-
-    for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT):  # a closed terminal or a kill: damping first
-        signal.signal(sig, interrupt)
-    signal.signal(signal.SIGTSTP, signal.SIG_IGN)  # Ctrl-Z would freeze the robot on its last command
     link = DdsLink(domain_id=args.domain, interface=args.interface)
-    loop = DeployLoop(policy, link, script, stand_s=args.stand_s, selector=selector)
-    keyboard = None
-    if args.keyboard:
-        loop.script = keyboard = Keyboard(loop)
-        print("keys: " + Keyboard.KEYS)
-    elif args.gamepad:
-        loop.script = Gamepad(loop, args.gamepad)
+    # a closed terminal or a kill: damping first (the handlers are set back at the end)
+    previous = {sig: signal.signal(sig, raise_interrupted) for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT)}
+    previous[signal.SIGTSTP] = signal.signal(signal.SIGTSTP, signal.SIG_IGN)  # Ctrl-Z would freeze the robot
+    previous[signal.SIGINT] = signal.getsignal(signal.SIGINT)
+    loop = keyboard = stopped = None
     timing = {}
     try:
+        loop = DeployLoop(policy, link, script, stand_s=args.stand_s, selector=selector, epoch=epoch)
+        if args.keyboard:
+            loop.script = keyboard = Keyboard(loop)
+            print("keys: " + Keyboard.KEYS)
+        elif args.gamepad:
+            loop.script = Gamepad(loop, args.gamepad)
         timing = loop.run(args.seconds)
-    except KeyboardInterrupt:
-        timing = loop.timing()
-    finally:
+    except KeyboardInterrupt as err:
+        stopped, timing = err, loop.timing() if loop is not None else {}
+    finally:  # whatever happened: damping, then the link closed
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut the damping short
-        loop.safety.stop(time.monotonic())
-        for _ in range(int(round(1.0 / loop.dt))):  # a second of damping before the link closes
-            link.write(loop.safety.command(time.monotonic(), link.read()))
-            time.sleep(loop.dt)
+        if loop is not None:
+            loop.safety.stop(time.monotonic())
+            for _ in range(int(round(1.0 / loop.dt))):  # a second of damping before the link closes
+                link.write(loop.safety.command(time.monotonic(), link.read()))
+                time.sleep(loop.dt)
         link.close()
         if keyboard is not None:
             keyboard.close()
-    print(json.dumps({"timing": timing, "transitions": [f"t={t:.2f} {a.name} -> {b.name}: {why}"
-                                                         for t, a, b, why in loop.safety.transitions],
-                      **loop.skill_summary()}))
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    if loop is not None:
+        _emit({"timing": timing, "transitions": [f"t={t:.2f} {a.name} -> {b.name}: {why}"
+                                                 for t, a, b, why in loop.safety.transitions], **loop.skill_summary()})
+    if stopped is not None:
+        stopped.add_note("the robot got a second of damping, then the link was closed" if loop is not None
+                         else "the link was closed before the robot was commanded")
+        raise stopped
+    if loop.faults():  # the safety layer took the robot from the policy before the time was up
+        return _unfinished("deploy", f"the safety layer stopped the policy: {loop.faults()[0]}")
+    return None
 
 
 def _terrain(args) -> None:
@@ -367,6 +387,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--num-threads", type=int, help="physics threads (default: one per core)")
     p.add_argument("--label", help="the policy's name in reports (default: its run folder)")
     p.add_argument("--out", help="output folder (default ./eval)")
+    p.add_argument("--force", action="store_true", help="replace an evaluation in --out (else refused), and one of "
+                                                        "another policy there")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="EvalConfig overrides, e.g. "
                    "task.climb_speed=0.8")
     p.set_defaults(func=_eval)
@@ -406,7 +428,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--script", default="0:0.5,0,0", help=script_help)
     p.add_argument("--seconds", type=positive_float, default=10.0, help="stand-up (2 s) included")
     p.add_argument("--terrain", help="an evaluation task's terrain, e.g. stairs_moving (default flat)")
-    p.add_argument("--level", type=int, default=1, help="its evaluation level 1-10")
+    p.add_argument("--level", type=int, help="its evaluation level 1-10 (default 1; needs --terrain)")
     p.add_argument("--standing", action="store_true", help="start standing (default: lying, motors off)")
     p.add_argument("--realtime", action="store_true", help="pace the loop at 50 Hz on the wall clock")
     p.add_argument("--viewer", action="store_true", help="MuJoCo's viewer (needs a display)")
@@ -417,7 +439,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--onnx", required=True)
     p.add_argument("--selector-onnx", help=selector_help)
     p.add_argument("--interface", default="lo", help="the network interface the robot is on (e.g. eth0); lo: the emulator")
-    p.add_argument("--domain", type=int, default=0, help="DDS domain id")
+    p.add_argument("--domain", type=int, default=0, help="DDS domain id (0-232)")
     p.add_argument("--script", default="0:0,0,0", help=script_help)
     p.add_argument("--keyboard", action="store_true", help="commands and skill from single keys instead of the script")
     p.add_argument("--gamepad", nargs="?", const="/dev/input/js0", help="commands from a gamepad (Linux joystick device)")
@@ -480,6 +502,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--report", help="a mujica report folder to include (report.md and figures)")
     p.add_argument("--note", default="", help="one line for the card: what it can and cannot do yet")
     p.add_argument("--out", default="policies", help="the folder (default policies/)")
+    p.add_argument("--force", action="store_true", help="replace a NAME shipped there already (its whole set)")
     p.set_defaults(func=_ship)
 
     p = sub.add_parser("terrain", help="look at the terrain grid")
@@ -489,20 +512,51 @@ def main(argv: list[str] | None = None) -> None:
     p.set_defaults(func=_terrain)
 
     args = parser.parse_args(argv)
-    from mujica.learn.checkpoint import CheckpointError
-    from mujica.learn.runner import TrainingDiverged
-
+    previous = signal.signal(signal.SIGTERM, raise_interrupted)  # a kill stops as Ctrl-C does: outputs kept whole
     try:
         _resolve_names(args)
-        args.func(args)
-    except CheckpointError as err:
-        sys.exit(f"mujica: {err}")
-    except ConfigError as err:
-        sys.exit(f"mujica: config error: {err}")
-    except TrainingDiverged as err:
-        sys.exit(f"mujica: {err}")
-    except KeyboardInterrupt:
-        sys.exit("mujica: stopped at once; the last periodic checkpoint is in the run folder")
+        status = args.func(args)
+    except KeyboardInterrupt as err:  # Ctrl-C, or a signal made one (Interrupted)
+        signum = getattr(err, "signum", signal.SIGINT)
+        kept = "; ".join(getattr(err, "__notes__", [])) or STOPPED.get(args.command, "it did not finish")
+        print(f"mujica {args.command}: stopped by {signal.Signals(signum).name}: {kept}", file=sys.stderr)
+        sys.exit(128 + signum)
+    except ConfigError as err:  # bad input, found before any work: one line
+        sys.exit(f"mujica: {err.label}{err}")
+    except JobError as err:  # the job could not go on: one line
+        sys.exit(f"mujica {args.command}: {err}")
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    if status:
+        sys.exit(status)
+
+
+# what an interrupted command leaves, where the code that was stopped added no note of its own
+STOPPED = {"eval": "nothing was written to --out (an evaluation is written whole at its end)",
+           "report": "the report folder is as it was", "ship": "nothing was shipped: --out is as it was",
+           "export": "no file was written", "play": "no video was written", "sim2sim": "no video was written",
+           "curves": "nothing was written", "terrain": "nothing was written", "presets": "nothing was written",
+           "train": "no run folder was made", "train-selector": "no run folder was made"}
+
+
+def _unfinished(command: str, why: str, code: int = 1) -> int:
+    """A job that ran but did not finish: its summary is out; one line why, and a non-zero status."""
+    print(f"mujica {command}: {why}", file=sys.stderr)
+    return code
+
+
+def _emit(result) -> None:
+    """A command's result as one line of JSON; a non-finite number (no measurement) is written null."""
+    def clean(x):
+        if isinstance(x, float) and not math.isfinite(x):
+            return None
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(v) for v in x]
+        return x
+
+    print(json.dumps(clean(result), allow_nan=False))
 
 
 if __name__ == "__main__":
