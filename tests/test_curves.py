@@ -36,7 +36,7 @@ def test_checkpoints_scored_by_the_protocol_and_plotted(tiny_runs, tmp_path, mon
     # the wildcard averages the matching tags (here: the two costs' rates)
     scalars = read_scalars(run)
     tags = [t for t in scalars if t.startswith("p3o/mean_cost_")]
-    assert len(tags) == 2
+    assert len(tags) == 3  # the recipe's three constraints
     steps, mean = scalar(scalars, "p3o/mean_cost_*")
     first = [dict(zip(*scalars[t]))[steps[0]] for t in tags]
     assert mean[0] == pytest.approx(sum(first) / len(first))

@@ -316,7 +316,8 @@ def test_move_success_holds_the_command_for_the_whole_episode(small_cfg):
 
 def test_success_reported_in_extras_at_episode_end(small_cfg):
     env = MujicaEnv(small_cfg.override("skills.move.episode_length_s=0.1").override("init.base_vel_noise=0.0")
-                    .override("skills.move.success_settle_s=0.0"))
+                    .override("skills.move.success_settle_s=0.0")
+                    .override("commands.law='yaw_rate'"))  # commands as set here, not followed every step
     env.commands[:4] = torch.tensor([1.0, 0.0, 0.0])  # standing still under 1 m/s: failure
     env.commands[4:] = 0.0  # standing still when asked to: success
     for _ in range(5):
