@@ -369,3 +369,43 @@ def test_eval_runs_on_the_warp_backend(policies, tmp_path):
     cfg = EvalConfig(tasks=("platform_climbing",), levels=(1,), seeds=1, robots=2, backend="warp", num_threads=1)
     result = evaluate_policy(policies["p3o"], str(tmp_path), cfg, quiet=True)
     assert result["protocol"]["backend"] == "warp" and result["cells"][0]["episodes"] == 2
+
+
+# --- the new ground, and what a user asks on flat ground ---------------------------------------------------
+def test_a_zero_action_policy_climbs_nothing_and_moves_nowhere():
+    """Held at the default pose, wheels braked: no robot gets onto a 0.15 m or 0.35 m wall (vertical, a
+    box face) nor covers the stairs; their episodes fail."""
+    from mujica.evaluate.run import make_task_env
+
+    cfg = EvalConfig(levels=(1, 3), seeds=1, robots=4, num_threads=1)
+    for name in ("platform_climbing", "stairs_moving"):
+        env, _, _ = make_task_env(SPEC, TASK[name], cfg, seed=0)
+        ended = torch.zeros(env.num_envs, dtype=torch.bool)
+        success = torch.zeros(env.num_envs, dtype=torch.bool)
+        while not bool(ended.all()):
+            _, _, _, extras = env.step(torch.zeros(env.num_envs, 16))
+            ids = extras["episodes"]["env_ids"]
+            fresh = ids[~ended[ids]]
+            success[fresh] = extras["episodes"]["success"][~ended[ids]]
+            ended[ids] = True
+        assert not bool(success.any()), name
+
+
+def test_flat_tracking_scores_each_command_and_the_stand_still_drift(policies, tmp_path):
+    from mujica.evaluate.report import write_report
+    from mujica.evaluate.tasks import FLAT_COMMANDS
+
+    cfg = EvalConfig(tasks=("flat_tracking",), levels=(1, 5), seeds=1, robots=len(FLAT_COMMANDS), num_threads=1)
+    result = evaluate_policy(policies["p3o"], str(tmp_path / "ft"), cfg, quiet=True)
+    (cell,) = result["cells"]  # one level: flat ground has none
+    assert cell["task"] == "flat_tracking" and cell["level"] == 1 and cell["episodes"] == len(FLAT_COMMANDS)
+    commands = cell["commands"]
+    assert [k["name"] for k in commands] == [n for n, _ in FLAT_COMMANDS] and all(k["episodes"] == 1 for k in commands)
+    assert cell["stand_drift"] == commands[0]["tracking_error"] and commands[0]["command"] == [0.0, 0.0, 0.0]
+    assert all(k["yaw_error"] is not None and k["yaw_error"] >= 0 for k in commands)
+    # a policy of two iterations does not turn at 1 rad/s: the yaw commands' errors say so
+    yaw = [k for k in commands if k["name"].startswith("yaw_")]
+    assert min(k["yaw_error"] for k in yaw) > max(k["yaw_error"] for k in commands if k["command"][2] == 0.0)
+    report = write_report([str(tmp_path / "ft")], str(tmp_path / "report"))
+    text = open(report).read()
+    assert "Flat-ground command tracking" in text and "| yaw_left | (0, 0, 1) |" in text

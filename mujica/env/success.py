@@ -92,6 +92,7 @@ class SuccessTracker:
         self.streak = torch.zeros(n, dtype=torch.long)  # consecutive steps the goal has held
         self.reached = torch.zeros(n, dtype=torch.bool)
         self.speed_error_sum = torch.zeros(n)
+        self.yaw_error_sum = torch.zeros(n)
         self.speed_error_steps = torch.zeros(n)
         self.delay_s = torch.zeros(n)  # per episode: when its success window opens (climbing: near the wall)
         self.at_goal = torch.zeros(n, dtype=torch.bool)
@@ -110,6 +111,7 @@ class SuccessTracker:
         self.streak[env_ids] = 0
         self.reached[env_ids] = False
         self.speed_error_sum[env_ids] = 0.0
+        self.yaw_error_sum[env_ids] = 0.0
         self.speed_error_steps[env_ids] = 0.0
         self.delay_s[env_ids] = 0.0
 
@@ -129,22 +131,31 @@ class SuccessTracker:
         """After a step: extend or break the goal streaks; accumulate the speed error past the settling."""
         self.at_goal = self.goal(env)  # also the curriculum's test at an episode's end
         self.update_from(self.at_goal, env.episode_length_buf,
-                         (env.commands[:, :2] - env.base_lin_vel_b[:, :2]).norm(dim=1))
+                         (env.commands[:, :2] - env.base_lin_vel_b[:, :2]).norm(dim=1),
+                         (env.commands[:, 2] - env.base_ang_vel_b[:, 2]).abs())
 
-    def update_from(self, at_goal: torch.Tensor, episode_steps: torch.Tensor, speed_error: torch.Tensor) -> None:
+    def update_from(self, at_goal: torch.Tensor, episode_steps: torch.Tensor, speed_error: torch.Tensor,
+                    yaw_error: torch.Tensor | None = None) -> None:
         """The same from the state's values: goal flags, steps since the episode start (this one
-        included), planar speed error (m/s)."""
+        included), planar speed error (m/s), yaw-rate error (rad/s)."""
         self.streak = torch.where(at_goal, self.streak + 1, 0)
         started_s = (episode_steps - self.streak + 1).float() * self.dt  # the time of the streak's first state
         self.reached |= (self.streak >= self.hold_steps) & (started_s <= self.delay_s + self.start_by_s + 1e-6)
         settled = (episode_steps > self.settle_steps).float()
         self.speed_error_sum += speed_error * settled
+        if yaw_error is not None:
+            self.yaw_error_sum += yaw_error * settled
         self.speed_error_steps += settled
 
     def tracking_error(self, env_ids: torch.Tensor) -> torch.Tensor:
         """Mean planar speed error (m/s) after the settling, NaN before any step past it."""
         steps = self.speed_error_steps[env_ids]
         return torch.where(steps > 0, self.speed_error_sum[env_ids] / steps.clamp(min=1.0), torch.nan)
+
+    def yaw_error(self, env_ids: torch.Tensor) -> torch.Tensor:
+        """Mean yaw-rate error (rad/s) after the settling, NaN before any step past it."""
+        steps = self.speed_error_steps[env_ids]
+        return torch.where(steps > 0, self.yaw_error_sum[env_ids] / steps.clamp(min=1.0), torch.nan)
 
     def success(self, env_ids: torch.Tensor, ran_full_length: torch.Tensor) -> torch.Tensor:
         """Whether the episodes of env_ids, ending now, succeeded. ran_full_length: each reached its
@@ -156,7 +167,7 @@ class SuccessTracker:
 
 # --- the episode record ---------------------------------------------------------------------------------
 RECORD_FIELDS = ("skill", "success", "fall", "diverged", "time_out", "full", "length_s", "tracking_error",
-                 "violation_rate")
+                 "yaw_error", "violation_rate")
 
 
 def episode_record(env: "MujicaEnv", env_ids: torch.Tensor, time_outs: torch.Tensor, success: torch.Tensor) -> dict:
@@ -164,7 +175,8 @@ def episode_record(env: "MujicaEnv", env_ids: torch.Tensor, time_outs: torch.Ten
     fall = ended by a base collision (not a failed simulation, which is `diverged`);
     full = the episode ran from its skill's start (not one of training's spread first episodes, whose
     success is not counted);
-    tracking_error = mean planar speed error after the settling (m/s, NaN if none);
+    tracking_error = mean planar speed error after the settling (m/s, NaN if none; under a zero command
+    the robot's drift); yaw_error = mean yaw-rate error after the settling (rad/s);
     violation_rate = share of the episode's active joint-steps at the DC-motor limit."""
     diverged = env.diverged[env_ids]
     active = env.active_joint_steps[env_ids]
@@ -177,5 +189,6 @@ def episode_record(env: "MujicaEnv", env_ids: torch.Tensor, time_outs: torch.Ten
         "full": env.full_episode[env_ids],
         "length_s": env.episode_length_buf[env_ids].float() * env.dt,
         "tracking_error": env.success.tracking_error(env_ids),
+        "yaw_error": env.success.yaw_error(env_ids),
         "violation_rate": torch.where(active > 0, env.at_limit_joint_steps[env_ids] / active.clamp(min=1.0), 0.0),
     }

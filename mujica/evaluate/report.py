@@ -356,6 +356,30 @@ def _safety_section(evals: list[Evaluation]) -> str:
     return "## Falls, DC-motor violations and tracking (mean over levels)\n\n" + _table(header, rows)
 
 
+def _tracking_section(evals: list[Evaluation]) -> str | None:
+    """Flat-ground command tracking (not the paper's): each command's planar and yaw-rate errors per
+    policy, and the drift under the zero command."""
+    found = [(ev, c) for ev in evals for c in _cells(ev, "flat_tracking") if c.get("commands")]
+    if not found:
+        return None
+    names = [k["name"] for k in found[0][1]["commands"]]
+    rows = []
+    for i, name in enumerate(names):
+        command = found[0][1]["commands"][i]["command"]
+        row = [name, "(" + ", ".join(f"{v:g}" for v in command) + ")"]
+        for _, cell in found:
+            k = cell["commands"][i]
+            row.append(f"{_num(k['tracking_error'])} / {_num(k['yaw_error'])}" + (
+                f" ({_pct(k['fall_rate'])} falls)" if k.get("fall_rate") else ""))
+        rows.append(row)
+    drift = ", ".join(f"{ev.label} {_num(c['stand_drift'])} m/s" for ev, c in found)
+    note = ("Each robot one constant body-frame command (vx m/s, vy m/s, wz rad/s) for 20 s on flat ground; "
+            "the mean planar speed error (m/s) / yaw-rate error (rad/s) after the first second. Under the zero "
+            f"command the planar error is the drift: {drift}.")
+    header = ["Command", "(vx, vy, wz)"] + [ev.label for ev, _ in found]
+    return "## Flat-ground command tracking (not in the paper)\n\n" + note + "\n\n" + _table(header, rows)
+
+
 def _estimator_section(evals: list[Evaluation]) -> str | None:
     keys = ("velocity_error", "collision_accuracy", "wheel_distance_error")
     rows = []
@@ -527,7 +551,7 @@ def _write(evals: list[Evaluation], scored: list[Evaluation], out_dir: str) -> N
 
     by_task = [_policy_section(scored), _protocol_section(scored), _success_section(scored),
                _method_section(groups, _tasks(scored)) if groups else None, _safety_section(scored),
-               _estimator_section(scored)] if scored else []
+               _tracking_section(scored), _estimator_section(scored)] if scored else []
     sections = [
         "# MUJICA evaluation report",
         MEANING,

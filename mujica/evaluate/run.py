@@ -33,7 +33,8 @@ from tqdm import tqdm
 from mujica import robot
 from mujica.config import Config, ConfigError, check_output_dir, nested, param
 from mujica.env.config import EnvConfig
-from mujica.evaluate.tasks import EVAL_LEVELS, TASK, TASKS, TaskConfig, check_tasks, command_script, place_robots, task_layout
+from mujica.evaluate.tasks import (EVAL_LEVELS, FLAT_COMMANDS, TASK, TASKS, TaskConfig, check_tasks, command_script,
+                                   flat_command_index, place_robots, task_layout)
 from mujica.evaluate.folder import check_out
 from mujica.evaluate.switching import ChoiceLog
 from mujica.learn.policy import SIM_DT, Policy, load_policy, policy_env_config, policy_fingerprint
@@ -118,7 +119,7 @@ def make_task_env(spec: dict, task, cfg: EvalConfig, seed: int):
     from mujica.env import MujicaEnv
     from mujica.env.skills import SKILLS
 
-    levels = list(cfg.levels)
+    levels = task.levels(cfg.levels)
     n = cfg.robots * len(levels)
     layout = task_layout(task, levels, cfg.task)
     env = MujicaEnv(env_config(spec, cfg, task, n, seed), layout=layout)
@@ -126,7 +127,7 @@ def make_task_env(spec: dict, task, cfg: EvalConfig, seed: int):
     starts = place_robots(task, levels, cfg.robots, layout, cfg.task, generator)
     env.set_starts(starts["xy"], starts["yaw"], starts["platform_height"])
     env.assign_skills(torch.full((n,), SKILLS.index(task.skill)))
-    env.command_script = command_script(task, cfg.task)
+    env.command_script = command_script(task, cfg.task, cfg.robots, len(levels))
     return env, starts["lane"], env.restart()
 
 
@@ -236,7 +237,25 @@ def summarize_cells(task: str, levels: list[int], runs: list[dict]) -> list[dict
             "episodes": int(len(pooled["success"])),
             "diverged": int(pooled["diverged"].sum()),
         })
+        if task == "flat_tracking":  # robot r of a level has command r % len(FLAT_COMMANDS), every seed alike
+            robots = [int((run["lane"] == k).sum()) for run in runs]
+            command = torch.cat([flat_command_index(r, 1) for r in robots])
+            cells[-1]["commands"] = flat_tracking_summary(pooled, command)
+            cells[-1]["stand_drift"] = cells[-1]["commands"][0]["tracking_error"]
     return cells
+
+
+def flat_tracking_summary(records: dict, command: torch.Tensor) -> list[dict]:
+    """Per command of FLAT_COMMANDS: its robots' success, falls, planar and yaw-rate errors."""
+    out = []
+    for k, (name, cmd) in enumerate(FLAT_COMMANDS):
+        mine = command == k
+        out.append({"name": name, "command": list(cmd), "episodes": int(mine.sum()),
+                    "success": round(float(records["success"][mine].float().mean()), 6) if mine.any() else None,
+                    "fall_rate": round(float(records["fall"][mine].float().mean()), 6) if mine.any() else None,
+                    "tracking_error": _mean(records["tracking_error"][mine]),
+                    "yaw_error": _mean(records["yaw_error"][mine])})
+    return out
 
 
 def check_inputs(policy_path: str, out_dir: str, cfg: EvalConfig, piece: str = "results",
@@ -285,11 +304,13 @@ def evaluate_policy(policy_path: str, out_dir: str, cfg: EvalConfig | None = Non
     with tqdm(total=total, desc="eval", unit="step", disable=quiet, dynamic_ncols=True) as progress:
         for task in tasks:
             runs = []
+            levels = task.levels(cfg.levels)  # flat tracking has one
+            task_cfg = dataclasses.replace(cfg, levels=tuple(levels))
             for seed in range(cfg.seeds):
                 progress.set_postfix_str(f"{task.name} seed {seed}")
-                runs.append(run_task(policy_path, spec, task, cfg, seed, progress))
+                runs.append(run_task(policy_path, spec, task, task_cfg, seed, progress))
                 diverged += runs[-1]["diverged_total"]
-            cells += summarize_cells(task.name, list(cfg.levels), runs)
+            cells += summarize_cells(task.name, levels, runs)
             if selector is not None:  # pooled over seeds and levels
                 switching[task.name] = sum((r["switching"] for r in runs[1:]), runs[0]["switching"]).summary()
             pooled = {k: np.concatenate([r["samples"][k] for r in runs]) for k in ("q", "qd", "tau", "desired")}

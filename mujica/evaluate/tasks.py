@@ -14,9 +14,16 @@ of a level on its lane (robots in a batch never touch each other, so they can sh
   (pit_depth: 0.15 m to 1.05 m) and the platform; the robot starts facing the wall, its base
   `climb_start_distance` from it, so the 3 s measure the climb, not the approach.
 
+- flat tracking (not the paper's; what a user asks of a moving robot): flat ground, each robot one
+  constant body-frame command of FLAT_COMMANDS for 20 s - stand still, 1 m/s forward and backwards,
+  0.5 m/s forward, 0.5 m/s to either side, 1 rad/s yaw either way, and one combined - under moving's
+  success rule, the planar error and the yaw-rate error reported per command; under the zero command
+  the planar error is the robot's drift. One level: the ground has none.
+
 Commands are a fixed script: moving, `move_speed` along the lane, fixed in the world, with a heading
 hold on the lane's direction (wz = heading_gain * heading error, legged_gym's heading command);
-climbing, `climb_speed` towards the wall, fixed in the world as in training; recovery, none.
+climbing, `climb_speed` towards the wall, fixed in the world as in training; recovery, none; flat
+tracking, its table, as a joystick gives them.
 """
 
 from __future__ import annotations
@@ -29,7 +36,12 @@ from mujica import rotations
 from mujica.config import Config, ConfigError, param
 from mujica.terrain import EDGES, STEP_WIDTH, Feature, Layout, pit_depth
 
-TASKS = ("stairs_moving", "slope_moving", "stairs_recovery", "slope_recovery", "platform_climbing")
+TASKS = ("stairs_moving", "slope_moving", "stairs_recovery", "slope_recovery", "platform_climbing", "flat_tracking")
+# flat tracking's commands, (vx, vy, wz) in the body frame: robot k of a level gets command k % 9
+FLAT_COMMANDS = (("stand", (0.0, 0.0, 0.0)), ("forward", (1.0, 0.0, 0.0)), ("backwards", (-1.0, 0.0, 0.0)),
+                 ("forward_slow", (0.5, 0.0, 0.0)), ("left", (0.0, 0.5, 0.0)), ("right", (0.0, -0.5, 0.0)),
+                 ("yaw_left", (0.0, 0.0, 1.0)), ("yaw_right", (0.0, 0.0, -1.0)), ("combined", (0.5, 0.3, 0.5)))
+FLAT_LANE = (40.0, 24.0)  # m: 20 m of 1 m/s either way from the middle, 10 m of 0.5 m/s sideways
 EVAL_LEVELS = tuple(range(1, 11))
 LEAD = 1.5  # m of flat ground before a lane's first feature
 LAYOUT_CELL = 0.1  # m, the layouts' cells (mujica.terrain.Layout's horizontal_scale)
@@ -86,7 +98,16 @@ class Task:
             return [Feature("flat", LEAD), Feature("stairs_up", 12 * STEP_WIDTH, t), Feature("flat", 1.5)]
         if self.name == "slope_recovery":
             return [Feature("flat", LEAD), Feature("slope_up", 4.0, t), Feature("flat", 1.5)]
+        if self.name == "flat_tracking":
+            return [Feature("flat", FLAT_LANE[0])]
         return [Feature("flat", 3.0), Feature("step", height=self.platform_height(level)), Feature("flat", 3.0)]
+
+    def levels(self, requested) -> list[int]:
+        """The evaluation levels this task runs of those requested: flat tracking has one."""
+        return [1] if self.name == "flat_tracking" else list(requested)
+
+    def lane_width(self, cfg: TaskConfig) -> float:
+        return FLAT_LANE[1] if self.name == "flat_tracking" else cfg.lane_width
 
     def platform_height(self, level: int) -> float:
         """m; 0 for a task without a platform."""
@@ -100,12 +121,14 @@ class Task:
         if self.name.endswith("_recovery"):
             length = self.lane(level)[1].length
             return LEAD + 0.5 + (length - 1.0) * u  # over the flight or slope, half a metre from its ends
+        if self.name == "flat_tracking":
+            return torch.full((n,), FLAT_LANE[0] / 2)
         return torch.full((n,), 3.0 - cfg.climb_start_distance)
 
 
 TASK = {name: Task(name, skill, terrain) for name, skill, terrain in (
     ("stairs_moving", "move", "stairs"), ("slope_moving", "move", "slope"), ("stairs_recovery", "recover", "stairs"),
-    ("slope_recovery", "recover", "slope"), ("platform_climbing", "climb", "pit"))}
+    ("slope_recovery", "recover", "slope"), ("platform_climbing", "climb", "pit"), ("flat_tracking", "move", "flat"))}
 
 
 def check_tasks(tasks, levels) -> None:
@@ -126,7 +149,7 @@ def check_tasks(tasks, levels) -> None:
 
 def task_layout(task: Task, levels: list[int], cfg: TaskConfig) -> Layout:
     """One lane per level, in the order given."""
-    return Layout([task.lane(level) for level in levels], lane_width=cfg.lane_width, edges=cfg.edges)
+    return Layout([task.lane(level) for level in levels], lane_width=task.lane_width(cfg), edges=cfg.edges)
 
 
 def place_robots(task: Task, levels: list[int], robots: int, layout: Layout, cfg: TaskConfig,
@@ -162,8 +185,20 @@ def climb_commands(env, cfg: TaskConfig) -> torch.Tensor:
     return _towards_x(env, cfg.climb_speed)
 
 
-def command_script(task: Task, cfg: TaskConfig):
-    """The env's command script for `task` (env.command_script): sets every robot's commands."""
+def flat_command_index(robots: int, levels: int) -> torch.Tensor:
+    """(robots x levels,) which of FLAT_COMMANDS each robot of a flat-tracking run gets (level-major)."""
+    return (torch.arange(robots) % len(FLAT_COMMANDS)).repeat(levels)
+
+
+def command_script(task: Task, cfg: TaskConfig, robots: int = 0, levels: int = 1):
+    """The env's command script for `task` (env.command_script): sets every robot's commands. Flat
+    tracking's needs the robots per level and the levels (its commands are by robot)."""
+    if task.name == "flat_tracking":
+        table = torch.tensor([c for _, c in FLAT_COMMANDS])[flat_command_index(robots, levels)]
+
+        def constant(env) -> None:
+            env.commands[:] = table.to(env.commands.device)
+        return constant
     commands = {"move": move_commands, "climb": climb_commands}.get(task.skill)
 
     def script(env) -> None:
