@@ -25,7 +25,7 @@ class TerrainPool:
         self.device = torch.device(device)
         on = dict(device=self.device)
         self.floor = torch.tensor(table.floor, dtype=dtype, **on)
-        self.ids = torch.tensor(table.ids, dtype=torch.long, **on)
+        self.ids = torch.from_numpy(table.ids).to(self.device)  # int32: a long copy of the grid's is 50 MB
         self.origin = torch.tensor(table.origin, dtype=dtype, **on)
         self.shape = torch.tensor(table.floor.shape, dtype=torch.long, **on)
         # box i + 1 of the tables is box i of the ground; row 0 a parked slot
@@ -65,7 +65,7 @@ class TerrainPool:
         (n, slots) which hold a box."""
         self.window[rows] = windows
         a, b = windows.unbind(1)
-        ids = self.ids[a, b] + 1  # (n, slots), 0 where no box
+        ids = self.ids[a, b].long() + 1  # (n, slots), 0 where no box
         floor = self.floor[a, b]
         centre = self.origin + (windows.to(self.origin.dtype) + 0.5) * self.table.stride
         pos = self.centre[ids]

@@ -95,25 +95,29 @@ class GroundBuilder:
 
     def __init__(self, shape: tuple[int, int], scale: float, origin: tuple[float, float] = (0.0, 0.0)):
         self.shape, self.scale, self.origin = tuple(shape), float(scale), np.array(origin, dtype=np.float64)
+        # the grid's tables are millions of cells: the narrowest types that hold them (float32 heights: um at 100 m)
         self.kind = np.full(shape, FLAT, dtype=np.int8)
-        self.flat = np.zeros(shape, dtype=np.float64)
+        self.flat = np.zeros(shape, dtype=np.float32)
         self.planes: list[tuple[float, float, float, float, float]] = []  # z0 at (x0, y0), gx, gy, x0, y0
-        self.cell_planes = np.full((*shape, 2), -1, dtype=np.int64)
+        self.cell_planes: dict[tuple[int, int], np.ndarray] = {}  # tile corner -> its SLAB/FACET cells' planes
         self.slabs: list[tuple[int, int, int, int, int]] = []  # map cells, plane index
         self.solids: list[np.ndarray] = []  # world vertices
-        self.corners = np.full((shape[0] + 1, shape[1] + 1), np.nan)
+        self.corners = np.full((shape[0] + 1, shape[1] + 1), np.nan, dtype=np.float32)
         self.field_rects: list[tuple[int, int, int, int]] = []
+        self.rects: list[tuple[int, int, int, int, float]] = []  # flat boxes' cells and tops, covered tile by tile
+        self.claimed = np.zeros(shape, dtype=bool)  # cells a tile has covered
 
     def add(self, i0: int, j0: int, part: TileParts) -> None:
         """Place a tile's parts with its cell (0, 0) at map cell (i0, j0)."""
         n, m = part.flat.shape
         x0, y0 = self.origin + np.array([i0, j0]) * self.scale
+        flat = part.kind == FLAT
         self.kind[i0 : i0 + n, j0 : j0 + m] = part.kind
-        self.flat[i0 : i0 + n, j0 : j0 + m] = np.where(part.kind == FLAT, part.flat, 0.0)
+        self.flat[i0 : i0 + n, j0 : j0 + m] = np.where(flat, part.flat, 0.0)
         first = len(self.planes)
         self.planes += [(z0, gx, gy, x0, y0) for z0, gx, gy in part.planes]
         if part.cell_planes is not None:
-            self.cell_planes[i0 : i0 + n, j0 : j0 + m] = np.where(part.cell_planes >= 0, part.cell_planes + first, -1)
+            self.cell_planes[(i0, j0)] = np.where(part.cell_planes >= 0, part.cell_planes + first, -1).astype(np.int32)
         self.slabs += [(i0 + a0, i0 + a1, j0 + b0, j0 + b1, first + k) for a0, a1, b0, b1, k in part.slabs]
         self.solids += [v + np.array([x0, y0, 0.0]) for v in part.solids]
         if part.corners is not None:
@@ -121,8 +125,14 @@ class GroundBuilder:
             # a neighbouring field tile's edge samples stand: both height fields then share their edge
             np.copyto(mine, part.corners, where=np.isnan(mine))
             self.field_rects.append((i0, i0 + n, j0, j0 + m))
+        heights = np.where(flat, part.flat, -np.inf).astype(np.float32)
+        self.rects += [(i0 + a0, i0 + a1, j0 + b0, j0 + b1, h) for a0, a1, b0, b1, h in cover(heights, flat, BOX_MAX_CELLS)]
+        self.claimed[i0 : i0 + n, j0 : j0 + m] = True
 
     def build(self) -> "Ground":
+        rest = ~self.claimed & (self.kind == FLAT)  # what no tile covered: the border, flat at its height
+        if rest.any():
+            self.rects += cover(np.where(rest, self.flat, -np.inf).astype(np.float32), rest, BOX_MAX_CELLS)
         return Ground(self)
 
 
@@ -132,28 +142,38 @@ class Ground:
     def __init__(self, b: GroundBuilder):
         self.scale, self.shape = b.scale, b.shape
         self.origin_np = b.origin.copy()
-        self.kind = b.kind.copy()
+        self.kind = b.kind
         # one plane per flat height, then the tiles' planes: z = z0 + gx (x - x0) + gy (y - y0)
         flat = self.kind == FLAT
-        heights, flat_id = np.unique(b.flat[flat], return_inverse=True)
-        planes = [(h, 0.0, 0.0, 0.0, 0.0) for h in heights] + list(b.planes)
-        ids = np.full((*self.shape, 2), -1, dtype=np.int64)
-        ids[flat] = flat_id[:, None]
-        tilted = (self.kind == SLAB) | (self.kind == FACET)
-        own = np.where(b.cell_planes >= 0, b.cell_planes + len(heights), -1)
-        if (own[tilted, 0] < 0).any():
+        heights = np.unique(b.flat[flat])
+        planes = [(float(h), 0.0, 0.0, 0.0, 0.0) for h in heights] + list(b.planes)
+        ids = np.full((*self.shape, 2), -1, dtype=np.int32)
+        for r in range(0, self.shape[0], 256):  # in slices of rows: the grid is 4.6 million cells
+            rows = np.s_[r : r + 256]
+            found = np.searchsorted(heights, b.flat[rows]).astype(np.int32)
+            ids[rows] = np.where(flat[rows], found, -1)[..., None]
+        for (i0, j0), own in b.cell_planes.items():  # a tile's SLAB and FACET cells
+            n, m = own.shape[:2]
+            kind = self.kind[i0 : i0 + n, j0 : j0 + m]
+            tilted = (kind == SLAB) | (kind == FACET)
+            own = np.where(own >= 0, own + len(heights), -1)
+            if (own[tilted, 0] < 0).any():
+                raise ValueError("a SLAB or FACET cell has no plane")
+            own[..., 1] = np.where(own[..., 1] < 0, own[..., 0], own[..., 1])
+            # a cell's pair in ascending order means the higher plane, in descending order the lower
+            low, high = own.min(-1), own.max(-1)
+            block = ids[i0 : i0 + n, j0 : j0 + m]
+            block[kind == SLAB] = np.stack([low, high], -1)[kind == SLAB]
+            block[kind == FACET] = np.stack([high, low], -1)[kind == FACET]
+        if (((self.kind == SLAB) | (self.kind == FACET)) & (ids[..., 0] < 0)).any():
             raise ValueError("a SLAB or FACET cell has no plane")
-        own[..., 1] = np.where(own[..., 1] < 0, own[..., 0], own[..., 1])
-        # a cell's pair in ascending order means the higher plane, in descending order the lower
-        low, high = own.min(-1), own.max(-1)
-        ids[self.kind == SLAB] = np.stack([low, high], -1)[self.kind == SLAB]
-        ids[self.kind == FACET] = np.stack([high, low], -1)[self.kind == FACET]
         self.planes = np.array(planes or [(0.0,) * 5], dtype=np.float64)  # one row at least: every query gathers
-        self.cell_planes = ids.astype(np.int32)
+        self.cell_planes = ids
         field = self.kind == FIELD
         if np.isnan(b.corners[:-1, :-1][field]).any() or np.isnan(b.corners[1:, 1:][field]).any():
             raise ValueError("a FIELD cell has a corner without a sample")
-        self.corners = np.where(np.isnan(b.corners), 0.0, b.corners)
+        np.nan_to_num(b.corners, copy=False, nan=0.0)
+        self.corners = b.corners
         self.field_rects = list(b.field_rects)
         self.solids = list(b.solids)
         self.cell_min = self._cell_min(b.flat)
@@ -185,7 +205,7 @@ class Ground:
             self._tables = (
                 torch.from_numpy(self.cell_planes).to(dev).view(-1).view(torch.int64),  # a cell's two ids as one item
                 torch.nan_to_num(planes, nan=0.0),
-                torch.tensor(self.corners, dtype=torch.float32, device=dev),
+                torch.from_numpy(self.corners).to(dev),
             )
         return self._tables
 
@@ -224,13 +244,14 @@ class Ground:
         return out.view(shape).to(dtype)
 
     def _cell_min(self, flat: np.ndarray) -> np.ndarray:
-        """(nx, ny) the lowest surface point of every cell (planes reach their lowest at a corner)."""
+        """(nx, ny) float32, the lowest surface point of every cell (planes reach their lowest at a corner)."""
+        out = np.where(self.kind == FLAT, flat, np.float32(np.inf))
         c = self.corners
-        field = np.minimum(np.minimum(c[:-1, :-1], c[1:, :-1]), np.minimum(c[:-1, 1:], c[1:, 1:]))
-        out = np.where(self.kind == FLAT, flat, np.where(self.kind == FIELD, field, np.inf))
-        tilted = np.argwhere((self.kind == SLAB) | (self.kind == FACET))
-        if len(tilted):
-            i, j = tilted.T
+        i, j = np.nonzero(self.kind == FIELD)
+        out[i, j] = np.minimum(np.minimum(c[i, j], c[i + 1, j]), np.minimum(c[i, j + 1], c[i + 1, j + 1]))
+        cells = np.flatnonzero((self.kind == SLAB) | (self.kind == FACET))
+        for start in range(0, len(cells), 65536):  # in slices: the grid has ~750,000 tilted cells
+            i, j = np.divmod(cells[start : start + 65536], self.shape[1])
             ids = self.cell_planes[i, j]
             p = self.planes[ids]  # (k, 2, 5)
             low = np.full(len(i), np.inf)
@@ -247,8 +268,7 @@ class Ground:
     def _boxes(self, b: GroundBuilder) -> Boxes:
         s, o = self.scale, self.origin_np
         centre, half, quat, top, flat = [], [], [], [], []
-        heights = np.where(self.kind == FLAT, b.flat, -np.inf)
-        for i0, i1, j0, j1, h in cover(heights, self.kind == FLAT, BOX_MAX_CELLS):
+        for i0, i1, j0, j1, h in b.rects:
             # down past every neighbour's lowest point, so that the solids meet under each riser
             bottom = float(self.cell_min[max(i0 - 1, 0) : i1 + 1, max(j0 - 1, 0) : j1 + 1].min()) - BOX_DEPTH
             lo, hi = o + np.array([i0, j0]) * s, o + np.array([i1, j1]) * s
@@ -330,16 +350,17 @@ class Ground:
         a0 = np.clip(np.ceil((lo - reach) / stride - 1.0), 0, [nwx - 1, nwy - 1]).astype(np.int64)
         a1 = np.clip(np.floor((hi + reach) / stride), 0, [nwx - 1, nwy - 1]).astype(np.int64)
         counts = (a1 - a0 + 1).prod(1)
-        box = np.repeat(np.arange(len(b)), counts)
-        offset = np.arange(len(box)) - np.repeat(np.cumsum(counts) - counts, counts)
-        width = np.repeat(a1[:, 1] - a0[:, 1] + 1, counts)
-        wa = np.repeat(a0[:, 0], counts) + offset // width
-        wb = np.repeat(a0[:, 1], counts) + offset % width
+        box = np.repeat(np.arange(len(b), dtype=np.int32), counts)
+        offset = (np.arange(len(box)) - np.repeat(np.cumsum(counts) - counts, counts)).astype(np.int32)
+        width = np.repeat((a1[:, 1] - a0[:, 1] + 1).astype(np.int32), counts)
+        wa = np.repeat(a0[:, 0].astype(np.int32), counts) + offset // width
+        wb = np.repeat(a0[:, 1].astype(np.int32), counts) + offset % width
+        del offset, width
         # a flat box whose top is the window's floor is the floor plane there
         keep = ~(b.flat[box] & (b.top[box] <= floor[wa, wb] + 1e-6))
-        box, wa, wb = box[keep], wa[keep], wb[keep]
-        window = wa * nwy + wb
-        order = np.lexsort((box, window))
+        box, window = box[keep], wa[keep] * nwy + wb[keep]
+        del wa, wb, keep
+        order = np.argsort(window.astype(np.int64) * len(b) + box, kind="stable")  # by window, then box
         box, window = box[order], window[order]
         slots = int(np.bincount(window, minlength=nwx * nwy).max()) if len(box) else 0
         first = np.searchsorted(window, window, side="left")
