@@ -1,4 +1,4 @@
-# make train: set up .venv if needed and train stage 1 (cpu preset here, paper preset on a GPU).
+# make train: set up .venv if needed and train stage 1 (the paper preset on a GPU, the cpu preset without one; it says which).
 # make test:  set up .venv if needed and run the default test suite (< 10 min on 2 cores).
 PYTHON ?= python3
 VENV := .venv

@@ -60,13 +60,17 @@ def _train_config(args):
     from mujica.presets import preset
     from mujica.sim import default_backend
 
-    cfg = preset(args.preset or "cpu")
+    backend = args.backend or default_backend()
+    name = args.preset or ("paper" if backend == "warp" else "cpu")  # the paper's size needs a GPU
+    if not args.preset and not args.config:
+        print(f"mujica train: preset {name!r} ({'CUDA and MuJoCo Warp found' if name == 'paper' else 'no GPU'}; "
+              f"--preset chooses another)", file=sys.stderr)
+    cfg = preset(name)
     if args.config:
         cfg = TrainConfig.from_dict(_read_json(args.config))
     overrides = list(args.set)
     if args.num_envs is not None:
         overrides.append(f"env.num_envs={args.num_envs}")
-    backend = args.backend or default_backend()
     if args.backend or backend == "warp":  # else the preset's (or --config's) backend
         overrides.append(f"env.backend={backend!r}")
     for item in overrides:
@@ -342,7 +346,8 @@ def main(argv: list[str] | None = None) -> None:
     positive_int, positive_float, nonnegative_int = _positive(int), _positive(float), _positive(int, zero=True)
 
     p = sub.add_parser("train", help="train the stage-1 policy")
-    p.add_argument("--preset", help="a named configuration (mujica presets lists them; default cpu)")
+    p.add_argument("--preset", help="a named configuration (mujica presets lists them; default: paper on a GPU, "
+                                    "cpu without one)")
     p.add_argument("--config", help="a JSON TrainConfig (as written to a run's config.json)")
     p.add_argument("--num-envs", type=positive_int)
     p.add_argument("--iterations", type=positive_int, help="total iterations (a resume may raise it)")
@@ -369,8 +374,8 @@ def main(argv: list[str] | None = None) -> None:
     p = sub.add_parser("eval", help="the paper's evaluation of a policy: success per task and level (or --sequential)")
     p.add_argument("--policy", required=True, help="a policy file (policy.pt), a training checkpoint (P3O or PPO) "
                    "or a shipped policy's name (policies/NAME.pt)")
-    p.add_argument("--tasks", nargs="+", metavar="TASK", help="default: all five (stairs_moving slope_moving "
-                   "stairs_recovery slope_recovery platform_climbing)")
+    p.add_argument("--tasks", nargs="+", metavar="TASK", help="default: all six (the paper's five: stairs_moving "
+                   "slope_moving stairs_recovery slope_recovery platform_climbing; and flat_tracking)")
     p.add_argument("--levels", nargs="+", type=int, metavar="L", help="evaluation levels 1-10 (default all)")
     p.add_argument("--seeds", type=positive_int, help="evaluation seeds (default 4)")
     p.add_argument("--robots", type=positive_int, help="robots per task, level and seed (default 64)")

@@ -271,3 +271,20 @@ def test_the_cpu_preset_is_the_defaults_and_the_recipes_named_fields_only():
     paper = preset("paper")
     assert paper.env.num_envs == 4096 and paper.p3o.kappa_held == preset("cpu").p3o.kappa_held
     assert preset("no-dc-constraint").constraints == ("collision",) and preset("no-dc-constraint").p3o.kappa_held == (False,)
+
+
+def test_train_without_a_preset_says_which_it_chose(monkeypatch, capsys):
+    """No GPU: the cpu preset, said in one line; with CUDA and MuJoCo Warp: the paper's."""
+    import argparse
+
+    import mujica.sim as sim
+    from mujica import cli
+
+    args = argparse.Namespace(preset=None, config=None, set=[], num_envs=None, backend=None)
+    monkeypatch.setattr(sim, "default_backend", lambda: "cpu")
+    assert cli._train_config(args).env.num_envs == preset("cpu").env.num_envs
+    assert "preset 'cpu' (no GPU" in capsys.readouterr().err
+    monkeypatch.setattr(sim, "default_backend", lambda: "warp")
+    cfg = cli._train_config(args)
+    assert cfg.env.num_envs == 4096 and cfg.env.backend == "warp"
+    assert "preset 'paper' (CUDA and MuJoCo Warp found" in capsys.readouterr().err
