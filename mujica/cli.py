@@ -107,8 +107,12 @@ def _read_json(path: str) -> dict:
 
 
 def _presets(args) -> None:
-    from mujica.presets import PRESETS, SELECTOR_PRESETS
+    from mujica.presets import PRESETS, SELECTOR_PRESETS, preset, selector_preset
 
+    if args.show:  # the whole configuration: defaults are read from the code, not copied into prose
+        cfg = selector_preset(args.show) if args.show in SELECTOR_PRESETS else preset(args.show)
+        print(json.dumps(cfg.to_dict(), indent=2))
+        return
     width = max(len(name) for name in (*PRESETS, *SELECTOR_PRESETS))
     for name, p in {**PRESETS, **SELECTOR_PRESETS}.items():
         print(f"{name:<{width}}  {p.summary}")
@@ -369,6 +373,7 @@ def main(argv: list[str] | None = None) -> None:
     p.set_defaults(func=_train)
 
     p = sub.add_parser("presets", help="list the named training configurations")
+    p.add_argument("--show", metavar="NAME", help="print one preset's whole configuration (JSON)")
     p.set_defaults(func=_presets)
 
     p = sub.add_parser("eval", help="the paper's evaluation of a policy: success per task and level (or --sequential)")

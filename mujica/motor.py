@@ -33,7 +33,7 @@ from mujica.config import Config, param
 
 # Calf peak torque vs calf angle: tau = A cos(theta - theta0), least-squares fit to the low-speed
 # limits read off the paper's Fig. 3 (15, 30, 35, 35, 25 N*m at -2.72, -2.09, -1.78, -1.47,
-# -0.84 rad; GO2W_FACTS.md); RMS residual 0.5 N*m.
+# -0.84 rad; docs/robot_facts.md); RMS residual 0.5 N*m.
 CALF_COS_AMPLITUDE = 34.93
 CALF_COS_CENTER = -1.5945
 CALF_MIN_FACTOR = 0.1  # keeps some torque if the calf is ever pushed past its joint range

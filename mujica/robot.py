@@ -2,7 +2,7 @@
 
 One table, used by the simulator, the environment and (later) deploy. Joint order is the Unitree
 SDK's: legs FR, FL, RR, RL x (hip, thigh, calf), then wheels FR, FL, RR, RL, so deploy needs no
-remapping. Numbers from ../shared/GO2W_FACTS.md (Unitree's go2w_description URDF) unless marked.
+remapping. Numbers from docs/robot_facts.md (Unitree's go2w_description URDF) unless marked.
 """
 
 from __future__ import annotations

@@ -153,13 +153,42 @@ def test_the_shipped_schema_1_policy_loads_as_the_window_estimator_it_was_traine
     assert torch.allclose(actions[0], actions[1], rtol=0.0, atol=1e-5)
 
 
-def test_shipped_policies_are_found_by_name(tmp_path, monkeypatch):
+def test_shipped_policies_are_found_by_name(monkeypatch):
     from mujica.learn.policy import resolve_policy
 
-    monkeypatch.chdir(tmp_path)  # not the repository: found beside the mujica source
+    monkeypatch.chdir(os.path.join(os.path.dirname(__file__), ".."))  # a checkout: its ./policies
+    monkeypatch.delenv("MUJICA_POLICIES", raising=False)
     found = resolve_policy("flat_move_p3o")
     assert found.endswith(os.path.join("policies", "flat_move_p3o.pt")) and os.path.isfile(found)
     assert resolve_policy("flat_move_p3o", ".onnx").endswith("flat_move_p3o.onnx")
     assert resolve_policy("some/run/model_5.pt") == "some/run/model_5.pt"  # paths pass through, checked later
-    with pytest.raises(CheckpointError, match=r"no policy file or shipped policy 'nope' \(shipped: .*flat_move_p3o"):
+    with pytest.raises(CheckpointError, match=r"no policy file or shipped policy 'nope' \(looked in .*shipped there: .*flat_move_p3o"):
         resolve_policy("nope")
+
+
+def test_shipped_policies_are_found_by_name_in_mujica_policies_then_here(tmp_path, monkeypatch):
+    """An installed package carries no policies: $MUJICA_POLICIES names folders of them, then ./policies;
+    an unknown name says where it looked."""
+    import shutil
+
+    from mujica.learn.checkpoint import CheckpointError
+    from mujica.learn.policy import resolve_policy
+
+    elsewhere = tmp_path / "shipped"
+    elsewhere.mkdir()
+    shutil.copy("policies/flat_move_p3o.pt", elsewhere / "mine.pt")
+    monkeypatch.chdir(tmp_path)  # no ./policies here
+    with pytest.raises(CheckpointError, match=r"looked in .*policies; set MUJICA_POLICIES"):
+        resolve_policy("mine")
+    monkeypatch.setenv("MUJICA_POLICIES", str(elsewhere))
+    assert resolve_policy("mine") == str(elsewhere / "mine.pt")
+
+
+def test_presets_show_prints_a_presets_whole_configuration(capsys):
+    import json
+
+    from mujica import cli
+    from mujica.presets import preset
+
+    cli.main(["presets", "--show", "cpu"])
+    assert json.loads(capsys.readouterr().out) == json.loads(json.dumps(preset("cpu").to_dict()))

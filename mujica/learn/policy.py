@@ -227,21 +227,30 @@ def _from_checkpoint(state: dict, header: dict) -> tuple[dict, dict, dict, dict 
     return spec, actor, normalizer, None, std
 
 
-SHIPPED_DIRS = ("policies", os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "policies"))
+POLICIES_ENV = "MUJICA_POLICIES"  # folders of shipped policies, os.pathsep-separated, looked in before ./policies
+
+
+def shipped_dirs() -> list[str]:
+    """Where shipped policies are looked for: $MUJICA_POLICIES's folders, then ./policies (an installed
+    package carries no policies: a checkout or a download of them does)."""
+    listed = [d for d in os.environ.get(POLICIES_ENV, "").split(os.pathsep) if d]
+    return [*listed, "policies"]
 
 
 def resolve_policy(name_or_path: str, suffix: str = ".pt") -> str:
     """A file path as given, or a shipped policy by name (`flat_move_p3o` -> policies/flat_move_p3o.pt,
-    in the working folder or beside the mujica source); unknown names fail with the list of names."""
+    in $MUJICA_POLICIES's folders or ./policies); unknown names fail naming where it looked."""
     if os.path.exists(name_or_path) or os.sep in name_or_path or name_or_path.endswith((".pt", ".onnx")):
         return name_or_path
-    for folder in SHIPPED_DIRS:
+    dirs = shipped_dirs()
+    for folder in dirs:
         candidate = os.path.join(folder, name_or_path + suffix)
         if os.path.isfile(candidate):
             return os.path.normpath(candidate)
-    names = sorted({f.removesuffix(suffix) for d in SHIPPED_DIRS if os.path.isdir(d) for f in os.listdir(d)
-                    if f.endswith(suffix)})
-    raise CheckpointError(f"no policy file or shipped policy '{name_or_path}' (shipped: {', '.join(names) or 'none'})")
+    names = sorted({f.removesuffix(suffix) for d in dirs if os.path.isdir(d) for f in os.listdir(d) if f.endswith(suffix)})
+    looked = ", ".join(os.path.abspath(d) for d in dirs)
+    raise CheckpointError(f"no policy file or shipped policy '{name_or_path}' (looked in {looked}; set "
+                          f"{POLICIES_ENV} to a folder of shipped policies; shipped there: {', '.join(names) or 'none'})")
 
 
 def read_warm_start(path: str, current: dict) -> tuple[dict, dict]:
