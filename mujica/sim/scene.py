@@ -91,9 +91,11 @@ def scene_spec(terrain: Ground | HeightMap | None = None, pool: bool = True) -> 
     for k, vertices in enumerate(terrain.solids):
         centre = vertices.mean(0)
         local = np.ascontiguousarray(vertices - centre)
-        name = meshes.setdefault(np.round(local, 9).tobytes(), f"terrain_solid_{len(meshes)}")
-        if name not in [m.name for m in spec.meshes]:
-            spec.add_mesh(name=name, uservert=local.ravel())
+        key = np.round(local, 9).tobytes()
+        if key not in meshes:
+            meshes[key] = f"terrain_solid_{len(meshes)}"
+            spec.add_mesh(name=meshes[key], uservert=local.ravel())
+        name = meshes[key]
         spec.worldbody.add_geom(name=f"terrain_solid_{k}", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, pos=centre,
                                 rgba=height_colour(float(vertices[:, 2].max()), low, high), **contact)
     if pool:
