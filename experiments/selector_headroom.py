@@ -1,7 +1,7 @@
 """What a stage-2 selector can gain: stage 2's reward per policy step over a stage-1 policy when the
 indicator follows a fixed rule instead of a learned selector.
 
-    OMP_NUM_THREADS=1 python benchmarks/selector_headroom.py --policy mujica_cpu_stage1 [--robots 256 --steps 600]
+    OMP_NUM_THREADS=1 python experiments/selector_headroom.py --policy mujica_cpu_stage1 [--robots 256 --steps 600]
 
 Rules: `row` (each robot's terrain-row skill, stage 1's oracle), `move` / `climb` / `recover` (one
 skill for all), `rule` (fallen - tilt above 1 rad or the base touching - recover; up, the row's

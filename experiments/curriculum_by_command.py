@@ -1,7 +1,7 @@
 """Why a training curriculum promotes or demotes: one episode per robot on a run's own terrain grid,
 the level changes split by the command's direction and yaw rate.
 
-    OMP_NUM_THREADS=1 python benchmarks/curriculum_by_command.py RUN_DIR [--checkpoint model_207.pt]
+    OMP_NUM_THREADS=1 python experiments/curriculum_by_command.py RUN_DIR [--checkpoint model_207.pt]
         [--robots 256] [--forward]
 
 The run's environment (its config.json: terrain rows, commands, curriculum), `--robots` robots, the

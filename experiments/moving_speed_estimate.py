@@ -1,6 +1,6 @@
 """Does a policy overshoot the commanded speed, and does its velocity estimate say why?
 
-    OMP_NUM_THREADS=1 python benchmarks/moving_speed_estimate.py POLICY [POLICY ...] [--task slope_moving]
+    OMP_NUM_THREADS=1 python experiments/moving_speed_estimate.py POLICY [POLICY ...] [--task slope_moving]
         [--robots 32 --steps 300] [--train-robots 256 --train-steps 400]
 
 POLICY is a policy file, a checkpoint (model_N.pt) or a shipped name. Two measurements per policy, the

@@ -1,9 +1,9 @@
 """Recovery success split by how the robot landed: does a policy get up from its back, or only from its
 side and feet?
 
-    OMP_NUM_THREADS=1 python benchmarks/recovery_by_landing.py POLICY [POLICY ...] [--task slope_recovery]
+    OMP_NUM_THREADS=1 python experiments/recovery_by_landing.py POLICY [POLICY ...] [--task slope_recovery]
         [--level 1 --robots 64 --seed 0]
-    OMP_NUM_THREADS=1 python benchmarks/recovery_by_landing.py --curve OUT.png LABEL=RUN_DIR [...] [--every 2]
+    OMP_NUM_THREADS=1 python experiments/recovery_by_landing.py --curve OUT.png LABEL=RUN_DIR [...] [--every 2]
 
 POLICY is a policy file, a checkpoint (model_N.pt) or a shipped name; with --curve, every `--every`-th
 checkpoint of each run is scored and plotted against environment steps (OUT.json beside it). The `mujica eval` recovery task

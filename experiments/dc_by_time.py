@@ -2,7 +2,7 @@
 torque-speed limit, as C_DC and `mujica eval` count them) by time since the motors came on, by joint,
 and at the first steps beside what holding the joints where they lie would ask.
 
-    OMP_NUM_THREADS=1 python benchmarks/dc_by_time.py POLICY [POLICY ...] [--task slope_recovery]
+    OMP_NUM_THREADS=1 python experiments/dc_by_time.py POLICY [POLICY ...] [--task slope_recovery]
         [--level 1 --robots 64 --seed 100 --out OUT.png]
 
 POLICY is a policy file, a checkpoint or a shipped name; each runs the `mujica eval` task once with the

@@ -1,6 +1,6 @@
 """How far up the evaluation's stairs a policy gets: the stairs_moving task's progress over time.
 
-    OMP_NUM_THREADS=1 python benchmarks/stairs_progress.py --policy mujica_cpu_stage1 [--level 1 --robots 64]
+    OMP_NUM_THREADS=1 python experiments/stairs_progress.py --policy mujica_cpu_stage1 [--level 1 --robots 64]
 
 The stairs_moving task of `mujica eval` (robots 0.5-1 m before a flight of 8 treads up, then a landing,
 8 treads down, a landing, ..., commanded 1 m/s along the lane) run with moving's zeta: every second the

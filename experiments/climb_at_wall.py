@@ -1,7 +1,7 @@
 """What a policy does at the evaluation's climbing wall, per skill indicator: the median robot's
 progress towards and up the wall over time.
 
-    OMP_NUM_THREADS=1 python benchmarks/climb_at_wall.py --policy mujica_cpu_stage1 [--level 1 --robots 64]
+    OMP_NUM_THREADS=1 python experiments/climb_at_wall.py --policy mujica_cpu_stage1 [--level 1 --robots 64]
 
 The platform_climbing task of `mujica eval` (robots 0.6 m from a wall as high as the training pit of
 that level, commanded towards it at 1 m/s) run once with each indicator (moving's zeta, climbing's):
