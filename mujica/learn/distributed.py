@@ -1,0 +1,190 @@
+"""Data-parallel training on torch.distributed: one process per rank, each with its own robots, seed and
+simulator, every learning network kept identical on every rank.
+
+A run is distributed when it is started by `torchrun` (which sets RANK, LOCAL_RANK and WORLD_SIZE):
+`torchrun --nproc_per_node=N -m mujica.cli train ...`. Each rank steps its own `num_envs` robots (the
+run's total is N x num_envs), on `cuda:LOCAL_RANK` where the run's device is CUDA (NCCL), else on the
+CPU (gloo). The networks start from rank 0's weights; before every optimizer step each rank's
+gradients are replaced by their mean over the ranks, so identical weights, identical gradients and
+identical optimizer states stay identical. The normalizers learn from every rank's observations
+(gathered in rank order), and the scalars an update steers by (the KL of the adaptive learning rate,
+P3O's J_C) are means over ranks, so every rank takes the same decisions.
+
+Every function here is the identity on a one-process `World`, so the single-process code path is the
+distributed one with N = 1.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import os
+from collections.abc import Iterable
+
+import torch
+import torch.distributed as dist
+
+from mujica.config import JobError
+
+TIMEOUT_S = 300  # a rank that waits this long for the others gives up (a dead peer is usually seen at once)
+
+
+class RankLost(JobError):
+    """A collective operation failed: another rank stopped or cannot be reached."""
+
+
+@dataclasses.dataclass(frozen=True)
+class World:
+    rank: int = 0
+    local_rank: int = 0
+    size: int = 1
+
+    @property
+    def distributed(self) -> bool:
+        return self.size > 1
+
+    @property
+    def leader(self) -> bool:
+        """Rank 0: the one that writes logs, checkpoints and the policy file."""
+        return self.rank == 0
+
+
+def world_from_environment(environ: dict | None = None) -> World:
+    """The `World` torchrun describes in RANK / LOCAL_RANK / WORLD_SIZE; one process without them."""
+    env = os.environ if environ is None else environ
+    if "WORLD_SIZE" not in env:
+        return World()
+    try:
+        world = World(rank=int(env.get("RANK", "0")), local_rank=int(env.get("LOCAL_RANK", "0")),
+                      size=int(env["WORLD_SIZE"]))
+    except ValueError as error:
+        raise JobError(f"torchrun's environment is not numbers: RANK/LOCAL_RANK/WORLD_SIZE ({error})") from None
+    if world.size < 1 or not 0 <= world.rank < world.size or world.local_rank < 0:
+        raise JobError(f"torchrun's environment is inconsistent: RANK={world.rank}, LOCAL_RANK={world.local_rank}, "
+                       f"WORLD_SIZE={world.size}")
+    return world
+
+
+def rank_device(world: World, device: str) -> str:
+    """The device this rank computes on: CUDA ranks take the GPU of their local rank."""
+    if world.distributed and device.startswith("cuda"):
+        return f"cuda:{world.local_rank}"
+    return device
+
+
+def init(world: World, device: str, timeout_s: float = TIMEOUT_S) -> None:
+    """Join the process group (NCCL for CUDA devices, gloo for the CPU); nothing for one process."""
+    if not world.distributed or dist.is_initialized():
+        return
+    backend = "nccl" if device.startswith("cuda") else "gloo"
+    if backend == "nccl":
+        torch.cuda.set_device(world.local_rank)
+    dist.init_process_group(backend=backend, rank=world.rank, world_size=world.size,
+                            timeout=datetime.timedelta(seconds=timeout_s))
+
+
+def close(world: World) -> None:
+    if world.distributed and dist.is_initialized():
+        dist.destroy_process_group()
+
+
+def _collective(world: World, what: str, call, *args, **kwargs):
+    """Run one collective; a failure (a rank gone, a timeout) becomes one clear `RankLost`."""
+    try:
+        return call(*args, **kwargs)
+    except (RuntimeError, dist.DistError) as error:
+        first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise RankLost(f"rank {world.rank} of {world.size}: another rank stopped or cannot be reached during "
+                       f"{what} ({first[:200]})") from error
+
+
+def average_gradients(parameters: Iterable[torch.nn.Parameter], world: World) -> None:
+    """Replace each parameter's gradient by its mean over the ranks (one flat all-reduce per dtype and
+    device). A parameter without a gradient contributes zeros, so every rank reduces the same layout."""
+    if not world.distributed:
+        return
+    params = [p for p in parameters if p.requires_grad]
+    groups: dict[tuple, list[torch.nn.Parameter]] = {}
+    for p in params:
+        groups.setdefault((p.dtype, p.device), []).append(p)
+    for group in groups.values():
+        flat = torch.cat([(p.grad if p.grad is not None else torch.zeros_like(p)).reshape(-1) for p in group])
+        _collective(world, "the gradient all-reduce", dist.all_reduce, flat, op=dist.ReduceOp.SUM)
+        flat /= world.size
+        offset = 0
+        for p in group:
+            n = p.numel()
+            p.grad = flat[offset:offset + n].view_as(p).clone()
+            offset += n
+
+
+def broadcast_tensors(tensors: Iterable[torch.Tensor], world: World) -> None:
+    """Give every rank rank 0's values, in place (networks, normalizer statistics, optimizer states)."""
+    if not world.distributed:
+        return
+    for t in tensors:
+        _collective(world, "a broadcast from rank 0", dist.broadcast, t.data, src=0)
+
+
+def module_tensors(module: torch.nn.Module) -> list[torch.Tensor]:
+    """Every parameter and buffer of a module (a normalizer's mean, var and count are buffers)."""
+    return [*module.parameters(), *module.buffers()]
+
+
+def gather_rows(x: torch.Tensor, world: World) -> torch.Tensor:
+    """Every rank's rows in rank order (each rank's x has the same shape): what a normalizer learns from."""
+    if not world.distributed:
+        return x
+    parts = [torch.empty_like(x) for _ in range(world.size)]
+    _collective(world, "an all-gather", dist.all_gather, parts, x.contiguous())
+    return torch.cat(parts, 0)
+
+
+def mean(x: torch.Tensor, world: World) -> torch.Tensor:
+    """The mean over ranks of a tensor (a copy; the same value on every rank)."""
+    if not world.distributed:
+        return x
+    out = x.detach().clone().float() if not x.is_floating_point() else x.detach().clone()
+    _collective(world, "an all-reduce", dist.all_reduce, out, op=dist.ReduceOp.SUM)
+    return out / world.size
+
+
+def total(x: torch.Tensor, world: World) -> torch.Tensor:
+    """The sum over ranks of a tensor (a copy)."""
+    if not world.distributed:
+        return x
+    out = x.detach().clone()
+    _collective(world, "an all-reduce", dist.all_reduce, out, op=dist.ReduceOp.SUM)
+    return out
+
+
+def gather_objects(obj, world: World) -> list:
+    """Every rank's picklable object, in rank order, on every rank (environment and RNG states for a
+    checkpoint; small log dicts)."""
+    if not world.distributed:
+        return [obj]
+    out = [None] * world.size
+    _collective(world, "an object all-gather", dist.all_gather_object, out, obj)
+    return out
+
+
+def barrier(world: World) -> None:
+    if world.distributed:
+        _collective(world, "a barrier", dist.barrier)
+
+
+def fingerprint(tensors: Iterable[torch.Tensor]) -> int:
+    """A checksum of tensors' exact bytes: equal on two ranks iff (almost surely) the values are identical."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for t in tensors:
+        h.update(t.detach().cpu().contiguous().numpy().tobytes())
+    return int.from_bytes(h.digest()[:8], "little")
+
+
+def check_identical(tensors: Iterable[torch.Tensor], world: World, what: str) -> None:
+    """Raise when the ranks' copies of `what` differ (a guard after loading or a resume)."""
+    prints = gather_objects(fingerprint(tensors), world)
+    if len(set(prints)) > 1:
+        raise JobError(f"{what} differ between ranks (fingerprints {prints}): the ranks would train apart")
