@@ -8,6 +8,9 @@ on time or on a signal, never lose data.
   checkpoint older than the run's newest continues in a new folder that records where it branched.
 - Ctrl-C (SIGINT) or SIGTERM finishes the current iteration, saves it and says how to resume; a
   second one stops at once (the last periodic checkpoint remains).
+- A run started by torchrun is data-parallel (mujica/learn/distributed.py): each rank its own robots
+  (num_envs per rank) and environment seed (the run's seed + rank), rank 0 alone writes the run folder;
+  all ranks stop at the same iteration when any is asked to.
 - Every run ends with its policy file (`policy.pt`, what `load_policy` reads; a stage-2 run's
   `selector.pt`, what `load_selector` reads) beside its checkpoints.
 """
@@ -24,7 +27,7 @@ import time
 import torch
 
 from mujica.config import ConfigError, Interrupted, check_output_dir
-from mujica.learn import checkpoint
+from mujica.learn import checkpoint, distributed
 from mujica.learn.config import TrainConfig, learner_device
 from mujica.learn.policy import load_policy, read_warm_start, resolve_policy, save_policy
 from mujica.learn.selector import SELECTOR_ALGO, SelectorConfig, load_selector, read_selector_start, save_selector
@@ -68,22 +71,48 @@ def _config_class(header: dict) -> type:
     return SelectorConfig if header["algo"] == SELECTOR_ALGO else TrainConfig
 
 
-def _make_runner(cfg: TrainConfig | SelectorConfig, log_dir: str):
+def rank_env(cfg: TrainConfig | SelectorConfig, world: distributed.World):
+    """This rank's environment config: its own seed (the run's + rank) and, on CUDA, its own GPU."""
+    if not world.distributed:
+        return cfg.env
+    env = cfg.env.override(f"seed={cfg.env.seed + world.rank}")
+    if cfg.env.backend == "warp":
+        sim = "cuda" if cfg.env.sim_device == "auto" and torch.cuda.is_available() else cfg.env.sim_device
+        env = env.override(f"sim_device={distributed.rank_device(world, sim)!r}")
+    return env
+
+
+def _make_runner(cfg: TrainConfig | SelectorConfig, log_dir: str, world: distributed.World):
     from mujica.env import MujicaEnv
 
-    torch.manual_seed(cfg.env.seed)
+    torch.manual_seed(cfg.env.seed)  # the same on every rank: the networks start equal (and are checked)
+    device = distributed.rank_device(world, learner_device(cfg))
     if isinstance(cfg, SelectorConfig):
         from mujica.learn.selector import SelectorRunner
 
-        return SelectorRunner(cfg, log_dir=log_dir, device=learner_device(cfg))
-    env = MujicaEnv(cfg.env)
+        return SelectorRunner(cfg, log_dir=log_dir, device=device, world=world)
+    env = MujicaEnv(rank_env(cfg, world))
     if cfg.algo == "p3o":
         from mujica.learn.runner import P3ORunner
 
-        return P3ORunner(env, cfg, log_dir=log_dir, device=learner_device(cfg))
+        return P3ORunner(env, cfg, log_dir=log_dir, device=device, world=world)
     from mujica.learn.ppo_baseline import RslRlPPORunner
 
-    return RslRlPPORunner(env, cfg, log_dir=log_dir, device=learner_device(cfg))
+    return RslRlPPORunner(env, cfg, log_dir=log_dir, device=device, world=world)
+
+
+def _leaders(value, world: distributed.World):
+    """Rank 0's value on every rank (a run folder's name: only rank 0 picks it)."""
+    return distributed.gather_objects(value if world.leader else None, world)[0]
+
+
+def start_world(cfg: TrainConfig | SelectorConfig, world: distributed.World) -> None:
+    """Join the other ranks and say, once, how the run is split."""
+    distributed.init(world, learner_device(cfg))
+    if world.distributed and world.leader:
+        print(f"data-parallel: {world.size} ranks x {cfg.env.num_envs} robots = {world.size * cfg.env.num_envs} "
+              f"robots per step ({'NCCL' if learner_device(cfg).startswith('cuda') else 'gloo'}); seeds "
+              f"{cfg.env.seed}..{cfg.env.seed + world.size - 1}; rank 0 writes the run folder", flush=True)
 
 
 def _resolve_resume(resume: str) -> tuple[str, dict, dict]:
@@ -99,9 +128,11 @@ COMMANDS_FILE = "commands.txt"
 POLICY_FILE, SELECTOR_FILE = "policy.pt", "selector.pt"
 
 
-def prepare(cfg: TrainConfig | SelectorConfig | None = None, resume: str | None = None, iterations: int | None = None):
+def prepare(cfg: TrainConfig | SelectorConfig | None = None, resume: str | None = None, iterations: int | None = None,
+            world: distributed.World | None = None):
     """Build a run without training: (runner, log_dir, branched_from). Everything is checked before
     anything is written; a resumed run's configuration comes from its checkpoint."""
+    world = world or distributed.world_from_environment()
     branched_from = None
     if resume is None:
         if cfg is None:
@@ -116,12 +147,15 @@ def prepare(cfg: TrainConfig | SelectorConfig | None = None, resume: str | None 
         elif isinstance(cfg, SelectorConfig) and cfg.init_from:
             source = cfg.init_from
             warm = read_selector_start(source, cfg)
-        log_dir = _new_run_dir(cfg)
-        runner = _make_runner(cfg, log_dir)
+        start_world(cfg, world)
+        log_dir = _leaders(_new_run_dir(cfg) if world.leader else None, world)
+        runner = _make_runner(cfg, log_dir, world)
         if warm is not None:
             runner.warm_start(source, *warm)
-        os.makedirs(log_dir)
-        _write_json(os.path.join(log_dir, "config.json"), cfg.to_dict())
+        if world.leader:
+            os.makedirs(log_dir)
+            _write_json(os.path.join(log_dir, "config.json"), cfg.to_dict())
+        distributed.barrier(world)
         return runner, log_dir, None
 
     path, _, header = _resolve_resume(resume)
@@ -136,20 +170,28 @@ def prepare(cfg: TrainConfig | SelectorConfig | None = None, resume: str | None 
     if iterations is not None:
         saved = saved.override(f"iterations={iterations}")
     check_runnable(saved)
+    ranks = header.get("world_size", 1)
+    if ranks != world.size:
+        raise checkpoint.CheckpointError(f"'{path}' was saved by a run of {ranks} rank(s); resume it with as many "
+                                         f"(torchrun --nproc_per_node={ranks}), not {world.size}: each rank "
+                                         f"continues its own robots")
+    start_world(saved, world)
     run_dir = os.path.dirname(os.path.abspath(path))
     newest = checkpoint.checkpoint_files(run_dir)[-1][1]
     log_dir = run_dir
     if os.path.abspath(newest) != os.path.abspath(path):  # continuing would overwrite newer checkpoints
         stem = os.path.basename(run_dir)
-        log_dir = _new_run_dir(saved.override(f"log_root={os.path.dirname(run_dir)!r}").override("run_name=''"),
-                               f"_from_{stem}_it{header['iteration']}")
+        log_dir = _leaders(_new_run_dir(saved.override(f"log_root={os.path.dirname(run_dir)!r}").override("run_name=''"),
+                                        f"_from_{stem}_it{header['iteration']}") if world.leader else None, world)
         branched_from = {"checkpoint": os.path.abspath(path), "iteration": header["iteration"]}
-    runner = _make_runner(saved, log_dir)
+    runner = _make_runner(saved, log_dir, world)
     runner.load(path)
-    os.makedirs(log_dir, exist_ok=True)
-    _write_json(os.path.join(log_dir, "config.json"), saved.to_dict())
-    if branched_from:
-        _write_json(os.path.join(log_dir, "branched_from.json"), branched_from)
+    if world.leader:
+        os.makedirs(log_dir, exist_ok=True)
+        _write_json(os.path.join(log_dir, "config.json"), saved.to_dict())
+        if branched_from:
+            _write_json(os.path.join(log_dir, "branched_from.json"), branched_from)
+    distributed.barrier(world)
     return runner, log_dir, branched_from
 
 
@@ -179,7 +221,7 @@ def _stop_on_signals():
 
 
 def train(cfg: TrainConfig | SelectorConfig | None = None, resume: str | None = None, iterations: int | None = None,
-          minutes: float | None = None, command: str | None = None):
+          minutes: float | None = None, command: str | None = None, world: distributed.World | None = None):
     """Train (stage 1, or stage 2 for a SelectorConfig) until cfg.iterations are done in total, or for `minutes` of wall time, or until
     a signal; checkpoint the last iteration and write the policy file. `resume` is a run folder or
     checkpoint to continue (its own configuration is used; `iterations` may raise the total).
@@ -188,24 +230,28 @@ def train(cfg: TrainConfig | SelectorConfig | None = None, resume: str | None = 
     the number of the signal that stopped it (0: none)."""
     if minutes is not None and not minutes > 0:
         raise ConfigError(f"--minutes must be > 0, got {minutes}")
+    world = world or distributed.world_from_environment()
     try:
-        runner, log_dir, branched_from = prepare(cfg, resume, iterations)
+        runner, log_dir, branched_from = prepare(cfg, resume, iterations, world)
     except KeyboardInterrupt as err:  # building the environment takes a while: the run folder comes after it
         err.add_note("stopped before the run began: no run folder was made" if resume is None
                      else f"stopped before the resume began: '{resume}' is as it was")
         raise
-    if command is not None:  # every session of a run, as typed: what a shipped policy cites
+    if command is not None and world.leader:  # every session of a run, as typed: what a shipped policy cites
         with open(os.path.join(log_dir, COMMANDS_FILE), "a") as f:
             f.write(f"{time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())}  iteration {runner.iteration}  {command}\n")
-    if branched_from:
+    if branched_from and world.leader:
         print(f"resuming from {branched_from['checkpoint']} (iteration {branched_from['iteration']}) into a new "
               f"run folder, so the newer checkpoints stay: {log_dir}")
-    elif resume is not None:
+    elif resume is not None and world.leader:
         print(f"resuming {log_dir} at iteration {runner.iteration}")
     total = runner.train_cfg.iterations
     deadline = None if minutes is None else time.monotonic() + 60.0 * minutes
     with _stop_on_signals() as signalled:
-        should_stop = lambda: signalled() or (deadline is not None and time.monotonic() >= deadline)  # noqa: E731
+        def should_stop() -> bool:  # asked after each iteration; every rank stops at the same one
+            asked = bool(signalled()) or (deadline is not None and time.monotonic() >= deadline)
+            return bool(distributed.total(torch.tensor([int(asked)]), world).item() > 0)
+
         try:
             stopped = runner.learn_until(total, should_stop)
         except KeyboardInterrupt as err:  # the second signal: no checkpoint of this iteration
@@ -216,6 +262,8 @@ def train(cfg: TrainConfig | SelectorConfig | None = None, resume: str | None = 
             raise
         runner.stopped, runner.signalled = stopped, signalled()
     runner.log_dir = log_dir
+    if not world.leader:
+        return runner
     if runner.last_checkpoint is not None and isinstance(runner.train_cfg, SelectorConfig):
         save_selector(os.path.join(log_dir, SELECTOR_FILE), load_selector(runner.last_checkpoint))
     elif runner.last_checkpoint is not None:

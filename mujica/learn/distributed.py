@@ -33,11 +33,38 @@ class RankLost(JobError):
     """A collective operation failed: another rank stopped or cannot be reached."""
 
 
+class TorchCollectives:
+    """The collectives of torch.distributed's default process group (NCCL or gloo)."""
+
+    def all_reduce_sum(self, tensor: torch.Tensor) -> None:
+        dist.all_reduce(tensor, op=dist.ReduceOp.SUM)
+
+    def all_gather(self, tensor: torch.Tensor) -> list[torch.Tensor]:
+        parts = [torch.empty_like(tensor) for _ in range(dist.get_world_size())]
+        dist.all_gather(parts, tensor.contiguous())
+        return parts
+
+    def all_gather_object(self, obj) -> list:
+        out = [None] * dist.get_world_size()
+        dist.all_gather_object(out, obj)
+        return out
+
+    def broadcast(self, tensor: torch.Tensor) -> None:
+        dist.broadcast(tensor, src=0)
+
+    def barrier(self) -> None:
+        dist.barrier()
+
+
 @dataclasses.dataclass(frozen=True)
 class World:
+    """This process's place among the ranks, and the collectives that join them (torch.distributed's;
+    a test may give another implementation of the same five operations)."""
+
     rank: int = 0
     local_rank: int = 0
     size: int = 1
+    collectives: object = dataclasses.field(default_factory=TorchCollectives, compare=False, repr=False)
 
     @property
     def distributed(self) -> bool:
@@ -74,7 +101,7 @@ def rank_device(world: World, device: str) -> str:
 
 def init(world: World, device: str, timeout_s: float = TIMEOUT_S) -> None:
     """Join the process group (NCCL for CUDA devices, gloo for the CPU); nothing for one process."""
-    if not world.distributed or dist.is_initialized():
+    if not world.distributed or not isinstance(world.collectives, TorchCollectives) or dist.is_initialized():
         return
     backend = "nccl" if device.startswith("cuda") else "gloo"
     if backend == "nccl":
@@ -84,7 +111,7 @@ def init(world: World, device: str, timeout_s: float = TIMEOUT_S) -> None:
 
 
 def close(world: World) -> None:
-    if world.distributed and dist.is_initialized():
+    if world.distributed and isinstance(world.collectives, TorchCollectives) and dist.is_initialized():
         dist.destroy_process_group()
 
 
@@ -109,7 +136,7 @@ def average_gradients(parameters: Iterable[torch.nn.Parameter], world: World) ->
         groups.setdefault((p.dtype, p.device), []).append(p)
     for group in groups.values():
         flat = torch.cat([(p.grad if p.grad is not None else torch.zeros_like(p)).reshape(-1) for p in group])
-        _collective(world, "the gradient all-reduce", dist.all_reduce, flat, op=dist.ReduceOp.SUM)
+        _collective(world, "the gradient all-reduce", world.collectives.all_reduce_sum, flat)
         flat /= world.size
         offset = 0
         for p in group:
@@ -123,7 +150,7 @@ def broadcast_tensors(tensors: Iterable[torch.Tensor], world: World) -> None:
     if not world.distributed:
         return
     for t in tensors:
-        _collective(world, "a broadcast from rank 0", dist.broadcast, t.data, src=0)
+        _collective(world, "a broadcast from rank 0", world.collectives.broadcast, t.data)
 
 
 def module_tensors(module: torch.nn.Module) -> list[torch.Tensor]:
@@ -135,9 +162,7 @@ def gather_rows(x: torch.Tensor, world: World) -> torch.Tensor:
     """Every rank's rows in rank order (each rank's x has the same shape): what a normalizer learns from."""
     if not world.distributed:
         return x
-    parts = [torch.empty_like(x) for _ in range(world.size)]
-    _collective(world, "an all-gather", dist.all_gather, parts, x.contiguous())
-    return torch.cat(parts, 0)
+    return torch.cat(_collective(world, "an all-gather", world.collectives.all_gather, x), 0)
 
 
 def mean(x: torch.Tensor, world: World) -> torch.Tensor:
@@ -145,7 +170,7 @@ def mean(x: torch.Tensor, world: World) -> torch.Tensor:
     if not world.distributed:
         return x
     out = x.detach().clone().float() if not x.is_floating_point() else x.detach().clone()
-    _collective(world, "an all-reduce", dist.all_reduce, out, op=dist.ReduceOp.SUM)
+    _collective(world, "an all-reduce", world.collectives.all_reduce_sum, out)
     return out / world.size
 
 
@@ -154,7 +179,7 @@ def total(x: torch.Tensor, world: World) -> torch.Tensor:
     if not world.distributed:
         return x
     out = x.detach().clone()
-    _collective(world, "an all-reduce", dist.all_reduce, out, op=dist.ReduceOp.SUM)
+    _collective(world, "an all-reduce", world.collectives.all_reduce_sum, out)
     return out
 
 
@@ -163,14 +188,12 @@ def gather_objects(obj, world: World) -> list:
     checkpoint; small log dicts)."""
     if not world.distributed:
         return [obj]
-    out = [None] * world.size
-    _collective(world, "an object all-gather", dist.all_gather_object, out, obj)
-    return out
+    return _collective(world, "an object all-gather", world.collectives.all_gather_object, obj)
 
 
 def barrier(world: World) -> None:
     if world.distributed:
-        _collective(world, "a barrier", dist.barrier)
+        _collective(world, "a barrier", world.collectives.barrier)
 
 
 def fingerprint(tensors: Iterable[torch.Tensor]) -> int:
