@@ -111,10 +111,14 @@ def load_warm_start(path: str, current: dict, state: dict | None = None) -> tupl
     return state, header
 
 
-def save_checkpoint(path: str, state: dict, *, algo: str, config: dict, iteration: int, budget: dict) -> None:
-    """Atomically write a training checkpoint: `state` (the algorithm's own) plus the header."""
-    state = {**state, HEADER: {"schema": SCHEMA, "algo": algo, "config": config, "iteration": int(iteration),
-                               "budget": budget}}
+def save_checkpoint(path: str, state: dict, *, algo: str, config: dict, iteration: int, budget: dict,
+                    world_size: int = 1) -> None:
+    """Atomically write a training checkpoint: `state` (the algorithm's own) plus the header.
+    `world_size`: the ranks of a data-parallel run (a resume needs as many)."""
+    header = {"schema": SCHEMA, "algo": algo, "config": config, "iteration": int(iteration), "budget": budget}
+    if world_size > 1:  # one-process checkpoints stay as they were
+        header["world_size"] = int(world_size)
+    state = {**state, HEADER: header}
     atomic_save(state, path)
 
 

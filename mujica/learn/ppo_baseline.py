@@ -4,6 +4,13 @@ Our subclass only adds what a mujica run needs around rsl_rl's loop: atomic chec
 mujica header (config, budget, RNG states), and a per-iteration hook (rsl_rl's logger calls it
 after each iteration) that stops on a callback or on non-finite losses. Its robots restart fresh
 episodes on resume (rsl_rl keeps no environment state).
+
+Data-parallel runs (torchrun) take rsl_rl's own multi-GPU path: rank 0's weights broadcast at the
+start, gradients averaged in buckets, the KL averaged for the learning rate, rank 0 alone logging and
+saving. Its normalizers learn per rank, as in rsl_rl; a resume restarts every rank's episodes (as a
+one-process resume does) from rank 0's checkpoint, the other ranks' random streams drawn anew from
+(seed, rank, iteration). Only the process group is ours: rsl_rl's is
+NCCL-only, so CPU ranks join over gloo.
 """
 
 from __future__ import annotations
@@ -18,7 +25,7 @@ import torch
 from rsl_rl.runners import OnPolicyRunner
 from rsl_rl.utils.logger import Logger
 
-from mujica.learn import checkpoint
+from mujica.learn import checkpoint, distributed
 from mujica.learn.config import TrainConfig
 from mujica.learn.runner import TrainingDiverged
 
@@ -44,8 +51,9 @@ class _HookedLogger(Logger):
 class RslRlPPORunner(OnPolicyRunner):
     """rsl_rl's OnPolicyRunner with mujica checkpoints and a stop callback."""
 
-    def __init__(self, env: "MujicaEnv", cfg: TrainConfig, log_dir: str | None, device: str):
-        self.train_cfg = cfg
+    def __init__(self, env: "MujicaEnv", cfg: TrainConfig, log_dir: str | None, device: str,
+                 world: distributed.World = distributed.World()):
+        self.train_cfg, self.world = cfg, world
         super().__init__(env, cfg.rsl_rl_dict(), log_dir=log_dir, device=device)
         self.logger = _HookedLogger(log_dir=log_dir, cfg=self.cfg, env_cfg=env.cfg, num_envs=env.num_envs,
                                     is_distributed=self.is_distributed, gpu_world_size=self.gpu_world_size,
@@ -53,6 +61,15 @@ class RslRlPPORunner(OnPolicyRunner):
         self.wall_s = 0.0
         self.last_checkpoint: str | None = None
         self._started = False
+
+    def _configure_multi_gpu(self) -> None:
+        """rsl_rl's multi-GPU settings from mujica's World; the process group NCCL on CUDA, gloo on the CPU."""
+        w = self.world
+        self.gpu_world_size, self.is_distributed = w.size, w.distributed
+        self.gpu_local_rank, self.gpu_global_rank = w.local_rank, w.rank
+        self.cfg["multi_gpu"] = ({"global_rank": w.rank, "local_rank": w.local_rank, "world_size": w.size}
+                                 if w.distributed else None)
+        distributed.init(w, str(self.device))
 
     @property
     def iteration(self) -> int:
@@ -105,7 +122,7 @@ class RslRlPPORunner(OnPolicyRunner):
         return False
 
     def budget(self) -> dict:
-        steps = self.iteration * self.train_cfg.num_steps_per_env * self.env.num_envs
+        steps = self.iteration * self.train_cfg.num_steps_per_env * self.env.num_envs * self.world.size
         return checkpoint.budget(self.iteration, steps, self.wall_s)
 
     def save(self, path: str, infos: dict | None = None) -> None:
@@ -115,7 +132,7 @@ class RslRlPPORunner(OnPolicyRunner):
         state["rng"] = {"torch": torch.get_rng_state(), "env": self.env.generator.get_state()}
         state["wall_s"] = self.wall_s
         checkpoint.save_checkpoint(path, state, algo="ppo", config=self.train_cfg.to_dict(),
-                                   iteration=self.iteration, budget=self.budget())
+                                   iteration=self.iteration, budget=self.budget(), world_size=self.world.size)
         self.last_checkpoint = path
 
     def load(self, path: str, load_cfg=None, strict: bool = True, map_location=None) -> dict:
@@ -128,6 +145,8 @@ class RslRlPPORunner(OnPolicyRunner):
         self._started = True
         torch.set_rng_state(state["rng"]["torch"])
         self.env.generator.set_state(state["rng"]["env"])
+        if self.world.rank > 0:  # rank 0 saved its own stream: the others draw theirs from (seed, rank, iteration)
+            self.env.generator.manual_seed(self.train_cfg.env.seed + 1_000_003 * self.world.rank + self.iteration)
         self.wall_s = state["wall_s"]
         self.last_checkpoint = path
         return state["infos"]
