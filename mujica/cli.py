@@ -44,9 +44,10 @@ def _train(args) -> int | None:
     else:
         cfg = _selector_config(args) if args.command == "train-selector" else _train_config(args)
         runner = train(cfg, iterations=args.iterations, minutes=args.minutes, command=_command_line())
-    for line in summary(runner):
-        print(line)
-    _emit({"run_dir": runner.log_dir, "iteration": runner.iteration, "checkpoint": runner.last_checkpoint})
+    if runner.world.leader:  # a data-parallel run's other ranks say nothing: rank 0 speaks for the run
+        for line in summary(runner):
+            print(line)
+        _emit({"run_dir": runner.log_dir, "iteration": runner.iteration, "checkpoint": runner.last_checkpoint})
     if runner.signalled:  # saved and resumable, but not the iterations asked for
         return 128 + runner.signalled
 
