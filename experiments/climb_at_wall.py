@@ -8,8 +8,7 @@ that level, commanded towards it at 1 m/s) run once with each indicator (moving'
 every 0.2 s the median over robots still in their first episode of the distance driven (dx), the rise
 of the base (dz), the forward speed (body frame) and the share whose head or base touches something,
 then the share of robots that were on the platform at some step of their first episode. It told a climbing skill that stops at the wall (vx
-~0 from 0.8 s on) from one that climbs (dz rising): docs/decisions.md, "The skills, learnable and
-measured".
+~0 from 0.8 s on) from one that climbs (dz rising): docs/history.md, "At the wall".
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ and the ideal tracker's (the curriculum's `commanded_distance`), the shares prom
 the same by the last command's direction (forward, diagonal, sideways, backwards) and by |yaw rate|.
 `--forward` replaces the commands by 1 m/s straight ahead with no yaw: what the robots can do when
 asked only that. It told that the ascending-stairs rows' curriculum is held down by the commands,
-not by the stepping (docs/decisions.md, "...but the policies do step up stairs").
+not by the stepping (docs/history.md, "The policies do step up stairs").
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ and at the first steps beside what holding the joints where they lie would ask.
 
 POLICY is a policy file, a checkpoint or a shipped name; each runs the `mujica eval` task once with the
 mean action (the same drops for each). Found that v5's recovery violations are nearly all in the first
-0.3 s after its 2 s passive fall: the first step asks ~0.9 rad of its leg joints at once (docs/decisions.md,
+0.3 s after its 2 s passive fall: the first step asks ~0.9 rad of its leg joints at once (docs/history.md,
 "Recovery's DC-motor violations are its first steps").
 """
 

@@ -14,7 +14,7 @@ policy's mean action throughout:
   body velocity, the error, the yaw rate commanded and followed): is the skill omnidirectional?
 Found that v3's estimate reads 0.85 m/s at a true 1.27 on level 1's slopes and low on training's tiles
 too whenever the robot drives forward, and that v2 and v3 follow no lateral command (body vy ~0 at every
-direction): docs/decisions.md, "Why moving overshoots".
+direction): docs/history.md, "Why moving overshoots".
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ same drops for each; a robot's landing is its tilt as the fall ends (the same fo
 2 rad (115 deg), "on its side" 1-2 rad, "near upright" below 1. For each group: the share that is
 ever upright (tilt below the success rule's 0.35 rad) and the share that meets the success rule
 (mujica/env/success.py, read from the episode record). Found that v2 (and every earlier recovery
-run) rights itself only when it did not land on its back: docs/decisions.md, "Recovery from the back".
+run) rights itself only when it did not land on its back: docs/history.md, "Recovery from the back".
 """
 
 from __future__ import annotations
