@@ -21,8 +21,9 @@ import torch
 from mujica.env import MujicaEnv
 from mujica.env.config import EnvConfig
 from mujica.env.skills import SKILLS
+from mujica.env.success import fallen
 from mujica.learn.policy import load_policy, policy_env_config, resolve_policy
-from mujica.learn.selector import fallen, stage2_env
+from mujica.learn.selector import stage2_env
 
 RULES = ("row", "move", "climb", "recover", "rule")
 SKIP = 150  # steps: the recovery rows' fall and first stand-up

@@ -19,7 +19,8 @@ from mujica.config import ConfigError, check_output_dir
 from mujica.evaluate.report import report_files
 from mujica.learn import checkpoint
 from mujica.learn.policy import load_policy, save_policy
-from mujica.learn.selector import SELECTOR_ALGO, load_selector, save_selector
+from mujica.learn.checkpoint import SELECTOR_ALGO
+from mujica.learn.selector import load_selector, save_selector
 from mujica.output import staged_set
 
 CARD_FORMAT = "mujica-policy-card"

@@ -27,7 +27,8 @@ from mujica.config import ConfigError, Interrupted, check_output_dir
 from mujica.learn import checkpoint
 from mujica.learn.config import TrainConfig, learner_device
 from mujica.learn.policy import load_policy, read_warm_start, resolve_policy, save_policy
-from mujica.learn.selector import SELECTOR_ALGO, SelectorConfig, load_selector, read_selector_start, save_selector
+from mujica.learn.checkpoint import SELECTOR_ALGO
+from mujica.learn.selector import SelectorConfig, load_selector, read_selector_start, save_selector
 
 
 def check_runnable(cfg: TrainConfig | SelectorConfig) -> None:

@@ -1,4 +1,4 @@
-"""Stage 2: the skill selector over the frozen stage-1 policy (mujica/learn/selector.py)."""
+"""Stage 2: the skill selector over the frozen stage-1 policy (mujica/learn/selector/)."""
 
 import os
 
@@ -9,11 +9,13 @@ from conftest import TINY_RUN
 from mujica.cli import main
 from mujica.config import ConfigError
 from mujica.env import observations
+from mujica.env.observations import SELECTOR_OBS
 from mujica.env.skills import SKILLS
 from mujica.learn.checkpoint import CheckpointError
 from mujica.learn.policy import load_policy
-from mujica.learn.selector import (SELECTOR_OBS, SelectorConfig, SelectorEnv, SkillDistribution, check_pairing,
-                                   load_selector, stage2_env)
+from mujica.learn.selector import (SelectorConfig, SelectorEnv, SkillDistribution, check_pairing, load_selector,
+                                   stage2_env)
+from mujica.learn.selector.imitation import anchor_log_prob, frozen_actor, imitate, label_weights
 from mujica.train import train
 
 
@@ -258,7 +260,7 @@ def test_imitation_fits_the_selector_to_the_rules_labels(stage1, tmp_path):
             return float(torch.nn.functional.cross_entropy(logits, labels.flatten()))
 
     before = cross_entropy()
-    losses = runner._imitate(labels)
+    losses = imitate(runner.alg, labels, runner.cfg.imitation_balanced)
     assert cross_entropy() < before - 0.05
     assert 0.0 <= losses["imitation_accuracy"] <= 1.0 and runner.alg.storage.step == 0
     for model in (runner.alg.actor, runner.alg.critic):  # the normalizers learn the rollout, as in PPO's update
@@ -288,14 +290,10 @@ def test_ppo_held_near_the_rule_logs_its_agreement_and_resumes_exactly(stage1, t
         assert torch.equal(a, b)
 
 
-def test_imitation_weights_a_rare_skills_labels_up(stage1, tmp_path):
-    from mujica.learn.selector import SelectorRunner
-
-    runner = SelectorRunner(tiny_selector_cfg(stage1, tmp_path, imitation_iterations=1), None)
-    weights = runner._label_weights(torch.tensor([0] * 8 + [2] * 2))
+def test_imitation_weights_a_rare_skills_labels_up():
+    weights = label_weights(torch.tensor([0] * 8 + [2] * 2), balanced=True)
     assert weights[2] == pytest.approx(4 * weights[0])  # 2 recover labels against 8 move labels
-    plain = SelectorRunner(tiny_selector_cfg(stage1, tmp_path, imitation_iterations=1, imitation_balanced=False), None)
-    assert plain._label_weights(torch.tensor([0, 2])) is None
+    assert label_weights(torch.tensor([0, 2]), balanced=False) is None
 
 
 def test_a_warm_start_takes_the_checkpoints_networks_and_is_checked_before_any_work(stage1, tiny_runs, tmp_path):
@@ -328,7 +326,7 @@ def test_anchored_ppo_pays_the_log_ratio_to_the_frozen_starting_selector(stage1,
     anchored, _, _ = prepare(tiny_selector_cfg(stage1, tmp_path / "b", init_from=source.last_checkpoint,
                                                anchor_coef=beta))
     plain, _, _ = prepare(tiny_selector_cfg(stage1, tmp_path / "c", init_from=source.last_checkpoint))
-    anchored.anchor = anchored._frozen_actor()
+    anchored.anchor = frozen_actor(anchored.alg.actor)
     logs = {}
     for runner in (anchored, plain):  # the same moved actor in both, away from the anchor
         with torch.no_grad():
@@ -338,7 +336,8 @@ def test_anchored_ppo_pays_the_log_ratio_to_the_frozen_starting_selector(stage1,
     storage_a, storage_p = anchored.alg.storage, plain.alg.storage
     assert torch.equal(storage_a.actions, storage_p.actions)
     obs = storage_a.observations.flatten(0, 1)
-    log_anchor = anchored._anchor_log_prob(obs, storage_a.actions.flatten(0, 1)).view_as(storage_a.rewards[..., 0])
+    log_anchor = anchor_log_prob(anchored.anchor, obs, storage_a.actions.flatten(0, 1))
+    log_anchor = log_anchor.view_as(storage_a.rewards[..., 0])
     log_ratio = storage_a.actions_log_prob[..., 0] - log_anchor
     assert log_ratio.abs().max() > 0.1
     assert torch.allclose(storage_a.rewards[..., 0], storage_p.rewards[..., 0] - beta * log_ratio, atol=1e-5)

@@ -25,8 +25,9 @@ from mujica.deploy.loop import DeployLoop, Script
 from mujica.deploy.onnx_policy import OnnxPolicy
 from mujica.deploy.onnx_selector import OnnxSelector, OnnxSelectorError
 from mujica.deploy.sim2sim import sim2sim
+from mujica.env.observations import SELECTOR_OBS
 from mujica.learn.policy import load_policy, policy_fingerprint
-from mujica.learn.selector import SELECTOR_OBS, load_selector, save_selector
+from mujica.learn.selector import load_selector, save_selector
 
 ATOL = 1e-5
 STEPS = 20

@@ -213,8 +213,7 @@ def _selector_metadata(selector) -> dict[str, str]:
     """The "mujica" JSON document of a selector export: what it reads, what it chooses among, and the
     stage-1 policy it drives (by the fingerprint its policy export records too)."""
     from mujica.deploy.onnx_selector import SELECTOR_ONNX_FORMAT, SELECTOR_ONNX_SCHEMA
-    from mujica.env.observations import NUM_POLICY_OBS
-    from mujica.learn.selector import SELECTOR_OBS
+    from mujica.env.observations import NUM_POLICY_OBS, SELECTOR_OBS
 
     spec = selector.spec
     doc = {"format": SELECTOR_ONNX_FORMAT, "schema": SELECTOR_ONNX_SCHEMA, "spec": spec, "budget": selector.budget,
@@ -232,7 +231,7 @@ def _check_selector_parity(module: _ExportedSelector, model_bytes: bytes, histor
     normalizer's statistics) and refuse a file whose logits or choices disagree with torch's."""
     import onnxruntime as ort
 
-    from mujica.learn.selector import SELECTOR_OBS
+    from mujica.env.observations import SELECTOR_OBS
 
     g = torch.Generator().manual_seed(0)
     session = ort.InferenceSession(model_bytes, providers=["CPUExecutionProvider"])
@@ -260,7 +259,8 @@ def export_selector_onnx(selector_path: str, out: str, opset: int = DEFAULT_OPSE
     same frozen policy is exported alone, and the deploy loop chains the two in one line. The pairing
     one graph would give for free is checked instead at load: both files record the fingerprint of
     the policy's networks (`OnnxSelector.check_pairing`)."""
-    from mujica.learn.selector import SELECTOR_OBS, load_selector
+    from mujica.env.observations import SELECTOR_OBS
+    from mujica.learn.selector import load_selector
 
     check_output_file(out, "--out", (".onnx",))  # before loading anything
     selector = load_selector(selector_path)

@@ -20,6 +20,7 @@ POLICY_TERMS = (
 )
 NUM_POLICY_OBS = sum(size for _, size in POLICY_TERMS)  # 58
 INDICATOR_INDEX = NUM_POLICY_OBS - 1  # zeta is the last value
+SELECTOR_OBS = INDICATOR_INDEX  # the stage-2 selector reads o_t without zeta (its last value): 57
 
 # The privileged height scan: legged_gym's 17 x 11 grid, 0.1 m spacing, yaw-aligned around the base
 # (x in [-0.8, 0.8], y in [-0.5, 0.5]): 187 points.
@@ -67,6 +68,11 @@ def policy_observation(cfg: ObsConfig, *, ang_vel: torch.Tensor, gravity: torch.
         joint_vel * cfg.joint_vel_scale, actions, skill_indicator,
     ], 1)
     return obs.clamp(-cfg.clip, cfg.clip) if clip else obs
+
+
+def selector_input(policy_obs: torch.Tensor) -> torch.Tensor:
+    """o_t (N, 58) -> what the stage-2 selector reads of it (N, 57): everything but zeta."""
+    return policy_obs[..., :SELECTOR_OBS]
 
 
 def scan_points(base_pos: torch.Tensor, base_quat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

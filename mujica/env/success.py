@@ -35,6 +35,9 @@ if TYPE_CHECKING:
     from mujica.env.env import MujicaEnv
     from mujica.env.skills import Skill
 
+FALLEN_TILT = 1.0  # rad: a base tilted more than this, or on the ground, has fallen (the issue's test)
+_BASE = robot.SEGMENTS.index("base")
+
 
 # --- goals as functions of the state -----------------------------------------------------------------
 def is_standing(projected_gravity: torch.Tensor, leg_pos_error: torch.Tensor, base_ang_vel: torch.Tensor, *,
@@ -60,6 +63,12 @@ def standing(env: "MujicaEnv", steady: bool = True) -> torch.Tensor:
     return is_standing(env.projected_gravity, env.joint_pos[:, :legs] - env.default_joint_pos[:legs],
                        env.base_ang_vel_b, upright_angle=env.cfg.rewards.upright_angle,
                        pose_tolerance=rec.pose_tolerance, max_ang_vel=rec.max_ang_vel if steady else torch.inf)
+
+
+def fallen(env: "MujicaEnv") -> torch.Tensor:
+    """(N,) robots that have fallen: base tilted more than FALLEN_TILT or the base touching anything
+    (read from the contacts, whatever segments end an episode: stage 2's end none)."""
+    return (tilt(env.projected_gravity) > FALLEN_TILT) | env.contact[:, _BASE]
 
 
 def in_standing_pose(env: "MujicaEnv") -> torch.Tensor:

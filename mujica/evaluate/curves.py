@@ -95,7 +95,7 @@ def score_checkpoint(path: str, tasks: list[str], levels: list[int], robots: int
     from mujica.evaluate.tasks import TASK
     from mujica.learn.checkpoint import load_checkpoint
     from mujica.learn.policy import load_policy
-    from mujica.learn.selector import SELECTOR_ALGO
+    from mujica.learn.checkpoint import SELECTOR_ALGO
 
     state, header = load_checkpoint(path)
     cfg = EvalConfig(**({"tasks": tuple(tasks)} if tasks else {}), levels=tuple(levels), seeds=1, robots=robots,

@@ -15,11 +15,12 @@ import time
 
 from mujica.config import ConfigError, check_output_file
 from mujica.env.skills import SKILLS
+from mujica.env.success import fallen
 from mujica.evaluate.run import EvalConfig, check_selector, make_task_env
 from mujica.evaluate.switching import ChoiceLog
 from mujica.evaluate.tasks import TASK, check_tasks, training_level
 from mujica.learn.policy import load_policy
-from mujica.learn.selector import fallen, load_selector
+from mujica.learn.selector import load_selector
 from mujica.output import atomic_file
 
 

@@ -33,12 +33,13 @@ from tqdm import tqdm
 from mujica import robot
 from mujica.config import Config, ConfigError, check_output_dir, nested, param
 from mujica.env.config import EnvConfig
+from mujica.env.success import fallen
 from mujica.evaluate.tasks import (EVAL_LEVELS, FLAT_COMMANDS, TASK, TASKS, TaskConfig, check_tasks, command_script,
                                    flat_command_index, place_robots, task_layout)
 from mujica.evaluate.folder import check_out
 from mujica.evaluate.switching import ChoiceLog
 from mujica.learn.policy import SIM_DT, Policy, load_policy, policy_env_config, policy_fingerprint
-from mujica.learn.selector import Selector, check_pairing, fallen, load_selector
+from mujica.learn.selector import Selector, check_pairing, load_selector
 from mujica.output import staged_set
 
 RESULTS_FORMAT, RESULTS_SCHEMA = "mujica-eval", 1

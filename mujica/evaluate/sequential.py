@@ -35,13 +35,13 @@ from mujica import robot
 from mujica.config import ConfigError, check_output_dir
 from mujica.env.rewards import tilt
 from mujica.env.skills import SKILLS
-from mujica.env.success import is_on_platform, is_standing
+from mujica.env.success import fallen, is_on_platform, is_standing
 from mujica.evaluate.folder import check_out
 from mujica.evaluate.run import EvalConfig, check_selector, env_config, policy_record, selector_record
 from mujica.evaluate.switching import ChoiceLog, choice_shares
 from mujica.evaluate.tasks import LEAD, TASK, climb_commands, move_commands, training_level
 from mujica.learn.policy import load_policy
-from mujica.learn.selector import fallen, load_selector
+from mujica.learn.selector import load_selector
 from mujica.output import staged_set
 from mujica.terrain import STEP_WIDTH, Feature, Layout, pit_depth, stairs_step_height
 

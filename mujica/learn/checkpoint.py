@@ -118,7 +118,7 @@ def save_checkpoint(path: str, state: dict, *, algo: str, config: dict, iteratio
     atomic_save(state, path)
 
 
-SELECTOR_FORMAT = "mujica-selector"  # a stage-2 selector file (learn/selector.py), which a policy reader refuses by name
+SELECTOR_FORMAT = "mujica-selector"  # a stage-2 selector file (learn/selector/io.py), which a policy reader refuses by name
 SELECTOR_ALGO = "selector"  # a stage-2 checkpoint's header algo, likewise
 RUN_FILES = {"policy.pt": "--policy", "selector.pt": "--selector"}  # what a finished run folder holds, for which option
 
