@@ -93,9 +93,8 @@ def score_checkpoint(path: str, tasks: list[str], levels: list[int], robots: int
     "fall_response": ...}} from that many course episodes (course seed `seed`)."""
     from mujica.evaluate.run import EvalConfig, run_task, summarize_cells
     from mujica.evaluate.tasks import TASK
-    from mujica.learn.checkpoint import load_checkpoint
+    from mujica.learn.checkpoint import SELECTOR_ALGO, load_checkpoint
     from mujica.learn.policy import load_policy
-    from mujica.learn.checkpoint import SELECTOR_ALGO
 
     state, header = load_checkpoint(path)
     cfg = EvalConfig(**({"tasks": tuple(tasks)} if tasks else {}), levels=tuple(levels), seeds=1, robots=robots,
