@@ -44,10 +44,10 @@ CPU_RECIPE = (
     "constraints=('dc_motor@move+climb', 'dc_motor@recover', 'collision')", "p3o.cost_limits=(0.05, 0.10, 0.05)",
     # kappa 3 (v4-v6), ramped in from 0 over 300 updates; recovery's DC-motor penalty held off for its first
     # 700 (its flip is found only without it: ~350 updates of 512 recovery robots alone, 248 robots here)
-    "p3o.kappa=3.0", "p3o.kappa_start=0.0", "p3o.kappa_ramp_iterations=300", "p3o.kappa_hold_iterations=700",
-    "p3o.kappa_held=(False, True, False)",
+    "p3o.kappa=3.0", "p3o.kappa_schedule.start=0.0", "p3o.kappa_schedule.ramp_iterations=300",
+    "p3o.kappa_schedule.hold_iterations=700", "p3o.kappa_schedule.held=(False, True, False)",
     # recovery's first motors-on steps, which the DC cost never learned away, after the hold (v6: 50, a fine-tune)
-    "p3o.envelope_loss_coef=20.0",
+    "p3o.envelope.coef=20.0",
     # a quarter of moving's episode ends rehearse an easier level: the evaluation's level 1 keeps being driven
     "env.curriculum.rehearse_fraction=0.25",
     # vertical risers from the first level: a 0.086 m wheel rolls up ~0.02 m, the evaluation's stairs keep 0.05
@@ -126,8 +126,9 @@ def _without_dc_constraint() -> TrainConfig:
     pick = lambda values: tuple(values[i] for i in kept) if values else values  # noqa: E731
     # a constraint, its limit and its hold flag go together (P3O refuses one without the other); no
     # envelope, so no envelope loss
-    p3o = dataclasses.replace(cfg.p3o, cost_limits=pick(cfg.p3o.cost_limits), kappa_held=pick(cfg.p3o.kappa_held),
-                              envelope_loss_coef=0.0)
+    p3o = cfg.p3o
+    p3o = dataclasses.replace(p3o, cost_limits=pick(p3o.cost_limits), envelope=dataclasses.replace(p3o.envelope, coef=0.0),
+                              kappa_schedule=dataclasses.replace(p3o.kappa_schedule, held=pick(p3o.kappa_schedule.held)))
     return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, motor=motor),
                                constraints=pick(cfg.constraints), p3o=p3o)
 

@@ -81,7 +81,7 @@ def test_every_method_differs_from_ours_only_in_what_it_names():
     assert changed["no-indicator-separate"] == {"env.obs.skill_indicator"}
     assert {"env.obs.skill_indicator"} < changed["no-indicator-shared"] <= {"env.obs.skill_indicator"} | reward_fields
     assert changed["no-dc-constraint"] == {"env.motor.envelope", "env.motor.torque_cap", "constraints",
-                                           "p3o.cost_limits", "p3o.kappa_held", "p3o.envelope_loss_coef"}
+                                           "p3o.cost_limits", "p3o.kappa_schedule.held", "p3o.envelope.coef"}
 
 
 def _flat(d: dict, prefix: str = "") -> dict:
@@ -392,7 +392,7 @@ def test_constraints_are_costs_and_each_has_its_limit_before_a_run_folder_is_mad
     with pytest.raises(ConfigError, match="cost_limits has 3 values for 1 costs"):
         train(cfg)
     assert list(tmp_path.iterdir()) == []
-    train(cfg.override("p3o.cost_limits=(0.05,)").override("p3o.kappa_held=(False,)"))  # and with its limit it trains
+    train(cfg.override("p3o.cost_limits=(0.05,)").override("p3o.kappa_schedule.held=(False,)"))  # and with its limit it trains
 
 
 def test_the_torque_cap_is_the_motors_limit_without_the_envelope_only():

@@ -1,5 +1,5 @@
-"""P3O: the loss and GAE on hand-computed numbers, time-out bootstrapping, a toy constrained
-bandit, and checkpoint round trips."""
+"""P3O's core (Eq. 8-10): the loss and GAE on hand-computed numbers, time-out bootstrapping, a toy
+constrained bandit, and checkpoint round trips. The hooks beside it: test_p3o_hooks.py."""
 
 import math
 
@@ -8,6 +8,7 @@ import torch
 
 from mujica.config import ConfigError
 from mujica.learn.p3o import P3O, P3OConfig, gae, p3o_loss
+from mujica.learn.p3o_hooks import KappaScheduleConfig
 
 EPS = 0.2
 
@@ -149,9 +150,8 @@ def test_advantages_are_normalized_over_the_batch_or_within_each_skill(groups):
         assert float(agent.storage.advantages.flatten().std()) == pytest.approx(1.0, rel=1e-4)
 
 
-def test_per_skill_advantages_without_groups_are_the_batchs_and_old_configs_read_as_batch():
-    """No groups (one-skill callers): one group, exactly the batch normalization. A config saved before
-    the field normalized over the batch, and reads so."""
+def test_per_skill_advantages_without_groups_are_the_batchs():
+    """No groups (one-skill callers): one group, exactly the batch normalization."""
     results = []
     for groups in ("skill", "batch"):
         agent = make_agent(advantage_groups=groups)
@@ -163,10 +163,6 @@ def test_per_skill_advantages_without_groups_are_the_batchs_and_old_configs_read
         agent.compute_returns(torch.randn(4, 5, generator=g))
         results.append(agent.storage.advantages.clone())
     assert torch.equal(results[0], results[1])
-    saved = P3OConfig().to_dict()
-    assert saved["advantage_groups"] == "skill"
-    del saved["advantage_groups"]
-    assert P3OConfig.from_dict(saved).advantage_groups == "batch"
 
 
 def test_time_outs_bootstrap_reward_and_costs_with_gamma_times_value():
@@ -215,7 +211,8 @@ def run_bandit(kappa, updates=50, num_envs=64, num_steps=4, seed=0):
     the cost almost always; a tight limit must push the actions below 0."""
     torch.manual_seed(seed)
     g = torch.Generator().manual_seed(seed)
-    cfg = P3OConfig(kappa=kappa, kappa_ramp_iterations=0, cost_limits=(0.05,), num_learning_epochs=2, num_mini_batches=2)
+    cfg = P3OConfig(kappa=kappa, kappa_schedule=KappaScheduleConfig(ramp_iterations=0), cost_limits=(0.05,),
+                    num_learning_epochs=2, num_mini_batches=2)
     agent = P3O(2, 2, 1, 1, cfg, (16, 16), (16, 16), 1.0, num_envs, num_steps, generator=g)
     rewards, costs = [], []
     for _ in range(updates):
@@ -268,6 +265,11 @@ def test_bandit_learns_reward_and_a_large_kappa_meets_the_limit():
 # --- checkpoints -------------------------------------------------------------------------------
 
 def rollout_and_update(agent, seed):
+    rollout(agent, seed)
+    return agent.update()
+
+
+def rollout(agent, seed):
     g = torch.Generator().manual_seed(seed)
     for _ in range(3):
         obs = torch.randn(4, 5, generator=g)
@@ -275,7 +277,6 @@ def rollout_and_update(agent, seed):
         agent.process_env_step(torch.randn(4, generator=g), torch.rand(4, 2, generator=g),
                                torch.rand(4, generator=g) < 0.3, torch.rand(4, generator=g) < 0.2)
     agent.compute_returns(torch.randn(4, 5, generator=g))
-    return agent.update()
 
 
 def test_state_dict_round_trip_gives_identical_updates():
@@ -299,79 +300,28 @@ def test_state_dict_round_trip_gives_identical_updates():
     assert not torch.equal(c.policy_inference(obs), a.policy_inference(obs))
 
 
-# --- the envelope loss -------------------------------------------------------------------------
-
-def envelope_rollout(agent, offset, active, seed=0):
-    """3 steps of 4 robots whose actions' torques are action + offset against an envelope of +-1."""
-    g = torch.Generator().manual_seed(seed)
-    env = torch.zeros(4, 4, 2)
-    env[:, 0], env[:, 1], env[:, 2], env[:, 3] = 1.0, offset, -1.0, 1.0
-    for _ in range(3):
-        obs = torch.randn(4, 5, generator=g)
-        agent.act(obs[:, :3], obs, (env, active))
-        agent.process_env_step(torch.zeros(4), torch.zeros(4, 1), torch.zeros(4), torch.zeros(4))
-    agent.compute_returns(torch.randn(4, 5, generator=g))
-
-
-def test_envelope_excess_is_the_margin_shrunk_overshoot_over_motors_on_robot_steps():
-    agent = make_agent(envelope_loss_coef=1.0, envelope_loss_margin=0.1)
-    mean = torch.tensor([[0.5, 0.0], [-2.0, 0.0], [0.0, 0.0]])
-    env = torch.zeros(3, 4, 2)
-    env[:, 0], env[:, 2], env[:, 3] = 1.0, -1.0, 1.0
-    # 0.5 - 0.9 = 0 ; -2 + 0.9 -> 1.1 ; the third robot's motors are off
-    excess = agent._envelope_excess(mean, env, torch.tensor([1.0, 1.0, 0.0]))
-    assert excess.item() == pytest.approx((0.0 + 1.1) / 2)
-    with pytest.raises(ValueError, match="envelope"):
-        agent.act(torch.zeros(4, 3), torch.zeros(4, 5))
-
-
-def test_envelope_loss_pulls_the_mean_action_inside_the_envelope_only_where_motors_are_on():
-    def mean_excess(agent):
-        envelope_rollout(agent, offset=1.5, active=torch.ones(4), seed=99)
-        s = agent.storage
-        mean = agent.model.distribution(s.actor_obs.flatten(0, 1)).mean
-        excess = agent._envelope_excess(mean, s.envelope.flatten(0, 1), s.envelope_active.flatten(0, 1)).item()
-        s.clear()
-        return excess
-
-    def excess_before_and_after(active, **fields):
-        agent = make_agent(envelope_loss_coef=1.0, learning_rate=1e-2, schedule="fixed", entropy_coef=0.0, **fields)
-        before = mean_excess(agent)
-        for i in range(15):
-            envelope_rollout(agent, offset=1.5, active=active, seed=i)
-            info = agent.update()
-        assert info["envelope_excess"] >= 0.0
-        return before, mean_excess(agent)
-
-    before, after = excess_before_and_after(torch.ones(4))
-    assert before > 0.8 and after < 0.1 * before  # torques 1.5 against 0.9: 1.2 summed over 2 joints at the start
-    before, after = excess_before_and_after(torch.zeros(4))  # no robot with its motors on: nothing to pull
-    assert after > 0.8
-    before, after = excess_before_and_after(torch.ones(4), kappa_hold_iterations=20)  # off while kappa is held
-    assert after > 0.8
-    plain = make_agent(num_costs=2)
-    assert plain.storage.envelope is None and "envelope_excess" not in rollout_and_update(plain, seed=1)
-
-
-def test_the_anchor_holds_the_mean_action_near_the_starting_actor_and_survives_a_round_trip():
-    def run(anchor_coef):
-        agent = make_agent(envelope_loss_coef=1.0, anchor_coef=anchor_coef, learning_rate=1e-2, schedule="fixed",
-                           entropy_coef=0.0)
-        obs = torch.randn(8, 3, generator=torch.Generator().manual_seed(5))
-        start = agent.policy_inference(obs)
-        for i in range(15):
-            envelope_rollout(agent, offset=1.5, active=torch.ones(4), seed=i)
-            info = agent.update()
-        return agent, (agent.policy_inference(obs) - start).square().sum(-1).mean().item(), info
-
-    _, free, info = run(0.0)
-    agent, held, info = run(10.0)
-    assert "anchor_distance" not in run(0.0)[2] and info["anchor_distance"] >= 0.0
-    assert free > 0.3 and held < 0.5 * free  # the envelope loss alone moves the mean ~1 action unit
-    state, rng = agent.state_dict(), agent.generator.get_state()
-    twin = make_agent(envelope_loss_coef=1.0, anchor_coef=10.0, learning_rate=1e-2, schedule="fixed", entropy_coef=0.0)
-    twin.load_state_dict(state)
-    twin.generator.set_state(rng)
-    for a in (agent, twin):
-        envelope_rollout(a, offset=1.5, active=torch.ones(4), seed=50)
-    assert agent.update() == twin.update()
+def test_an_update_steps_on_eq_8_to_10_with_each_weight():
+    """No hook but a constant kappa: the loss an update steps on is L_R + kappa * sum_i max{0, L_Ci +
+    (1-gamma)(J_Ci - delta_i)} + c_V L_V (clipped) + c_C sum_i L_VCi (unclipped) - c_H H, the weights
+    distinct so that a term left out or weighted wrongly shows."""
+    agent = make_agent(num_costs=2, num_mini_batches=1, num_learning_epochs=1, kappa=3.0, value_loss_coef=0.5,
+                       cost_value_loss_coef=2.0, entropy_coef=0.1, kappa_schedule=KappaScheduleConfig(ramp_iterations=0))
+    stepped = []
+    agent._step = lambda loss, parts: stepped.append(loss.detach())  # the loss, no step: the networks stay
+    rollout(agent, seed=1)
+    with torch.no_grad():  # every critic 1 off what the rollout recorded: the value clipping (0.2) matters
+        for critic in (agent.critic, *agent.cost_critics):
+            list(critic.parameters())[-1].add_(1.0)
+    agent.update()
+    s, model = agent.storage, agent.model  # the update leaves the rollout's tensors in place
+    b = {n: getattr(s, n).flatten(0, 1) for n in P3O.BATCH}
+    dist = model.distribution(b["actor_obs"])
+    policy, parts = p3o_loss(dist.log_prob(b["actions"]).sum(-1), b["log_probs"], b["advantages"], b["cost_advantages"],
+                             s.raw_costs.flatten(0, 1).mean(0), 3.0, 0.99, (0.1, 0.1), EPS)
+    assert parts["penalty"] > 0  # the constraints' part is in play
+    values, cost_values = model.values(b["critic_obs"])
+    clipped = b["values"] + (values - b["values"]).clamp(-EPS, EPS)
+    value_loss = torch.max((values - b["returns"]) ** 2, (clipped - b["returns"]) ** 2).mean()
+    cost_value_loss = ((cost_values - b["cost_returns"]) ** 2).mean(0).sum()
+    expected = policy + 0.5 * value_loss + 2.0 * cost_value_loss - 0.1 * dist.entropy().sum(-1).mean()
+    assert len(stepped) == 1 and stepped[0].item() == pytest.approx(expected.item(), rel=1e-5)

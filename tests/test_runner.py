@@ -80,9 +80,9 @@ def test_sampled_inference_policy_draws_around_the_mean_with_the_actor_std(small
 
 
 def test_the_envelope_loss_reads_each_steps_motors_and_motors_on_robots(small_cfg):
-    """P3OConfig.envelope_loss_coef: the rollout stores MujicaEnv.action_envelope of every step, whose
+    """p3o.envelope.coef: the rollout stores MujicaEnv.action_envelope of every step, whose
     affine torque at the sampled action is the one the motors were asked for at the first substep."""
-    cfg = preset("cpu").override("num_steps_per_env=4").override("device='cpu'").override("p3o.envelope_loss_coef=1.0")
+    cfg = preset("cpu").override("num_steps_per_env=4").override("device='cpu'").override("p3o.envelope.coef=1.0")
     runner = P3ORunner(MujicaEnv(small_cfg), cfg.override(f"env={small_cfg.to_dict()!r}"), log_dir=None)
     env = runner.env
     env.assign_skills(torch.tensor([0, 2] * 4))  # move, recover, ...
@@ -92,10 +92,10 @@ def test_the_envelope_loss_reads_each_steps_motors_and_motors_on_robots(small_cf
     q, qd, gain = env.joint_pos.clone(), env.joint_vel.clone(), env.sim.motor_gain.clone()
     runner._collect()
     s = runner.alg.storage
-    slope, offset, _, _ = s.envelope[0].unbind(1)
+    slope, offset, _, _ = s.inputs["envelope"][0].unbind(1)
     asked = env.motor.desired_torque(env.motor.targets(s.actions[0]), q, qd, gain)
     torch.testing.assert_close((slope * s.actions[0] + offset) * torch.tensor(robot.PEAK_TORQUE), asked,
                                rtol=0, atol=1e-3)
-    assert torch.equal(s.envelope_active[0].bool(), env.passive_steps == 0)
+    assert torch.equal(s.inputs["envelope_active"][0].bool(), env.passive_steps == 0)
     logs = runner.alg.update()
     assert logs["envelope_excess"] >= 0.0

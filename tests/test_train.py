@@ -92,7 +92,8 @@ def test_p3o_logs_costs_estimator_and_kappa(tmp_path):
         assert key in log, key
     assert 0.0 <= log["/violation/dc_motor"] <= 1.0
     p3o = runner.cfg.p3o  # the kappa of the last update, on its ramp
-    ramped = p3o.kappa_start + (p3o.kappa - p3o.kappa_start) * (runner.iteration - 1) / p3o.kappa_ramp_iterations
+    ramp = p3o.kappa_schedule
+    ramped = ramp.start + (p3o.kappa - ramp.start) * (runner.iteration - 1) / ramp.ramp_iterations
     assert log["/p3o/kappa"] == pytest.approx(ramped)
 
 
@@ -173,7 +174,7 @@ def test_a_warm_started_run_begins_with_its_sources_weights_and_a_fresh_clock(tm
     runner, log_dir, _ = prepare(cfg)
     a, b = all_parameters(source), all_parameters(runner)
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
-    assert runner.iteration == 0 and runner.alg.updates == 0 and runner.alg.kappa == cfg.p3o.kappa_start
+    assert runner.iteration == 0 and runner.alg.updates == 0 and runner.alg.kappa == cfg.p3o.kappa_schedule.start
     assert not runner.alg.optimizer.state  # Adam's moments are not carried
     runner.learn(1)
     assert runner.budget()["init_from"]["checkpoint"] == os.path.abspath(path)
@@ -200,7 +201,7 @@ def test_a_warm_start_from_other_networks_or_no_file_is_refused_before_any_folde
 def test_a_warm_start_from_a_policy_file_takes_its_policy_and_fits_fresh_critics_before_the_actor_moves(tmp_path):
     source = train(tiny(tmp_path, iterations=2, run_name="source"))
     policy_file = os.path.join(source.log_dir, "policy.pt")
-    cfg = tiny(tmp_path, iterations=2, run_name="warm", init_from=policy_file, **{"p3o.critic_warmup_iterations": 1})
+    cfg = tiny(tmp_path, iterations=2, run_name="warm", init_from=policy_file, **{"p3o.critic_warmup.iterations": 1})
     runner, _, _ = prepare(cfg)
     a, b = all_parameters(source), all_parameters(runner)
     policy_keys = [k for k in a if k.startswith(("p3o.actor.", "p3o.log_std", "p3o.actor_obs_normalizer.", "est."))]
@@ -269,8 +270,9 @@ def test_the_cpu_preset_is_the_defaults_and_the_recipes_named_fields_only():
     plain = TrainConfig(env=EnvConfig(ground="grid")).to_dict()
     assert set(config_differences(plain, preset("cpu").to_dict())) == named
     paper = preset("paper")
-    assert paper.env.num_envs == 4096 and paper.p3o.kappa_held == preset("cpu").p3o.kappa_held
-    assert preset("no-dc-constraint").constraints == ("collision",) and preset("no-dc-constraint").p3o.kappa_held == (False,)
+    assert paper.env.num_envs == 4096 and paper.p3o.kappa_schedule == preset("cpu").p3o.kappa_schedule
+    free = preset("no-dc-constraint")
+    assert free.constraints == ("collision",) and free.p3o.kappa_schedule.held == (False,) and free.p3o.envelope.coef == 0
 
 
 def test_train_without_a_preset_says_which_it_chose(monkeypatch, capsys):

@@ -11,7 +11,6 @@ from mujica import robot
 from mujica.env import EnvConfig, MujicaEnv
 from mujica.env.curriculum import Curriculum, CurriculumConfig, commanded_displacement
 from mujica.env.skills import CLIMB, SKILLS
-from mujica.config import ConfigError
 from mujica.learn.p3o import P3O, P3OConfig, p3o_loss
 
 from test_skills import mixed_grid
@@ -255,7 +254,7 @@ def test_a_spread_first_moving_episode_is_not_counted_as_a_success(small_cfg):
     assert "/success/move" not in logs[-1]  # ... but a 3-step episode is not counted
 
 
-# --- 5, 6. P3O: Eq. 10's units, J_C where the cost applies, the kappa ramp ---------------------------------
+# --- 5, 6. P3O: Eq. 10's units, J_C where the cost applies (the kappa ramp: test_p3o_hooks.py) -------------
 def _agent(**fields) -> P3O:
     cfg = P3OConfig(num_mini_batches=1, num_learning_epochs=1, **fields)
     return P3O(3, 5, 2, 2, cfg, (8,), (8,), 1.0, num_envs=4, num_steps=3,
@@ -310,13 +309,6 @@ def test_cost_surrogate_is_averaged_over_the_robot_steps_the_cost_applies_to():
     assert none["cost_surrogate"].tolist() == [0.0, 0.0]  # a minibatch without the cost's robot-steps
 
 
-def test_a_saved_config_without_cost_surrogate_over_keeps_the_whole_batch():
-    saved = P3OConfig().to_dict()
-    del saved["cost_surrogate_over"]
-    assert P3OConfig.from_dict(saved).cost_surrogate_over == "batch"
-    assert P3OConfig().cost_surrogate_over == "applies"
-
-
 def test_cost_advantages_keep_their_units_and_the_gate_follows_the_excess():
     """Eq. 10: L_C + (1-gamma)(J_C - delta), both in the cost's own units: scaling every cost by 10
     scales the centred cost advantages by 10 (the std-scaled ones would not move)."""
@@ -341,51 +333,6 @@ def test_cost_critics_are_not_clipped_to_the_reward_critics_step():
     free = agent._value_loss(values + 1.0, old, returns, False)
     assert float(free) == pytest.approx(29.0 ** 2)
     assert float(clipped) == pytest.approx(29.8 ** 2)  # the clipped loss would hold it within 0.2
-
-
-def test_kappa_ramps_from_its_start_to_its_final_value():
-    agent = _agent(kappa=1.0, kappa_start=0.1, kappa_ramp_iterations=4)
-    seen = []
-    for _ in range(6):
-        _rollout(agent, torch.ones(4, 2))
-        seen.append(agent.update()["kappa"])
-    assert seen == pytest.approx([0.1, 0.325, 0.55, 0.775, 1.0, 1.0])
-    state = agent.state_dict()
-    other = _agent(kappa=1.0, kappa_start=0.1, kappa_ramp_iterations=4)
-    other.load_state_dict(state)
-    assert other.kappa == 1.0 and other.updates == 6
-    assert _agent(kappa_ramp_iterations=0).kappa == 1.0  # no ramp: the full weight from the first update
-
-
-def test_kappa_holds_at_its_start_before_the_ramp():
-    agent = _agent(kappa=1.0, kappa_start=0.0, kappa_hold_iterations=3, kappa_ramp_iterations=2)
-    seen = []
-    for _ in range(7):
-        _rollout(agent, torch.ones(4, 2))
-        seen.append(agent.update()["kappa"])
-    assert seen == pytest.approx([0.0, 0.0, 0.0, 0.0, 0.5, 1.0, 1.0])
-    held = _agent(kappa=1.0, kappa_start=0.0, kappa_hold_iterations=3, kappa_ramp_iterations=0)
-    for _ in range(3):
-        _rollout(held, torch.ones(4, 2))
-        assert held.update()["kappa"] == 0.0
-    assert held.kappa == 1.0  # no ramp after the hold: the full weight at once
-
-
-def test_only_the_held_constraints_wait():
-    """kappa_held: the second constraint waits out the hold at kappa_start, the first ramps at once."""
-    agent = _agent(kappa=1.0, kappa_start=0.0, kappa_hold_iterations=3, kappa_ramp_iterations=2,
-                   kappa_held=(False, True))
-    seen = []
-    for _ in range(6):
-        _rollout(agent, torch.ones(4, 2))
-        info = agent.update()
-        seen += [info["kappa_0"], info["kappa_1"]]
-    assert seen == pytest.approx([0.0, 0.0, 0.5, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 0.5, 1.0, 1.0])
-    with pytest.raises(ConfigError, match="kappa_held"):
-        _agent(kappa_held=(True,))
-    from mujica.learn.p3o import P3OConfig
-
-    assert P3OConfig().kappa_held == ()  # every constraint held alike, as before the field
 
 
 # --- recovery's goal is reachable: the standing pose's own sag, the curriculum under exploration noise ---------

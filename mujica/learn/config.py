@@ -46,7 +46,7 @@ class TrainConfig(Config):
                                    "curriculum, counters) anew: a skill learned alone joins the joint run "
                                    "without relearning it; or a policy file (a shipped policy), which brings "
                                    "actor, std, normalizer and estimator but no critics: give "
-                                   "p3o.critic_warmup_iterations so they fit before the actor moves; "
+                                   "p3o.critic_warmup.iterations so they fit before the actor moves; "
                                    "'' trains from scratch")
 
     def validate(self) -> None:

@@ -20,13 +20,15 @@ Choices the paper leaves open:
   centred, so L_Ci is zero at the old policy and at the start of an update the gate opens exactly
   when the batch's cost rate is over its limit. L_Ci is averaged, and A_C centred, over the same
   robot-steps as J_Ci (`cost_surrogate_over`). Dividing A_C by its std (`cost_advantage="scaled"`,
-  the earlier choice) puts L_Ci and the excess in different units. kappa is the penalty weight;
-  it can ramp up from `kappa_start` over `kappa_ramp_iterations` (NP3O's schedule), after
-  `kappa_hold_iterations` at its start: a skill that needs peak torque is found first and made safe after.
+  the earlier choice) puts L_Ci and the excess in different units. kappa is the penalty weight.
 - The cost critics' value loss is not clipped: clip_param bounds a change of the normalized reward
   value, while raw cost returns are O(10) early on.
 - Observations are normalized when collected (the normalizers learn in `act` only) and stored
   normalized: the update sees the inputs the rollout saw, so the first ratio is exactly 1.
+
+What is not the paper's sits beside this in learn/p3o_hooks.py, each with its config section: kappa's
+schedule (p3o.kappa_schedule), terms added to the actor loss (p3o.envelope, p3o.anchor) and the critic
+warm-up freezing the actor (p3o.critic_warmup).
 """
 
 from __future__ import annotations
@@ -41,7 +43,9 @@ from rsl_rl.modules import MLP, EmpiricalNormalization
 from torch import nn
 from torch.distributions import Normal, kl_divergence
 
-from mujica.config import Config, ConfigError, param
+from mujica.config import Config, ConfigError, nested, param
+from mujica.learn.p3o_hooks import (ActorTerm, AnchorConfig, AnchorLoss, CriticWarmup, CriticWarmupConfig,
+                                    EnvelopeConfig, EnvelopeLoss, KappaSchedule, KappaScheduleConfig)
 
 
 @dataclasses.dataclass
@@ -64,32 +68,19 @@ class PPOConfig(Config):
 
 @dataclasses.dataclass
 class P3OConfig(PPOConfig):
-    """PPO's settings plus the constraint terms."""
+    """PPO's settings plus the constraint terms, and the sections of the hooks beside them (p3o_hooks.py)."""
 
     gamma: float = param(0.99, gt=0, lt=1, doc="< 1: J_C = mean cost / (1 - gamma) must be finite")
     cost_value_loss_coef: float = param(1.0, ge=0, doc="weight of the summed cost-critic losses")
     use_clipped_value_loss: bool = param(True, doc="rsl_rl's default, for the reward critic (never the cost critics)")
-    kappa: float = param(1.0, ge=0, doc="penalty weight (final, after any ramp); the paper gives none. 0 is plain PPO")
-    kappa_start: float = param(0.1, ge=0, doc="kappa at iteration 0, ramped linearly to kappa (NP3O's schedule): "
-                               "recovery alone, 45 min: more upright and stand reward than kappa 1 throughout "
-                               "(docs/decisions.md)")
-    kappa_ramp_iterations: int = param(200, ge=0, doc="iterations of the ramp; 0: kappa from the first iteration")
-    kappa_hold_iterations: int = param(0, ge=0, doc="iterations kappa stays at kappa_start before its ramp begins: "
-                                       "flipping over from the back is found only with the DC-motor penalty off "
-                                       "(recovery alone: from ~350 iterations, docs/decisions.md)")
-    kappa_held: tuple[bool, ...] = param((), doc="which constraints the hold applies to, one flag each in the order "
-                                         "of cost_limits; (): every one. The others ramp from the first update: "
-                                         "recovery's DC-motor penalty held while moving's and climbing's apply")
-    critic_warmup_iterations: int = param(0, ge=0, doc="updates at a run's start in which only the critics learn, "
-                                          "the actor and its std frozen: a warm start from a policy file brings "
-                                          "no critics, and their first random advantages would undo the policy")
+    kappa: float = param(1.0, ge=0, doc="penalty weight (final, after kappa_schedule's ramp); the paper gives none. "
+                                        "0 is plain PPO")
     cost_advantage: str = param("centred", choices=("centred", "scaled"),
                                 doc="centred: Eq. 10's units; scaled: also divided by the batch std (earlier)")
     cost_surrogate_over: str = param("applies", choices=("applies", "batch"),
                                      doc="robot-steps L_Ci is averaged and its advantages centred over: those the "
                                          "cost applies to, as J_Ci (a recovery-only constraint otherwise pushes with "
-                                         "~1/6 of its weight and puts noise on the robots it does not cover), or all",
-                                     absent="batch")  # runs saved before the field took the whole batch
+                                         "~1/6 of its weight and puts noise on the robots it does not cover), or all")
     cost_limits: tuple[float, ...] = param(
         (0.08, 0.05), ge=0,
         doc="per-step cost rates d_i, one per cost: 0.08 joints at the limit per step (0.5 % of joint-steps: "
@@ -102,25 +93,11 @@ class P3OConfig(PPOConfig):
                                       "a skill with smaller rewards keeps its share of the gradient (PopArt's "
                                       "per-task idea, Hessel et al. 2019): joint cpu preset, platform climbing at "
                                       "level 1 0.45 vs 0.14 over iterations 200-350, recovery equal "
-                                      "(docs/decisions.md); or the whole batch (rsl_rl's)",
-                                  absent="batch")  # runs saved before the field normalized over the batch
-    envelope_loss_coef: float = param(0.0, ge=0,
-                                      doc="weight of a differentiable penalty on the mean action's first-substep "
-                                          "torque past the DC-motor envelope (peak torques, summed over joints, "
-                                          "averaged over motors-on robot-steps); not the paper's (0). The DC cost "
-                                          "counts joints at the limit, flat deep in saturation, and recovery's first "
-                                          "motors-on step, a few of ~25,000 robot-steps per update, never learned "
-                                          "away under it (docs/decisions.md). Off during kappa's hold, as the held "
-                                          "constraints are: a flip needs peak torque", absent=0.0)
-    anchor_coef: float = param(0.0, ge=0,
-                               doc="weight of the squared distance, summed over actions and averaged over the batch, "
-                                   "between the mean action and that of the actor the run's first update started "
-                                   "from (a warm start's): a fine-tune changes what its other terms ask and little "
-                                   "else. Not the paper's (0: none); a fine-tune with the envelope loss alone "
-                                   "lost moving and climbing in 50 updates (docs/decisions.md)", absent=0.0)
-    envelope_loss_margin: float = param(0.1, ge=0, lt=1,
-                                        doc="peak torques inside the envelope where that penalty starts: a torque "
-                                            "exactly on the envelope still counts as at the limit")
+                                      "(docs/decisions.md); or the whole batch (rsl_rl's)")
+    kappa_schedule: KappaScheduleConfig = nested(KappaScheduleConfig)
+    envelope: EnvelopeConfig = nested(EnvelopeConfig)
+    anchor: AnchorConfig = nested(AnchorConfig)
+    critic_warmup: CriticWarmupConfig = nested(CriticWarmupConfig)
 
 
 def gae(rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor, last_values: torch.Tensor,
@@ -212,20 +189,25 @@ class P3OStorage:
     """One rollout, tensors shaped (T, N, ...). Observations are stored normalized."""
 
     def __init__(self, num_steps: int, num_envs: int, num_actor_obs: int, num_critic_obs: int,
-                 num_actions: int, num_costs: int, device: torch.device, envelope: bool = False):
+                 num_actions: int, num_costs: int, device: torch.device):
         z = lambda *shape: torch.zeros(num_steps, num_envs, *shape, device=device)  # noqa: E731
-        self.num_steps, self.num_envs = num_steps, num_envs
+        self.num_steps, self.num_envs, self.device = num_steps, num_envs, device
         self.actor_obs, self.critic_obs = z(num_actor_obs), z(num_critic_obs)
         self.actions, self.means, self.stds = z(num_actions), z(num_actions), z(num_actions)
         self.log_probs, self.values, self.rewards, self.dones = z(), z(), z(), z()
         self.cost_values, self.costs, self.raw_costs = z(num_costs), z(num_costs), z(num_costs)
         self.cost_applies = z(num_costs)
-        # the envelope loss's inputs (P3OConfig.envelope_loss_coef > 0 only): Motor.action_envelope, motors on
-        self.envelope = z(4, num_actions) if envelope else None
-        self.envelope_active = z() if envelope else None
         self.returns, self.advantages = z(), z()
         self.cost_returns, self.cost_advantages = z(num_costs), z(num_costs)
+        self.inputs: dict[str, torch.Tensor] = {}  # what actor terms read (ActorTerm.inputs), made when first given
         self.step = 0
+
+    def store_inputs(self, inputs: dict[str, torch.Tensor]) -> None:
+        """The actor terms' inputs of this step, (N, ...) each, kept as float."""
+        for name, value in inputs.items():
+            if name not in self.inputs:
+                self.inputs[name] = torch.zeros(self.num_steps, *value.shape, device=self.device)
+            self.inputs[name][self.step] = value.to(self.device, torch.float32)
 
     def clear(self) -> None:
         self.step = 0
@@ -241,6 +223,10 @@ class P3O:
     """The P3O learner: collects a rollout through `act` / `process_env_step`, then
     `compute_returns` and `update`."""
 
+    # the rollout's tensors an update reads, beside the actor terms' inputs
+    BATCH = ("actor_obs", "critic_obs", "actions", "means", "stds", "log_probs", "values", "returns", "advantages",
+             "cost_values", "cost_returns", "cost_advantages", "cost_applies")
+
     def __init__(self, num_actor_obs: int, num_critic_obs: int, num_actions: int, num_costs: int,
                  cfg: P3OConfig, actor_hidden_dims: Sequence[int], critic_hidden_dims: Sequence[int],
                  init_noise_std: float, num_envs: int, num_steps: int, device: str | torch.device = "cpu",
@@ -248,8 +234,6 @@ class P3O:
                  cost_critic_hidden_dims: Sequence[int] | None = None):
         if num_costs < 1 or len(cfg.cost_limits) != num_costs:
             raise ConfigError(f"P3OConfig.cost_limits has {len(cfg.cost_limits)} values for {num_costs} costs")
-        if cfg.kappa_held and len(cfg.kappa_held) != num_costs:
-            raise ConfigError(f"P3OConfig.kappa_held has {len(cfg.kappa_held)} flags for {num_costs} costs")
         if num_envs * num_steps < cfg.num_mini_batches:
             raise ConfigError(
                 f"P3OConfig.num_mini_batches = {cfg.num_mini_batches} exceeds the batch of {num_envs * num_steps}"
@@ -265,35 +249,38 @@ class P3O:
         self.actor, self.critic, self.cost_critics = m.actor, m.critic, m.cost_critics
         self.actor_obs_normalizer, self.critic_obs_normalizer = m.actor_obs_normalizer, m.critic_obs_normalizer
         self.learning_rate = cfg.learning_rate
-        self.updates = 0  # updates done: the kappa ramp's clock
-        self.anchor: nn.Module | None = None  # anchor_coef > 0: the actor as the first update found it, frozen
+        self.updates = 0  # updates done: the hooks' clock
+        # the hooks (p3o_hooks.py); an actor term is on with a weight above 0
+        self.kappa_schedule = KappaSchedule(cfg.kappa, cfg.kappa_schedule, num_costs)
+        self.critic_warmup = CriticWarmup(cfg.critic_warmup)
+        terms = ((cfg.envelope.coef, EnvelopeLoss(cfg.envelope, cfg.kappa_schedule.hold_iterations)),
+                 (cfg.anchor.coef, AnchorLoss(cfg.anchor, m.actor)))
+        self.actor_terms: list[ActorTerm] = [term for coef, term in terms if coef > 0]
         self.optimizer = torch.optim.Adam(m.parameters(), lr=self.learning_rate)
         # gradients are clipped per network, as rsl_rl clips actor and critic apart
         self._clip_groups = [list(m.actor.parameters()) + [m.log_std], list(m.critic.parameters())]
         self._clip_groups += [list(c.parameters()) for c in m.cost_critics]
         self.storage = P3OStorage(num_steps, num_envs, num_actor_obs, num_critic_obs, num_actions, num_costs,
-                                  self.device, envelope=cfg.envelope_loss_coef > 0)
+                                  self.device)
 
-    @property
-    def uses_envelope(self) -> bool:
-        """Whether `act` needs each step's action envelope (the envelope loss is on)."""
-        return self.storage.envelope is not None
+    def rollout_inputs(self, env) -> dict[str, torch.Tensor]:
+        """What the actor terms read of this step, from the environment before it steps: `act`'s `inputs`."""
+        return {name: value for term in self.actor_terms for name, value in term.rollout_inputs(env).items()}
 
     # --- rollout -------------------------------------------------------------------------------
 
     @torch.no_grad()
     def act(self, actor_obs: torch.Tensor, critic_obs: torch.Tensor,
-            envelope: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+            inputs: dict[str, torch.Tensor] | None = None) -> torch.Tensor:
         """Sample actions for (N, ...) observations and record the step's policy and values;
-        `envelope`: (Motor.action_envelope (N, 4, A), motors on (N,)), needed when `uses_envelope`."""
-        s = self.storage
+        `inputs`: what the actor terms read of this step (`rollout_inputs`), each term's `inputs` needed."""
+        s, inputs = self.storage, inputs or {}
         if s.step >= s.num_steps:
             raise RuntimeError("rollout storage is full: call compute_returns() and update() first")
-        if self.uses_envelope:
-            if envelope is None:
-                raise ValueError("P3OConfig.envelope_loss_coef > 0: act() needs each step's action envelope")
-            s.envelope[s.step] = envelope[0].to(self.device)
-            s.envelope_active[s.step] = envelope[1].to(self.device, torch.float32)
+        missing = [n for term in self.actor_terms for n in term.inputs if n not in inputs]
+        if missing:
+            raise ValueError(f"act() needs each step's {', '.join(missing)} (from rollout_inputs) for the actor terms")
+        s.store_inputs(inputs)
         self.actor_obs_normalizer.update(actor_obs)
         self.critic_obs_normalizer.update(critic_obs)
         a_obs, c_obs = self.actor_obs_normalizer(actor_obs), self.critic_obs_normalizer(critic_obs)
@@ -388,23 +375,18 @@ class P3O:
             group["lr"] = self.learning_rate
 
     def update(self) -> dict[str, float]:
-        """Epochs of minibatch steps on the rollout; returns mean losses and statistics, clears storage."""
-        s, cfg = self.storage, self.cfg
-        names = ("actor_obs", "critic_obs", "actions", "means", "stds", "log_probs", "values", "returns",
-                 "advantages", "cost_values", "cost_returns", "cost_advantages", "cost_applies")
-        if self.uses_envelope:
-            names += ("envelope", "envelope_active")
-        batch = {n: getattr(s, n).flatten(0, 1) for n in names}
-        # fixed for the whole update: J_C of this rollout, over the robot-steps each cost applies to
+        """Epochs of minibatch steps on the rollout; returns mean losses and statistics, clears storage.
+        Each step: Eq. 8's policy loss (p3o_loss) and the critics' losses, then the hooks' actor terms;
+        in the critic warm-up the critics' losses only."""
+        s, cfg, terms = self.storage, self.cfg, self.actor_terms
+        batch = {n: getattr(s, n).flatten(0, 1) for n in self.BATCH} | {n: v.flatten(0, 1) for n, v in s.inputs.items()}
+        # fixed for the whole update: J_C of this rollout, over the robot-steps each cost applies to; the hooks'
         mean_costs = s.raw_costs.flatten(0, 1).sum(0) / s.cost_applies.flatten(0, 1).sum(0).clamp(min=1.0)
-        kappa = torch.tensor(self.kappas, device=self.device)
-        envelope_coef = cfg.envelope_loss_coef * float(self.updates >= cfg.kappa_hold_iterations)  # off in the hold
-        warming_up = self.updates < cfg.critic_warmup_iterations  # critics only: the actor's grads stay None
-        if cfg.anchor_coef > 0 and self.anchor is None:
-            self.anchor = copy.deepcopy(self.model.actor).requires_grad_(False)
-        if self.anchor is not None:  # its mean actions, once per update: it never changes
-            with torch.no_grad():
-                batch["anchored"] = self.anchor(batch["actor_obs"])
+        kappa = torch.tensor(self.kappa_schedule(self.updates), device=self.device)
+        weights = [term.weight(self.updates) for term in terms]
+        actor_frozen = self.critic_warmup.freezes_actor(self.updates)  # critics only: the actor's grads stay None
+        for term in terms:
+            term.prepare(batch)
         size = batch["values"].shape[0]
         mini = size // cfg.num_mini_batches
         sums: dict[str, float] = defaultdict(float)
@@ -418,91 +400,63 @@ class P3O:
                 values, cost_values = self.model.values(mb["critic_obs"])
                 with torch.no_grad():
                     kl = kl_divergence(Normal(mb["means"], mb["stds"]), dist).sum(-1).mean()
-                if cfg.schedule == "adaptive" and not warming_up:  # a frozen actor's KL is 0
+                if cfg.schedule == "adaptive" and not actor_frozen:  # a frozen actor's KL is 0
                     self._adapt_learning_rate(kl)
-
+                # Eq. 8: L_R (Eq. 9) + kappa * sum_i max{0, L_Ci (Eq. 10)}; then the critics' losses
                 applies = mb["cost_applies"] if cfg.cost_surrogate_over == "applies" else None
                 policy_loss, info = p3o_loss(log_probs, mb["log_probs"], mb["advantages"], mb["cost_advantages"],
                                              mean_costs, kappa, cfg.gamma, cfg.cost_limits, cfg.clip_param, applies)
                 value_loss = self._value_loss(values, mb["values"], mb["returns"], cfg.use_clipped_value_loss)
                 cost_value_loss = self._value_loss(cost_values, mb["cost_values"], mb["cost_returns"], False).sum()
                 loss = cfg.value_loss_coef * value_loss + cfg.cost_value_loss_coef * cost_value_loss
-                if not warming_up:
+                if not actor_frozen:
                     loss = loss + policy_loss - cfg.entropy_coef * entropy
-                if self.uses_envelope:
-                    envelope_excess = self._envelope_excess(dist.mean, mb["envelope"], mb["envelope_active"])
-                    if not warming_up:
-                        loss = loss + envelope_coef * envelope_excess
-                    sums["envelope_excess"] += envelope_excess.item()
-                if self.anchor is not None:
-                    anchor_distance = (dist.mean - mb["anchored"]).square().sum(-1).mean()
-                    if not warming_up:
-                        loss = loss + cfg.anchor_coef * anchor_distance
-                    sums["anchor_distance"] += anchor_distance.item()
-                if not torch.isfinite(loss):  # stop before the step: NaN weights would poison every later update
-                    parts = {"surrogate": info["surrogate"], "penalty": info["penalty"], "value_loss": value_loss,
-                             "cost_value_loss": cost_value_loss, "entropy": entropy}
-                    bad = [k for k, v in parts.items() if not torch.isfinite(v)]
-                    raise FloatingPointError(f"non-finite {', '.join(bad)} in the update")
-
-                self.optimizer.zero_grad()
-                loss.backward()
-                for group in self._clip_groups:
-                    nn.utils.clip_grad_norm_(group, cfg.max_grad_norm)
-                self.optimizer.step()
-
-                sums["surrogate_loss"] += info["surrogate"].item()
-                sums["value_loss"] += value_loss.item()
-                sums["cost_value_loss"] += cost_value_loss.item()
-                sums["penalty"] += info["penalty"].item()
-                sums["entropy"] += entropy.item()
-                sums["kl"] += kl.item()
+                for term, weight in zip(terms, weights):  # the hooks' terms, beside Eq. 8-10
+                    value = term.value(dist.mean, mb)
+                    if not actor_frozen:
+                        loss = loss + weight * value
+                    sums[term.name] += value.item()
+                parts = {"surrogate_loss": info["surrogate"], "penalty": info["penalty"], "value_loss": value_loss,
+                         "cost_value_loss": cost_value_loss, "entropy": entropy}
+                self._step(loss, parts)
+                for key, part in (*parts.items(), ("kl", kl)):
+                    sums[key] += part.item()
                 for i in range(self.num_costs):
                     sums[f"cost_surrogate_{i}"] += info["cost_surrogate"][i].item()
                     sums[f"gate_active_{i}"] += float(info["gate_active"][i])
-        n = cfg.num_learning_epochs * cfg.num_mini_batches
+        self.updates += 1
+        s.clear()
+        return self._summary(sums, kappa, mean_costs)
+
+    def _summary(self, sums: dict[str, float], kappa: torch.Tensor, mean_costs: torch.Tensor) -> dict[str, float]:
+        """An update's logs: the minibatches' means of `sums`, the learning rate, kappa and J_C's rates."""
+        n = self.cfg.num_learning_epochs * self.cfg.num_mini_batches
         out = {key: v / n for key, v in sums.items()}
         out["learning_rate"] = self.learning_rate
         out["kappa"] = float(kappa.max())
-        if cfg.kappa_held:
+        if self.kappa_schedule.per_constraint:
             for i in range(self.num_costs):
                 out[f"kappa_{i}"] = float(kappa[i])
-        self.updates += 1
         for i in range(self.num_costs):
             out[f"mean_cost_{i}"] = mean_costs[i].item()
-        s.clear()
         return out
 
-    def _envelope_excess(self, mean: torch.Tensor, envelope: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
-        """Mean over the motors-on robot-steps of the mean action's first-substep torque past the envelope
-        shrunk by the margin, in peak torques summed over joints: the envelope loss before its weight."""
-        slope, offset, lo, hi = envelope.unbind(1)
-        desired = slope * mean + offset
-        margin = self.cfg.envelope_loss_margin
-        excess = (desired - (hi - margin)).clamp(min=0.0) + ((lo + margin) - desired).clamp(min=0.0)
-        return (excess.sum(-1) * active).sum() / active.sum().clamp(min=1.0)
-
-    def _ramp(self, hold: int) -> float:
-        """0 before `hold` updates, then linear to 1 over kappa_ramp_iterations (a step at 0)."""
-        ramped = self.updates - hold
-        if ramped < 0:
-            return 0.0
-        ramp = self.cfg.kappa_ramp_iterations
-        return 1.0 if ramped >= ramp else ramped / ramp
-
-    @property
-    def kappas(self) -> list[float]:
-        """Each constraint's penalty weight for the next update: kappa_start for kappa_hold_iterations
-        (the held ones; every one when kappa_held is empty), then ramped linearly to kappa."""
-        cfg = self.cfg
-        held = cfg.kappa_held or (True,) * self.num_costs
-        return [cfg.kappa_start + (cfg.kappa - cfg.kappa_start) * self._ramp(cfg.kappa_hold_iterations if h else 0)
-                for h in held]
+    def _step(self, loss: torch.Tensor, parts: dict[str, torch.Tensor]) -> None:
+        """One optimizer step on `loss`, gradients clipped per network; a loss that is not finite stops
+        before it, naming which of its `parts` is not: NaN weights would poison every later update."""
+        if not torch.isfinite(loss):
+            bad = [k for k, v in parts.items() if not torch.isfinite(v)]
+            raise FloatingPointError(f"non-finite {', '.join(bad)} in the update")
+        self.optimizer.zero_grad()
+        loss.backward()
+        for group in self._clip_groups:
+            nn.utils.clip_grad_norm_(group, self.cfg.max_grad_norm)
+        self.optimizer.step()
 
     @property
     def kappa(self) -> float:
         """The largest penalty weight of the next update (every constraint's when none is held apart)."""
-        return max(self.kappas)
+        return max(self.kappa_schedule(self.updates))
 
     # --- inference and checkpoints -------------------------------------------------------------
 
@@ -512,21 +466,18 @@ class P3O:
         return self.actor(self.actor_obs_normalizer(actor_obs))
 
     def state_dict(self) -> dict:
-        """A copy (later updates do not change it) of networks, normalizers, optimizer and learning rate."""
-        state = {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
-                 "learning_rate": self.learning_rate, "updates": self.updates}
-        if self.anchor is not None:
-            state["anchor"] = self.anchor.state_dict()
-        return copy.deepcopy(state)
+        """A copy (later updates do not change it) of networks, normalizers, optimizer, learning rate, the
+        hooks' clock and the actor terms' own state (the anchor's frozen actor)."""
+        return copy.deepcopy({"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
+                              "learning_rate": self.learning_rate, "updates": self.updates,
+                              "actor_terms": {term.name: term.state_dict() for term in self.actor_terms}})
 
     def load_state_dict(self, state: dict) -> None:
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.learning_rate = state["learning_rate"]
-        self.updates = state.get("updates", 0)  # checkpoints before the kappa ramp: its clock never ran
-        self.anchor = None
-        if "anchor" in state:
-            self.anchor = copy.deepcopy(self.model.actor).requires_grad_(False)
-            self.anchor.load_state_dict(state["anchor"])
+        self.updates = state["updates"]
+        for term in self.actor_terms:
+            term.load_state_dict(state["actor_terms"][term.name])
         for group in self.optimizer.param_groups:
             group["lr"] = self.learning_rate

@@ -99,8 +99,7 @@ class P3ORunner:
             d["starts"][t] = self.policy.started
             d["velocity"][t], d["wheel_distance"][t] = env.base_lin_vel_b, env.wheel_ground_distance
             d["collision"][t] = env.contact.float()
-            envelope = env.action_envelope() if alg.uses_envelope else None
-            actions = alg.act(torch.cat([features, obs["policy"]], 1), obs["critic"], envelope)
+            actions = alg.act(torch.cat([features, obs["policy"]], 1), obs["critic"], alg.rollout_inputs(env))
             obs, rewards, dones, extras = env.step(actions)
             all_failed |= extras["diverged"].all()  # read once after the rollout: no sync per step
             obs = obs.to(self.device)
