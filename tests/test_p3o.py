@@ -325,3 +325,25 @@ def test_an_update_steps_on_eq_8_to_10_with_each_weight():
     cost_value_loss = ((cost_values - b["cost_returns"]) ** 2).mean(0).sum()
     expected = policy + 0.5 * value_loss + 2.0 * cost_value_loss - 0.1 * dist.entropy().sum(-1).mean()
     assert len(stepped) == 1 and stepped[0].item() == pytest.approx(expected.item(), rel=1e-5)
+
+
+def test_the_shipped_policies_hold_no_training_config_and_load_and_act():
+    """P3OConfig's fields may be renamed: a shipped policy file holds the policy's spec and weights, never
+    the training config (that is on its card, NAME.json, which nothing reads back), so each still loads
+    and acts."""
+    import glob
+    import os
+
+    from mujica.learn.policy import POLICY_FORMAT, load_policy
+
+    files = sorted(glob.glob(os.path.join(os.path.dirname(__file__), "..", "policies", "*.pt")))
+    stage1 = 0
+    for path in files:
+        state = torch.load(path, weights_only=False)
+        assert "config" not in state and "kappa" not in str(state["spec"]), path  # no P3O setting in it
+        if state["format"] == POLICY_FORMAT:  # a stage-1 policy (the others are skill selectors)
+            policy = load_policy(path, num_envs=2)
+            actions = policy(torch.zeros(2, policy.num_obs))
+            assert actions.shape == (2, policy.spec["action"]["size"]) and bool(torch.isfinite(actions).all()), path
+            stage1 += 1
+    assert stage1 >= 7

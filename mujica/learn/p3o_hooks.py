@@ -5,7 +5,7 @@ P3O calls three kinds of hook at fixed points of an update, nothing else:
 - `KappaSchedule` (p3o.kappa_schedule): Eq. 8's penalty weight kappa, per constraint, for each update;
 - actor terms (`ActorTerm`: `EnvelopeLoss` p3o.envelope, `AnchorLoss` p3o.anchor): weight(update) *
   value(mean action, minibatch) added to the actor loss, value logged under the term's `name`;
-  on only with a weight above 0;
+  each on when its coef is above 0;
 - `CriticWarmup` (p3o.critic_warmup): updates in which the actor is frozen and only the critics learn.
 """
 
@@ -24,8 +24,8 @@ from mujica.config import Config, ConfigError, param
 @dataclasses.dataclass
 class KappaScheduleConfig(Config):
     """kappa (p3o.kappa, the final weight) ramped in linearly from `start` (NP3O's schedule), the held
-    constraints first kept at `start` for `hold_iterations`. The paper's kappa is constant: ramp 0 and
-    start = kappa give that."""
+    constraints first kept at `start` for `hold_iterations`. The paper's kappa is constant:
+    ramp_iterations 0 (and no hold) gives that."""
 
     start: float = param(0.1, ge=0, doc="kappa at iteration 0, ramped linearly to p3o.kappa: recovery alone, "
                                         "45 min: more upright and stand reward than kappa 1 throughout "
@@ -62,7 +62,7 @@ class KappaSchedule:
 
     @property
     def per_constraint(self) -> bool:
-        """Whether the constraints' weights differ (some held apart): then each is logged."""
+        """Whether `held` names the constraints one by one: then each one's kappa is logged too."""
         return bool(self.cfg.held)
 
 
