@@ -102,6 +102,13 @@ def _make_runner(cfg: TrainConfig | SelectorConfig, log_dir: str, world: distrib
     return RslRlPPORunner(env, cfg, log_dir=log_dir, device=device, world=world)
 
 
+def _join(runner, world: distributed.World) -> None:
+    """The ranks start from rank 0's networks; then each draws from its own global random stream."""
+    runner.join_ranks()
+    if world.distributed:
+        torch.manual_seed(runner.train_cfg.env.seed + distributed.RANK_STREAM * world.rank)
+
+
 def _leaders(value, world: distributed.World):
     """Rank 0's value on every rank (a run folder's name: only rank 0 picks it)."""
     return distributed.gather_objects(value if world.leader else None, world)[0]
@@ -153,6 +160,7 @@ def prepare(cfg: TrainConfig | SelectorConfig | None = None, resume: str | None 
         runner = _make_runner(cfg, log_dir, world)
         if warm is not None:
             runner.warm_start(source, *warm)
+        _join(runner, world)
         if world.leader:
             os.makedirs(log_dir)
             _write_json(os.path.join(log_dir, "config.json"), cfg.to_dict())
@@ -187,6 +195,7 @@ def prepare(cfg: TrainConfig | SelectorConfig | None = None, resume: str | None 
         branched_from = {"checkpoint": os.path.abspath(path), "iteration": header["iteration"]}
     runner = _make_runner(saved, log_dir, world)
     runner.load(path)
+    runner.join_ranks()  # (each rank's random streams come from the checkpoint)
     if world.leader:
         os.makedirs(log_dir, exist_ok=True)
         _write_json(os.path.join(log_dir, "config.json"), saved.to_dict())
@@ -255,6 +264,8 @@ def train(cfg: TrainConfig | SelectorConfig | None = None, resume: str | None = 
 
         try:
             stopped = runner.learn_until(total, should_stop)
+        except distributed.RankLost as err:  # another rank is gone: this one cannot go on alone
+            raise distributed.RankLost(f"{err}; the last checkpoint is {runner.last_checkpoint or 'none yet'}") from err
         except KeyboardInterrupt as err:  # the second signal: no checkpoint of this iteration
             last = runner.last_checkpoint
             err.add_note(f"stopped at once: the last checkpoint is {last} (mujica "
@@ -280,9 +291,10 @@ def summary(runner) -> list[str]:
     if runner.signalled:
         lines.append(f"stopped by a signal ({signal.Signals(runner.signalled).name}) after iteration {runner.iteration}")
     stage2 = isinstance(runner.train_cfg, SelectorConfig)
+    launcher = f"torchrun --nproc_per_node={runner.world.size} -m " if runner.world.distributed else ""
     lines += [f"run folder:  {log_dir}", f"checkpoint:  {runner.last_checkpoint}",
               f"{'selector:' if stage2 else 'policy:':<13}{os.path.join(log_dir, SELECTOR_FILE if stage2 else POLICY_FILE)}",
               f"look at it:  tensorboard --logdir {log_dir}",
-              f"continue:    mujica {'train-selector' if stage2 else 'train'} --resume {log_dir} --iterations N   "
-              f"(or --minutes M)"]
+              f"continue:    {launcher}mujica{'.cli' if launcher else ''} {'train-selector' if stage2 else 'train'} "
+              f"--resume {log_dir} --iterations N   (or --minutes M)"]
     return lines

@@ -6,9 +6,9 @@ A run is distributed when it is started by `torchrun` (which sets RANK, LOCAL_RA
 run's total is N x num_envs), on `cuda:LOCAL_RANK` where the run's device is CUDA (NCCL), else on the
 CPU (gloo). The networks start from rank 0's weights; before every optimizer step each rank's
 gradients are replaced by their mean over the ranks, so identical weights, identical gradients and
-identical optimizer states stay identical. The normalizers learn from every rank's observations
-(gathered in rank order), and the scalars an update steers by (the KL of the adaptive learning rate,
-P3O's J_C) are means over ranks, so every rank takes the same decisions.
+identical optimizer states stay identical. The normalizers (rsl_rl's EmpiricalNormalization) reduce
+their statistics over the ranks themselves, and the scalars an update steers by (the KL of the
+adaptive learning rate, P3O's J_C) are means over the ranks, so every rank takes the same decisions.
 
 Every function here is the identity on a one-process `World`, so the single-process code path is the
 distributed one with N = 1.
@@ -26,6 +26,7 @@ import torch.distributed as dist
 
 from mujica.config import JobError
 
+RANK_STREAM = 1_000_003  # rank r's random streams are seeded seed + RANK_STREAM x r (rank 0's: a one-process run's)
 TIMEOUT_S = 300  # a rank that waits this long for the others gives up (a dead peer is usually seen at once)
 
 
@@ -127,21 +128,22 @@ def _collective(world: World, what: str, call, *args, **kwargs):
 
 def average_gradients(parameters: Iterable[torch.nn.Parameter], world: World) -> None:
     """Replace each parameter's gradient by its mean over the ranks (one flat all-reduce per dtype and
-    device). A parameter without a gradient contributes zeros, so every rank reduces the same layout."""
+    device). Parameters without a gradient stay without one (a frozen actor is frozen on every rank:
+    the ranks run the same code, so the same parameters have gradients everywhere)."""
     if not world.distributed:
         return
-    params = [p for p in parameters if p.requires_grad]
     groups: dict[tuple, list[torch.nn.Parameter]] = {}
-    for p in params:
-        groups.setdefault((p.dtype, p.device), []).append(p)
+    for p in parameters:
+        if p.grad is not None:
+            groups.setdefault((p.dtype, p.device), []).append(p)
     for group in groups.values():
-        flat = torch.cat([(p.grad if p.grad is not None else torch.zeros_like(p)).reshape(-1) for p in group])
+        flat = torch.cat([p.grad.reshape(-1) for p in group])
         _collective(world, "the gradient all-reduce", world.collectives.all_reduce_sum, flat)
         flat /= world.size
         offset = 0
         for p in group:
             n = p.numel()
-            p.grad = flat[offset:offset + n].view_as(p).clone()
+            p.grad.copy_(flat[offset:offset + n].view_as(p))
             offset += n
 
 
@@ -156,13 +158,6 @@ def broadcast_tensors(tensors: Iterable[torch.Tensor], world: World) -> None:
 def module_tensors(module: torch.nn.Module) -> list[torch.Tensor]:
     """Every parameter and buffer of a module (a normalizer's mean, var and count are buffers)."""
     return [*module.parameters(), *module.buffers()]
-
-
-def gather_rows(x: torch.Tensor, world: World) -> torch.Tensor:
-    """Every rank's rows in rank order (each rank's x has the same shape): what a normalizer learns from."""
-    if not world.distributed:
-        return x
-    return torch.cat(_collective(world, "an all-gather", world.collectives.all_gather, x), 0)
 
 
 def mean(x: torch.Tensor, world: World) -> torch.Tensor:
@@ -189,6 +184,18 @@ def gather_objects(obj, world: World) -> list:
     if not world.distributed:
         return [obj]
     return _collective(world, "an object all-gather", world.collectives.all_gather_object, obj)
+
+
+def to_cpu(obj):
+    """A copy of obj with every tensor on the CPU (through dicts, lists and tuples): what one rank sends
+    another, whose GPU it may not have."""
+    if isinstance(obj, torch.Tensor):
+        return obj.detach().cpu()
+    if isinstance(obj, dict):
+        return {k: to_cpu(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(to_cpu(v) for v in obj)
+    return obj
 
 
 def barrier(world: World) -> None:

@@ -33,6 +33,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from mujica.config import Config, ConfigError, param
+from mujica.learn import distributed
 
 # The explicit estimates (paper Eq. 6), each a head the paper ablates (Sec. V-B "w/o Velocity", "w/o
 # Wheel Height", "w/o Collision"): head name -> the part of f_t it writes. The latent always stays.
@@ -333,6 +334,7 @@ class EstimatorLearner:
         self.optimizer = torch.optim.Adam(self.estimator.parameters(), lr=cfg.learning_rate)
         # minibatch order comes from this CPU generator only (not the global RNG): reproducible
         self.generator = generator if generator is not None else torch.Generator().manual_seed(0)
+        self.world = distributed.World()  # a data-parallel run sets its own (mujica/learn/distributed.py)
 
     def update(self, history: torch.Tensor, hidden: torch.Tensor, starts: torch.Tensor, next_obs: torch.Tensor,
                velocity: torch.Tensor, collision: torch.Tensor, wheel_distance: torch.Tensor,
@@ -351,7 +353,7 @@ class EstimatorLearner:
         keys = self.stat_keys
         references = [k for head, k in (("velocity", "zero_velocity_error"), ("collision", "collision_base_rate"))
                       if head in cfg.heads]
-        if n == 0:
+        if n == 0 and not self.world.distributed:  # (a rank of several still joins every step, with nothing)
             return {k: float("nan") for k in (*keys, *references)}
         sums = dict.fromkeys(keys, 0.0)
         for _ in range(cfg.num_epochs):
@@ -360,6 +362,8 @@ class EstimatorLearner:
                 v = valid[:, mb]
                 count = int(v.sum())
                 if count == 0:  # nothing to learn from: every loss would be a mean over nothing
+                    if self.world.distributed:
+                        self._join_step()
                     continue
                 outputs = self.estimator.sequence(history[:, mb], hidden[mb], starts[:, mb])
                 stats = self._step(outputs[v], *(t[:, mb][v] for t in targets))
@@ -383,6 +387,16 @@ class EstimatorLearner:
                        if part in parts)
         return (*self.estimator.loss_names, "total_loss", *errors)
 
+    def _join_step(self) -> None:
+        """A data-parallel rank's minibatch with no valid sample: it adds zero gradients to the others'
+        mean, so every rank takes the same optimizer step."""
+        self.optimizer.zero_grad()
+        for p in self.estimator.parameters():
+            p.grad = torch.zeros_like(p)
+        distributed.average_gradients(self.estimator.parameters(), self.world)
+        nn.utils.clip_grad_norm_(self.estimator.parameters(), self.cfg.max_grad_norm)
+        self.optimizer.step()
+
     def _step(self, out, next_obs, velocity, collision, wheel_distance) -> dict[str, float]:
         est = self.estimator
         pred = est.split(out)
@@ -392,6 +406,7 @@ class EstimatorLearner:
             total = weight * loss if total is None else total + weight * loss
         self.optimizer.zero_grad()
         total.backward()
+        distributed.average_gradients(est.parameters(), self.world)
         nn.utils.clip_grad_norm_(est.parameters(), self.cfg.max_grad_norm)
         self.optimizer.step()
         with torch.no_grad():

@@ -44,6 +44,7 @@ from torch import nn
 from torch.distributions import Normal, kl_divergence
 
 from mujica.config import Config, ConfigError, nested, param
+from mujica.learn import distributed
 from mujica.learn.p3o_hooks import (ActorTerm, AnchorConfig, AnchorLoss, CriticWarmup, CriticWarmupConfig,
                                     EnvelopeConfig, EnvelopeLoss, KappaSchedule, KappaScheduleConfig)
 
@@ -239,6 +240,7 @@ class P3O:
                 f"P3OConfig.num_mini_batches = {cfg.num_mini_batches} exceeds the batch of {num_envs * num_steps}"
             )
         self.cfg, self.num_costs = cfg, num_costs
+        self.world = distributed.World()  # a data-parallel run sets its own (mujica/learn/distributed.py)
         self.device = torch.device(device)
         self.generator = generator
         # random draws happen where the generator lives, then move to the learner's device
@@ -281,6 +283,7 @@ class P3O:
         if missing:
             raise ValueError(f"act() needs each step's {', '.join(missing)} (from rollout_inputs) for the actor terms")
         s.store_inputs(inputs)
+        # (rsl_rl's normalizer reduces its statistics over the ranks itself when torch.distributed is up)
         self.actor_obs_normalizer.update(actor_obs)
         self.critic_obs_normalizer.update(critic_obs)
         a_obs, c_obs = self.actor_obs_normalizer(actor_obs), self.critic_obs_normalizer(critic_obs)
@@ -381,7 +384,9 @@ class P3O:
         s, cfg, terms = self.storage, self.cfg, self.actor_terms
         batch = {n: getattr(s, n).flatten(0, 1) for n in self.BATCH} | {n: v.flatten(0, 1) for n, v in s.inputs.items()}
         # fixed for the whole update: J_C of this rollout, over the robot-steps each cost applies to; the hooks'
-        mean_costs = s.raw_costs.flatten(0, 1).sum(0) / s.cost_applies.flatten(0, 1).sum(0).clamp(min=1.0)
+        # (over every rank's rollout: each rank steers by the same J_C)
+        mean_costs = (distributed.total(s.raw_costs.flatten(0, 1).sum(0), self.world)
+                      / distributed.total(s.cost_applies.flatten(0, 1).sum(0), self.world).clamp(min=1.0))
         kappa = torch.tensor(self.kappa_schedule(self.updates), device=self.device)
         weights = [term.weight(self.updates) for term in terms]
         actor_frozen = self.critic_warmup.freezes_actor(self.updates)  # critics only: the actor's grads stay None
@@ -399,7 +404,7 @@ class P3O:
                 entropy = dist.entropy().sum(-1).mean()
                 values, cost_values = self.model.values(mb["critic_obs"])
                 with torch.no_grad():
-                    kl = kl_divergence(Normal(mb["means"], mb["stds"]), dist).sum(-1).mean()
+                    kl = distributed.mean(kl_divergence(Normal(mb["means"], mb["stds"]), dist).sum(-1).mean(), self.world)
                 if cfg.schedule == "adaptive" and not actor_frozen:  # a frozen actor's KL is 0
                     self._adapt_learning_rate(kl)
                 # Eq. 8: L_R (Eq. 9) + kappa * sum_i max{0, L_Ci (Eq. 10)}; then the critics' losses
@@ -444,11 +449,15 @@ class P3O:
     def _step(self, loss: torch.Tensor, parts: dict[str, torch.Tensor]) -> None:
         """One optimizer step on `loss`, gradients clipped per network; a loss that is not finite stops
         before it, naming which of its `parts` is not: NaN weights would poison every later update."""
-        if not torch.isfinite(loss):
+        finite = torch.isfinite(loss)
+        if self.world.distributed:  # every rank stops, or none
+            finite = distributed.total(finite.float().reshape(1), self.world).item() == self.world.size
+        if not finite:
             bad = [k for k, v in parts.items() if not torch.isfinite(v)]
-            raise FloatingPointError(f"non-finite {', '.join(bad)} in the update")
+            raise FloatingPointError(f"non-finite {', '.join(bad) or 'values on another rank'} in the update")
         self.optimizer.zero_grad()
         loss.backward()
+        distributed.average_gradients(self.model.parameters(), self.world)
         for group in self._clip_groups:
             nn.utils.clip_grad_norm_(group, self.cfg.max_grad_norm)
         self.optimizer.step()

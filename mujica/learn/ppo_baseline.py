@@ -71,6 +71,9 @@ class RslRlPPORunner(OnPolicyRunner):
                                  if w.distributed else None)
         distributed.init(w, str(self.device))
 
+    def join_ranks(self) -> None:
+        """Nothing here: rsl_rl broadcasts rank 0's parameters when learning starts."""
+
     @property
     def iteration(self) -> int:
         """Iterations done: rsl_rl's counter names the last one run (0 before and after the first)."""
@@ -146,7 +149,7 @@ class RslRlPPORunner(OnPolicyRunner):
         torch.set_rng_state(state["rng"]["torch"])
         self.env.generator.set_state(state["rng"]["env"])
         if self.world.rank > 0:  # rank 0 saved its own stream: the others draw theirs from (seed, rank, iteration)
-            self.env.generator.manual_seed(self.train_cfg.env.seed + 1_000_003 * self.world.rank + self.iteration)
+            self.env.generator.manual_seed(self.train_cfg.env.seed + distributed.RANK_STREAM * self.world.rank + self.iteration)
         self.wall_s = state["wall_s"]
         self.last_checkpoint = path
         return state["infos"]

@@ -8,6 +8,10 @@ observation windows and estimator states, every random generator), so `resume` c
 where it stopped.
 A run whose robots all diverge, or whose losses or weights become non-finite, stops with
 `TrainingDiverged` instead of training on.
+Data-parallel (mujica/learn/distributed.py): each rank rolls out its own robots with its own random
+streams; P3O and the estimator average their gradients over the ranks, so the networks stay identical;
+the logged scalars are means over the ranks; rank 0 writes the logs and checkpoints, which hold every
+rank's environment, windows, episode counters and random streams.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ from tqdm import tqdm
 
 from mujica import robot
 from mujica.config import JobError
-from mujica.learn import checkpoint
+from mujica.learn import checkpoint, distributed
 from mujica.learn.config import TrainConfig, constraint_scope
 from mujica.learn.estimator import EstimatorLearner
 from mujica.learn.p3o import P3O
@@ -40,8 +44,9 @@ class TrainingDiverged(JobError):
 
 
 class P3ORunner:
-    def __init__(self, env: "MujicaEnv", cfg: TrainConfig, log_dir: str | None, device: str = "cpu"):
-        self.env, self.cfg, self.log_dir = env, cfg, log_dir
+    def __init__(self, env: "MujicaEnv", cfg: TrainConfig, log_dir: str | None, device: str = "cpu",
+                 world: distributed.World = distributed.World()):
+        self.env, self.cfg, self.log_dir, self.world = env, cfg, log_dir, world
         self.device = torch.device(device)
         n, steps = env.num_envs, cfg.num_steps_per_env
         obs = env.get_observations()
@@ -53,7 +58,7 @@ class P3ORunner:
         self.constraint_skills = [skills for _, skills in scopes]
         self.num_costs = len(self.constraint_ids)
         # one generator per consumer, seeded from the run's seed: streams that do not disturb each other
-        seed = cfg.env.seed
+        seed = cfg.env.seed + distributed.RANK_STREAM * world.rank
         self.estimator = EstimatorLearner(num_obs, cfg.estimator, num_segments=len(robot.SEGMENTS), num_wheels=4,
                                           generator=torch.Generator().manual_seed(seed + 1), device=device)
         num_features = self.estimator.estimator.num_features
@@ -61,6 +66,7 @@ class P3ORunner:
                        cfg.actor_hidden_dims, cfg.critic_hidden_dims, cfg.init_noise_std, n, steps, device,
                        generator=torch.Generator(device=self.device).manual_seed(seed + 2),
                        cost_critic_hidden_dims=cfg.cost_critic_hidden_dims)
+        self.alg.world = self.estimator.world = world
         self.spec = policy_spec(cfg.env, algo="p3o", actor_hidden_dims=cfg.actor_hidden_dims, estimator=cfg.estimator)
         self.policy = Policy(self.alg.actor, self.alg.actor_obs_normalizer, self.estimator.estimator, n, num_obs,
                              cfg.estimator.history, self.device, spec=self.spec)
@@ -83,6 +89,15 @@ class P3ORunner:
         self.last_checkpoint: str | None = None
         self.init_from: dict | None = None  # the warm start's source: its checkpoint and budget
         env.spread_episode_starts()  # resets spread over the episode length; a resume restores the real ones
+
+    def join_ranks(self) -> None:
+        """Every rank starts from rank 0's networks, normalizers and optimizer states, and checks it:
+        called once the run is built (fresh, warm-started or resumed); nothing for one process."""
+        if not self.world.distributed:
+            return
+        tensors = [*distributed.module_tensors(self.alg.model), *distributed.module_tensors(self.estimator.estimator)]
+        distributed.broadcast_tensors(tensors, self.world)
+        distributed.check_identical(tensors, self.world, "the networks and normalizers")
 
     # --- one iteration ----------------------------------------------------------------------------
     @torch.no_grad()
@@ -147,9 +162,10 @@ class P3ORunner:
         """Run until `num_iterations` in total are done, or until `should_stop()` (asked after each
         iteration) says so; either way the last iteration is checkpointed. True when stopped early."""
         cfg = self.cfg
-        if self.log_dir and self.writer is None:
+        if self.log_dir and self.writer is None and self.world.leader:
             self.writer = SummaryWriter(self.log_dir, flush_secs=10)
-        bar = tqdm(total=num_iterations, initial=self.iteration, desc="stage 1 (P3O)", unit="it", mininterval=2.0)
+        bar = tqdm(total=num_iterations, initial=self.iteration, desc="stage 1 (P3O)", unit="it", mininterval=2.0,
+                   disable=not self.world.leader)
         stopped = False
         try:
             while self.iteration < num_iterations:
@@ -207,7 +223,7 @@ class P3ORunner:
     def _log(self, logs: dict, est: dict, ppo: dict, collect_s: float, learn_s: float) -> None:
         self.last_log = {**logs, **{f"/estimator/{k}": v for k, v in est.items()},
                          **{f"/p3o/{k}": v for k, v in ppo.items()}}
-        steps = self.cfg.num_steps_per_env * self.env.num_envs
+        steps = self.cfg.num_steps_per_env * self.env.num_envs * self.world.size
         self.last_log.update({
             "/train/mean_episode_return": self._mean(self.episode_returns),
             "/train/mean_episode_length": self._mean(self.episode_lengths),
@@ -215,6 +231,10 @@ class P3ORunner:
             "/perf/env_steps_per_s": steps / (collect_s + learn_s),
             "/perf/collection_s": collect_s, "/perf/learning_s": learn_s,
         })
+        if self.world.distributed:  # the run's scalars: means over the ranks (of the keys every rank has)
+            logs = distributed.gather_objects(self.last_log, self.world)
+            shared = [k for k in logs[0] if all(k in other for other in logs)]
+            self.last_log = {k: sum(other[k] for other in logs) / len(logs) for k in shared}
         if self.writer is not None:
             for key, value in self.last_log.items():
                 self.writer.add_scalar(key.lstrip("/"), value, self.iteration)
@@ -237,8 +257,29 @@ class P3ORunner:
             "init_from": self.init_from,
         }
 
+    def _rank_state(self) -> dict:
+        """What differs between ranks: the robots, their windows and episodes, the random streams."""
+        return {"env": self.env.state_dict(), "policy_history": self.policy.history.data,
+                "policy_fresh": self.policy._fresh.clone(), "policy_hidden": self.policy.hidden.clone(),
+                "episodes": (list(self.episode_returns), list(self.episode_lengths), self._return.clone(),
+                             self._length.clone()),
+                "torch_rng": torch.get_rng_state(), "p3o_generator": self.alg.generator.get_state(),
+                "estimator_generator": self.estimator.generator.get_state()}
+
+    def _load_rank_state(self, part: dict) -> None:
+        self.env.load_state_dict(part["env"])
+        self.policy.history._buf = part["policy_history"].clone()
+        self.policy._fresh = part["policy_fresh"].clone()
+        self.policy.hidden = part["policy_hidden"].clone()
+        returns, lengths, self._return, self._length = part["episodes"]
+        self.episode_returns.clear(), self.episode_returns.extend(returns)
+        self.episode_lengths.clear(), self.episode_lengths.extend(lengths)
+        torch.set_rng_state(part["torch_rng"])
+        self.alg.generator.set_state(part["p3o_generator"])
+        self.estimator.generator.set_state(part["estimator_generator"])
+
     def budget(self) -> dict:
-        steps = self.iteration * self.cfg.num_steps_per_env * self.env.num_envs
+        steps = self.iteration * self.cfg.num_steps_per_env * self.env.num_envs * self.world.size
         return checkpoint.budget(self.iteration, steps, self.wall_s, self.init_from)
 
     def warm_start(self, path: str, state: dict, header: dict) -> None:
@@ -260,9 +301,14 @@ class P3ORunner:
                           "budget": header["budget"]}
 
     def save(self, path: str) -> None:
+        """Every rank calls it; rank 0 writes one checkpoint with every rank's own state."""
         state = {**self.state_dict(), "wall_s": self.wall_s}
-        checkpoint.save_checkpoint(path, state, algo="p3o", config=self.cfg.to_dict(), iteration=self.iteration,
-                                   budget=self.budget())
+        if self.world.distributed:
+            state["ranks"] = distributed.gather_objects(distributed.to_cpu(self._rank_state()), self.world)
+        if self.world.leader:
+            checkpoint.save_checkpoint(path, state, algo="p3o", config=self.cfg.to_dict(), iteration=self.iteration,
+                                       budget=self.budget(), world_size=self.world.size)
+        distributed.barrier(self.world)  # the file is whole before any rank goes on
         self.last_checkpoint = path
 
     def load(self, path: str) -> None:
@@ -285,6 +331,8 @@ class P3ORunner:
         torch.set_rng_state(state["torch_rng"])
         self.wall_s = state["wall_s"]
         self.init_from = state.get("init_from")  # checkpoints before warm starts had none
+        if self.world.distributed:
+            self._load_rank_state(state["ranks"][self.world.rank])
         self.last_checkpoint = path
 
     def get_inference_policy(self, num_envs: int | None = None, sampled: bool = False, seed: int = 0) -> Policy:

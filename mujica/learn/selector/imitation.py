@@ -66,6 +66,8 @@ def fit(alg: PPO, obs: TensorDict, labels: torch.Tensor, balanced: bool, returns
                 sums["value"] += value_loss.detach()
             alg.optimizer.zero_grad()
             loss.backward()
+            if alg.is_multi_gpu:  # a data-parallel run: the gradients' mean over the ranks, as PPO's own steps
+                alg.reduce_parameters()
             torch.nn.utils.clip_grad_norm_([p for g in alg.optimizer.param_groups for p in g["params"]],
                                            alg.max_grad_norm)
             alg.optimizer.step()

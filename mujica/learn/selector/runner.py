@@ -1,6 +1,7 @@
 """Stage 2's loop: `SelectorRunner`, rsl_rl's PPO on `SelectorEnv` (imitation of the rule first, if
 configured: mujica/learn/selector/imitation.py), with stage 1's run folders, checkpoints, exact resume,
-TensorBoard and progress bar."""
+TensorBoard and progress bar. Data-parallel runs (mujica/learn/distributed.py) use rsl_rl's multi-GPU
+path: gradients and KL averaged, the normalizers' statistics reduced over the ranks (rsl_rl's own)."""
 
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ from tqdm import tqdm
 
 from mujica.config import JobError
 from mujica.env.skills import SKILLS
-from mujica.learn import checkpoint
+from mujica.learn import checkpoint, distributed
 from mujica.learn.checkpoint import SELECTOR_ALGO, CheckpointError
 from mujica.learn.policy import load_policy, policy_env_config, resolve_policy
 from mujica.learn.selector.config import SelectorConfig
@@ -32,14 +33,16 @@ from mujica.learn.selector.model import SkillDistribution
 class SelectorRunner:
     """PPO (rsl_rl's) on `SelectorEnv`; the interface of mujica/train.py's runners."""
 
-    def __init__(self, cfg: SelectorConfig, log_dir: str | None, device: str = "cpu"):
+    def __init__(self, cfg: SelectorConfig, log_dir: str | None, device: str = "cpu",
+                 world: distributed.World = distributed.World()):
         from mujica.env import MujicaEnv
 
-        self.cfg, self.log_dir = cfg, log_dir
+        self.cfg, self.log_dir, self.world = cfg, log_dir, world
         self.device = torch.device(device)
         self.policy_path = resolve_policy(cfg.policy)
         spec = load_policy(self.policy_path).spec
-        env = MujicaEnv(policy_env_config(spec, cfg.env))
+        env_cfg = policy_env_config(spec, cfg.env)
+        env = MujicaEnv(env_cfg.override(f"seed={env_cfg.seed + world.rank}") if world.distributed else env_cfg)
         policy = load_policy(self.policy_path, num_envs=env.num_envs, device=str(env.device))
         self.env = SelectorEnv(env, policy, cfg.history, cfg.decision_steps, cfg.switch_penalty,
                                tracks_rule=cfg.imitation_iterations > 0 or cfg.imitation_coef > 0)
@@ -53,7 +56,9 @@ class SelectorRunner:
         storage = RolloutStorage("rl", env.num_envs, cfg.num_steps_per_env, obs, [1], str(self.device))
         from rsl_rl.algorithms import PPO
 
-        self.alg = PPO(actor, critic, storage, device=str(self.device), **dataclasses.asdict(cfg.ppo))
+        multi_gpu = {"global_rank": world.rank, "local_rank": world.local_rank, "world_size": world.size}
+        self.alg = PPO(actor, critic, storage, device=str(self.device), **dataclasses.asdict(cfg.ppo),
+                       multi_gpu_cfg=multi_gpu if world.distributed else None)
         self.anchor: MLPModel | None = None  # anchor_coef > 0: the actor as the first PPO update found it, frozen
         self.init_from: dict | None = None  # the warm start's source: its checkpoint and budget
         self.iteration = 0
@@ -67,6 +72,14 @@ class SelectorRunner:
     @property
     def train_cfg(self) -> SelectorConfig:
         return self.cfg
+
+    def join_ranks(self) -> None:
+        """Every rank starts from rank 0's actor, critic and normalizers (rsl_rl's broadcast), checked."""
+        if not self.world.distributed:
+            return
+        self.alg.broadcast_parameters()
+        tensors = [*distributed.module_tensors(self.alg.actor), *distributed.module_tensors(self.alg.critic)]
+        distributed.check_identical(tensors, self.world, "the selector's networks and normalizers")
 
     @torch.no_grad()
     def _collect(self, labels: torch.Tensor | None = None) -> dict[str, float]:
@@ -128,9 +141,10 @@ class SelectorRunner:
     def learn_until(self, num_iterations: int, should_stop: Callable[[], bool] | None = None) -> bool:
         """Run until `num_iterations` in total or `should_stop()` (asked after each iteration); the
         last iteration is checkpointed. True when stopped early."""
-        if self.log_dir and self.writer is None:
+        if self.log_dir and self.writer is None and self.world.leader:
             self.writer = SummaryWriter(self.log_dir, flush_secs=10)
-        bar = tqdm(total=num_iterations, initial=self.iteration, desc="stage 2 (selector)", unit="it", mininterval=2.0)
+        bar = tqdm(total=num_iterations, initial=self.iteration, desc="stage 2 (selector)", unit="it", mininterval=2.0,
+                   disable=not self.world.leader)
         stopped = False
         try:
             while self.iteration < num_iterations:
@@ -176,19 +190,23 @@ class SelectorRunner:
         return stopped
 
     def _log(self, logs: dict, losses: dict, collect_s: float, learn_s: float) -> None:
-        steps = self.cfg.num_steps_per_env * self.cfg.decision_steps * self.env.num_envs
+        steps = self.cfg.num_steps_per_env * self.cfg.decision_steps * self.env.num_envs * self.world.size
         self.last_log = {**logs, **{f"/selector/loss/{k}": v for k, v in losses.items()},
                          "/train/mean_episode_return": sum(self.episode_returns) / max(len(self.episode_returns), 1),
                          "/selector/learning_rate": self.alg.learning_rate,
                          "/perf/env_steps_per_s": steps / (collect_s + learn_s),
                          "/perf/collection_s": collect_s, "/perf/learning_s": learn_s}
+        if self.world.distributed:  # the run's scalars: means over the ranks (of the keys every rank has)
+            logs = distributed.gather_objects(self.last_log, self.world)
+            shared = [k for k in logs[0] if all(k in other for other in logs)]
+            self.last_log = {k: sum(other[k] for other in logs) / len(logs) for k in shared}
         if self.writer is not None:
             for key, value in self.last_log.items():
                 self.writer.add_scalar(key.lstrip("/"), value, self.iteration)
 
     # --- checkpoints ------------------------------------------------------------------------------
     def budget(self) -> dict:
-        steps = self.iteration * self.cfg.num_steps_per_env * self.cfg.decision_steps * self.env.num_envs
+        steps = self.iteration * self.cfg.num_steps_per_env * self.cfg.decision_steps * self.env.num_envs * self.world.size
         return checkpoint.budget(self.iteration, steps, self.wall_s, self.init_from)
 
     def warm_start(self, path: str, state: dict, header: dict) -> None:
@@ -203,13 +221,20 @@ class SelectorRunner:
         self.init_from = {"checkpoint": os.path.abspath(path), "iteration": header["iteration"],
                           "budget": header["budget"]}
 
+    RANK_STATE = ("env", "episodes", "torch_rng")  # what differs between the ranks of a data-parallel run
+
     def save(self, path: str) -> None:
         state = {"iteration": self.iteration, "ppo": self.alg.save(), "env": self.env.state_dict(),
                  "anchor": None if self.anchor is None else self.anchor.state_dict(), "init_from": self.init_from,
                  "spec": self.spec, "episodes": (list(self.episode_returns), self._return.clone()),
                  "torch_rng": torch.get_rng_state(), "wall_s": self.wall_s}
-        checkpoint.save_checkpoint(path, state, algo=SELECTOR_ALGO, config=self.cfg.to_dict(), iteration=self.iteration,
-                                   budget=self.budget())
+        if self.world.distributed:  # every rank's robots, episodes and random stream; rank 0 writes
+            state["ranks"] = distributed.gather_objects(distributed.to_cpu(
+                {k: state[k] for k in self.RANK_STATE}), self.world)
+        if self.world.leader:
+            checkpoint.save_checkpoint(path, state, algo=SELECTOR_ALGO, config=self.cfg.to_dict(),
+                                       iteration=self.iteration, budget=self.budget(), world_size=self.world.size)
+        distributed.barrier(self.world)
         self.last_checkpoint = path
 
     def load(self, path: str) -> None:
@@ -226,6 +251,8 @@ class SelectorRunner:
             self.anchor = frozen_actor(self.alg.actor)
             self.anchor.load_state_dict(state["anchor"])
         self.init_from = state.get("init_from")
+        if self.world.distributed:
+            state.update(state["ranks"][self.world.rank])
         self.env.load_state_dict(state["env"])
         returns, self._return = state["episodes"]
         self.episode_returns.clear(), self.episode_returns.extend(returns)
