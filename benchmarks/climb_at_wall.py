@@ -19,7 +19,7 @@ import json
 
 import torch
 
-from mujica.env.success import on_platform
+from mujica.skills.climb import on_platform
 from mujica.evaluate.run import EvalConfig, make_task_env
 from mujica.evaluate.tasks import TASK
 from mujica.learn.policy import load_policy, resolve_policy

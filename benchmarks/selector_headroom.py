@@ -20,7 +20,7 @@ import torch
 
 from mujica.env import MujicaEnv
 from mujica.env.config import EnvConfig
-from mujica.env.skills import SKILLS
+from mujica.skills import SKILLS
 from mujica.learn.policy import load_policy, policy_env_config, resolve_policy
 from mujica.learn.selector import fallen, stage2_env
 

@@ -322,14 +322,15 @@ def _deploy(args) -> int | None:
 
 
 def _terrain(args) -> None:
+    from mujica.env import EnvConfig
     from mujica.preview import terrain_preview
-    from mujica.terrain import TerrainConfig
+    from mujica.skills import grid_rows
 
     check_output_file(args.out, "--out", (".png",))
-    cfg = TerrainConfig()
+    cfg = EnvConfig(ground="grid")
     for item in args.set:
         cfg = cfg.override(item)
-    print(terrain_preview(cfg, args.out))
+    print(terrain_preview(cfg.terrain, grid_rows(cfg.skills), args.out))
 
 
 def _resolve_names(args) -> None:
@@ -358,7 +359,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--minutes", type=positive_float, help="wall-time budget; the last iteration is checkpointed")
     p.add_argument("--resume", help="a run folder (its newest checkpoint) or a checkpoint file to continue")
     p.add_argument("--backend", choices=("cpu", "warp"), help="physics (default: warp when CUDA is available, else cpu)")
-    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="e.g. env.rewards.move.action_rate=-0.02")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="e.g. env.skills.move.rewards.action_rate=-0.02")
     p.set_defaults(func=_train)
 
     p = sub.add_parser("train-selector", help="train the stage-2 skill selector over a frozen stage-1 policy")
@@ -518,7 +519,7 @@ def main(argv: list[str] | None = None) -> None:
     p = sub.add_parser("terrain", help="look at the terrain grid")
     p.add_argument("what", choices=("preview",))
     p.add_argument("--out", default="terrain.png", help="PNG file to write")
-    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="TerrainConfig overrides")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="EnvConfig overrides: terrain.num_levels=3, skills.climb.rows=1 (a skill's rows)")
     p.set_defaults(func=_terrain)
 
     args = parser.parse_args(argv)

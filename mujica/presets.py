@@ -34,8 +34,8 @@ class Preset:
 # recovery's rewards for getting up from the back: R_gravity's sigma^2 1 -> 3 (the paper's form; its
 # slope on the back 0.043 -> 0.117 per rad) and the smoothness penalties a fifth, which on the back
 # outweighed what a small roll earns (docs/decisions.md, "Recovery from the back")
-GETUP_REWARDS = ("env.rewards.gravity_sigma_sq=3.0", "env.rewards.recover.action_rate=-0.002",
-                 "env.rewards.recover.joint_torques=-2e-5", "env.rewards.recover.joint_acc=-5e-8")
+GETUP_REWARDS = ("env.rewards.gravity_sigma_sq=3.0", "env.skills.recover.rewards.action_rate=-0.002",
+                 "env.skills.recover.rewards.joint_torques=-2e-5", "env.skills.recover.rewards.joint_acc=-5e-8")
 # what the hand-made chain of v1-v6 learned, as one configuration trained from scratch (docs/decisions.md,
 # "One recipe"): each line a choice the paper does not make, its value there one --set away
 CPU_RECIPE = (
@@ -102,10 +102,11 @@ def _without_indicator(shared_reward: bool) -> Callable[[], TrainConfig]:
     def build() -> TrainConfig:
         cfg = _cpu().override("env.obs.skill_indicator=False")
         if shared_reward:  # one reward for all: the smoothness terms at moving's weights, not recovery's get-up ones
-            r = cfg.env.rewards
-            smooth = {k: getattr(r.move, k) for k in ("action_rate", "joint_torques", "joint_acc")}
-            rewards = dataclasses.replace(r, recover=dataclasses.replace(r.recover, **smooth)).shared()
-            cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, rewards=rewards))
+            s = cfg.env.skills
+            smooth = {k: getattr(s.move.rewards, k) for k in ("action_rate", "joint_torques", "joint_acc")}
+            recover = dataclasses.replace(s.recover, rewards=dataclasses.replace(s.recover.rewards, **smooth))
+            skills = dataclasses.replace(s, recover=recover).shared_rewards()
+            cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, skills=skills))
         return cfg
     return build
 

@@ -13,8 +13,9 @@ import torch  # noqa: E402
 from mujica import terrain as T  # noqa: E402
 
 
-def terrain_preview(cfg: T.TerrainConfig, out: str, levels: tuple[int, ...] = (1, 10, 20)) -> str:
-    grid = T.TerrainGrid(cfg)
+def terrain_preview(cfg: T.TerrainConfig, rows: list[tuple[str, str]], out: str,
+                    levels: tuple[int, ...] = (1, 10, 20)) -> str:
+    grid = T.TerrainGrid(cfg, rows)
     sx, sy = grid.ground.size
     at = lambda size: torch.arange(0.1, size, 0.2)  # noqa: E731 - plotted at 0.2 m: the picture, not every cell
     heights = grid.height_at(at(sx)[:, None], at(sy)[None, :]).numpy()

@@ -19,8 +19,8 @@ def _torch_threads():
 
 
 TINY_RUN = ("env.num_envs=16", "env.num_threads=1", "num_steps_per_env=8", "iterations=2", "save_interval=1",
-            "device='cpu'", "env.terrain.num_levels=2", "env.terrain.move_rows=(1, 0, 0, 0, 0, 0)",
-            "env.terrain.recover_rows=(1, 0, 0, 0, 0, 0)", "env.terrain.climb_rows=1")
+            "device='cpu'", "env.terrain.num_levels=2", "env.skills.move.rows=(1, 0, 0, 0, 0, 0)",
+            "env.skills.recover.rows=(1, 0, 0, 0, 0, 0)", "env.skills.climb.rows=1")
 
 
 @pytest.fixture(scope="session")

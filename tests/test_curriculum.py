@@ -9,7 +9,7 @@ def make(num_envs=6, levels=20):
     skills = ["move", "climb", "recover"]
     terrains = ["stairs_up", "pit", "rough"]
     cur = Curriculum(CurriculumConfig(), skills, terrains, num_envs, levels, torch.Generator().manual_seed(0),
-                     [False, False, True])  # recovery is promoted by ending at its goal
+                     [False, False, True], [True, False, False])  # recovery is promoted by ending at its goal
     cur.levels[:] = 5
     return cur
 
@@ -22,7 +22,7 @@ def outcome(cur, ids, distance, commanded, survived, recovered):
 
 def test_rows_assigned_evenly_and_start_easy():
     cur = Curriculum(CurriculumConfig(), ["move", "recover"], ["rough", "rough"], 100, 20, torch.Generator(),
-                     [False, True])
+                     [False, True], [True, False])
     assert torch.bincount(cur.rows).tolist() == [50, 50]
     assert int(cur.levels.max()) < 5
 
@@ -67,7 +67,7 @@ def test_log_per_skill_and_terrain():
 
 def test_rehearsal_sends_a_share_of_moving_robots_below_their_level_and_no_other_skill():
     cur = Curriculum(CurriculumConfig(rehearse_fraction=0.25), ["move", "climb", "recover"], ["slope", "pit", "rough"],
-                     3000, 20, torch.Generator().manual_seed(0), [False, False, True])
+                     3000, 20, torch.Generator().manual_seed(0), [False, False, True], [True, False, False])
     cur.levels[:] = 10
     outcome(cur, list(range(3000)), distance=5.0, commanded=10.0, survived=1.0, recovered=True)  # all promoted
     move, others = cur.levels[0::3], torch.cat([cur.levels[1::3], cur.levels[2::3]])

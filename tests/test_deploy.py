@@ -37,7 +37,7 @@ def test_scripts_parse_and_hold_their_segments():
     assert script.at(1.5).command == (0.5, 0.0, 0.0) and script.at(9.0).skill == "climb"
     for bad, why in (("0:1,2", "expected"), ("x:0,0,0", "expected"), ("0:0,0,0:run", "unknown skill"), ("", "at least")):
         with pytest.raises(ConfigError, match=why):
-            Script.parse(bad)
+            Script.parse(bad, skills=("move", "climb", "recover"))
 
 
 def test_the_loop_builds_the_environments_observation_and_training_s_targets(small_cfg, tiny_onnx):

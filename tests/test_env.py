@@ -142,7 +142,7 @@ def test_commands_capped_at_max_speed(small_cfg):
 
 
 def test_wheel_air_time_rewards_touch_down(small_cfg):
-    env = MujicaEnv(small_cfg.override("rewards.move.wheel_air_time=1.0"))
+    env = MujicaEnv(small_cfg.override("skills.move.rewards.wheel_air_time=1.0"))
     env.commands[:] = torch.tensor([0.5, 0.0, 0.0])
     env.wheel_air_time[:] = 0.0
     env.wheel_air_time[0, 1] = 0.7  # FL wheel has been up 0.7 s
@@ -160,8 +160,8 @@ def test_wheel_air_time_rewards_touch_down(small_cfg):
 
 
 def small_grid(cfg: EnvConfig, **terrain) -> EnvConfig:
-    cfg = cfg.override("ground='grid'").override("terrain.move_rows=(1, 1, 0, 0, 1, 0)")
-    cfg = cfg.override("terrain.recover_rows=(0, 0, 0, 0, 0, 0)").override("terrain.climb_rows=1")
+    cfg = cfg.override("ground='grid'").override("skills.move.rows=(1, 1, 0, 0, 1, 0)")
+    cfg = cfg.override("skills.recover.rows=(0, 0, 0, 0, 0, 0)").override("skills.climb.rows=1")
     cfg = cfg.override("terrain.num_levels=4")
     for k, v in terrain.items():
         cfg = cfg.override(f"terrain.{k}={v!r}")
@@ -240,7 +240,7 @@ def test_terminal_observations_are_the_ending_episodes_last(small_cfg):
 
 
 def test_skill_assignment_and_the_indicator_can_change_at_any_step(small_cfg):
-    from mujica.env.skills import RECOVER, SKILLS
+    from mujica.skills import RECOVER, SKILLS
 
     env = MujicaEnv(small_cfg)  # flat ground: every robot moves
     assert torch.all(env.zeta == 0.0) and not bool(env.starts_in_air.any())

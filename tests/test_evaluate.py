@@ -11,8 +11,7 @@ import torch
 
 from mujica import cli, rotations
 from mujica.config import ConfigError
-from mujica.env.config import SkillsConfig
-from mujica.env.skills import REGISTRY, SKILLS
+from mujica.skills import REGISTRY, SKILLS, default_skills
 from mujica.env.success import SuccessTracker, is_on_platform, is_standing
 from mujica.evaluate.run import EvalConfig, evaluate_policy, make_task_env
 from mujica.evaluate.sequential import StageClock, course, run_sequential
@@ -63,7 +62,7 @@ def test_on_platform_needs_the_rim_upright_and_no_trunk_contact():
 # --- the tracker on constructed trajectories -----------------------------------------------------------
 def run_goal(skill: str, goal_steps: set[int], length_s: float, cfg=None) -> bool:
     """Drive one robot's tracker through an episode where the goal holds at goal_steps (1-based)."""
-    cfg = cfg or SkillsConfig()
+    cfg = cfg or default_skills()
     tracker = SuccessTracker(cfg, REGISTRY, torch.tensor([SKILLS.index(skill)]), DT)
     for step in range(1, round(length_s / DT) + 1):
         tracker.update_from(torch.tensor([step in goal_steps]), torch.tensor([step]), torch.zeros(1))
@@ -93,7 +92,7 @@ def test_climbing_succeeds_on_the_platform_within_3_s_held_1_s():
 
 
 def track(errors: list[float], full_length: bool = True) -> bool:
-    tracker = SuccessTracker(SkillsConfig(), REGISTRY, torch.tensor([SKILLS.index("move")]), DT)
+    tracker = SuccessTracker(default_skills(), REGISTRY, torch.tensor([SKILLS.index("move")]), DT)
     for step, error in enumerate(errors, 1):
         tracker.update_from(torch.tensor([False]), torch.tensor([step]), torch.tensor([error]))
     return bool(tracker.success(torch.tensor([0]), torch.tensor([full_length])))

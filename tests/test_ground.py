@@ -15,14 +15,15 @@ from mujica.terrain import (FACET, FIELD, FLAT, ORDINARY_TERRAINS, SLAB, STEP_WI
                             TerrainConfig, TerrainGrid, TileParts, pit_depth, stairs_step_height)
 
 # one row of every terrain type (and the pit), at the first, a middle and the last level
-EVERY_TYPE = TerrainConfig(move_rows=(1,) * 6, recover_rows=(0,) * 6, climb_rows=1, num_levels=3, border=2.0)
+EVERY_TYPE = TerrainConfig(num_levels=3, border=2.0)
+EVERY_ROW = [("move", t) for t in ORDINARY_TERRAINS] + [("climb", "pit")]
 LEVELS = [1.0, 10.0, 20.0]
 EDGE = 1e-4  # m: points this close to a cell edge are left out (a box face stands there)
 
 
 @pytest.fixture(scope="module")
 def every_type():
-    return TerrainGrid(EVERY_TYPE, levels=LEVELS)
+    return TerrainGrid(EVERY_TYPE, EVERY_ROW, levels=LEVELS)
 
 
 def off_edges(xy: np.ndarray, scale: float) -> np.ndarray:
@@ -130,7 +131,7 @@ def test_height_field_cells_are_cut_as_mujoco_cuts_them():
 
 
 def test_the_former_ground_is_kept_as_ramps():
-    ramps = TerrainGrid(TerrainConfig(**{**EVERY_TYPE.to_dict(), "edges": "ramp"}), levels=LEVELS)
+    ramps = TerrainGrid(TerrainConfig(**{**EVERY_TYPE.to_dict(), "edges": "ramp"}), EVERY_ROW, levels=LEVELS)
     assert isinstance(ramps.ground, HeightMap)
     model = build_model(ramps.ground)
     assert model.nhfield > 0 and pool_table(ramps.ground) is None
@@ -213,7 +214,9 @@ def test_no_placement_ever_changes_what_a_robot_touches():
     a robot that lands at 4 m/s compresses MuJoCo's soft contacts by centimetres on a plane too.)"""
     from mujica.motor import Motor, MotorConfig, configure_actuators
 
-    grid = TerrainGrid(TerrainConfig())
+    from mujica.skills import default_skills, grid_rows
+
+    grid = TerrainGrid(TerrainConfig(), grid_rows(default_skills()))
     spec = scene_spec(grid.ground)
     for geom in spec.geoms:
         if geom.contype == 6:  # the robot's collision geoms: keep the ground's bit only

@@ -72,7 +72,7 @@ def test_every_method_differs_from_ours_only_in_what_it_names():
     """The config fields each method changes, and nothing else."""
     ours = _flat(preset("mujica").to_dict())
     changed = {name: {k for k, v in _flat(preset(name).to_dict()).items() if ours[k] != v} for name in METHODS}
-    reward_fields = {k for k in ours if k.startswith("env.rewards.") and k.count(".") == 3}
+    reward_fields = {k for k in ours if k.startswith("env.skills.") and k.split(".")[3:4] == ["rewards"]}
     assert changed["mujica"] == set()
     for name in DROPPED:
         assert changed[name] == {"estimator.heads"}
@@ -348,11 +348,11 @@ def test_shared_reward_gives_every_skill_the_union_and_separate_keeps_each_skill
 
 
 def test_the_shared_reward_refuses_terms_the_skills_weight_differently():
-    from mujica.env.config import RewardConfig
+    from mujica.skills import default_skills
 
-    rewards = RewardConfig().override("climb.track_lin_vel=1.0")
+    skills = default_skills().override("climb.rewards.track_lin_vel=1.0")
     with pytest.raises(ConfigError, match="track_lin_vel"):
-        rewards.shared()
+        skills.shared_rewards()
 
 
 # --- without the DC-motor constraint ------------------------------------------------------------------------

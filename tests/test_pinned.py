@@ -82,8 +82,8 @@ def as_np(t: torch.Tensor) -> np.ndarray:
 
 def slope_grid(cfg: EnvConfig) -> EnvConfig:
     """One moving row of slope_up tiles, 20 levels (level 20: a 50 % grade), 8 m tiles."""
-    for key, value in (("ground", "'grid'"), ("terrain.num_levels", 20), ("terrain.move_rows", (0, 0, 1, 0, 0, 0)),
-                       ("terrain.recover_rows", (0,) * 6), ("terrain.climb_rows", 0)):
+    for key, value in (("ground", "'grid'"), ("terrain.num_levels", 20), ("skills.move.rows", (0, 0, 1, 0, 0, 0)),
+                       ("skills.recover.rows", (0,) * 6), ("skills.climb.rows", 0)):
         cfg = cfg.override(f"{key}={value}")
     return cfg
 
@@ -91,8 +91,8 @@ def slope_grid(cfg: EnvConfig) -> EnvConfig:
 def mixed_grid(cfg: EnvConfig) -> EnvConfig:
     """One row per skill (moving on stairs, recovery on stairs, a pit), two levels: 3 robots each."""
     for key, value in (("ground", "'grid'"), ("num_envs", 9), ("terrain.num_levels", 2),
-                       ("terrain.move_rows", (1, 0, 0, 0, 0, 0)), ("terrain.recover_rows", (1, 0, 0, 0, 0, 0)),
-                       ("terrain.climb_rows", 1)):
+                       ("skills.move.rows", (1, 0, 0, 0, 0, 0)), ("skills.recover.rows", (1, 0, 0, 0, 0, 0)),
+                       ("skills.climb.rows", 1)):
         cfg = cfg.override(f"{key}={value}")
     return cfg
 

@@ -21,8 +21,8 @@ from mujica.presets import preset
 from mujica.train import train
 
 TINY = ("env.num_envs=16", "env.num_threads=1", "num_steps_per_env=8", "iterations=3", "save_interval=1",
-        "device='cpu'", "env.terrain.num_levels=2", "env.terrain.move_rows=(1, 0, 0, 0, 0, 0)",
-        "env.terrain.recover_rows=(1, 0, 0, 0, 0, 0)", "env.terrain.climb_rows=1")
+        "device='cpu'", "env.terrain.num_levels=2", "env.skills.move.rows=(1, 0, 0, 0, 0, 0)",
+        "env.skills.recover.rows=(1, 0, 0, 0, 0, 0)", "env.skills.climb.rows=1")
 
 
 def tiny(tmp_path, *more, name="cpu"):
@@ -73,7 +73,7 @@ def test_a_mistyped_resume_path_writes_into_no_folder(finished_run):
 
 
 def test_resume_takes_the_runs_own_configuration(tmp_path):
-    run = train(tiny(tmp_path, "iterations=1", "env.rewards.move.action_rate=-0.02")).log_dir
+    run = train(tiny(tmp_path, "iterations=1", "env.skills.move.rewards.action_rate=-0.02")).log_dir
     # the run is not the cpu preset: only the run itself knows its grid, sizes and reward weights
     cli.main(["train", "--resume", run, "--iterations", "2"])
     path, state, header = checkpoint.latest_checkpoint(run)

@@ -26,8 +26,8 @@ def ray_heights(model, xy):
 
 
 def test_the_former_grounds_rays_land_where_its_map_says():
-    grid = TerrainGrid(TerrainConfig(move_rows=(1, 1, 1, 0, 1, 1), recover_rows=(0,) * 6, climb_rows=1, num_levels=3,
-                                     edges="ramp"))
+    rows = [("move", t) for t in ("stairs_up", "stairs_down", "slope_up", "discrete", "rough")] + [("climb", "pit")]
+    grid = TerrainGrid(TerrainConfig(num_levels=3, edges="ramp"), rows)
     model = build_model(grid.ground)
     gen = np.random.default_rng(0)
     sx, sy = grid.ground.size

@@ -9,7 +9,7 @@ from conftest import TINY_RUN
 from mujica.cli import main
 from mujica.config import ConfigError
 from mujica.env import observations
-from mujica.env.skills import SKILLS
+from mujica.skills import SKILLS
 from mujica.learn.checkpoint import CheckpointError
 from mujica.learn.policy import load_policy
 from mujica.learn.selector import (SELECTOR_OBS, SelectorConfig, SelectorEnv, SkillDistribution, check_pairing,
@@ -47,9 +47,9 @@ def test_skill_distribution_is_a_categorical_over_the_skills():
 def test_stage2_environment_rewards_tracking_only_commands_every_robot_and_ends_no_episode_on_a_fall():
     env = stage2_env()
     for skill in SKILLS:
-        weights = {k: v for k, v in getattr(env.rewards, skill).to_dict().items() if v != 0.0}
-        assert weights == {"track_lin_vel": env.rewards.move.track_lin_vel,
-                           "track_ang_vel": env.rewards.move.track_ang_vel}, skill
+        weights = env.skills[skill].rewards.nonzero()
+        assert weights == {"track_lin_vel": env.skills.move.rewards.track_lin_vel,
+                           "track_ang_vel": env.skills.move.rewards.track_ang_vel}, skill
     assert env.terminate_on_contact == ()
     assert env.skills.recover.commanded and env.skills.recover.episode_length_s == env.skills.move.episode_length_s
 

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from mujica import cli
-from mujica.env.skills import SKILLS
+from mujica.skills import SKILLS
 from mujica.evaluate.run import EvalConfig, evaluate_policy
 from mujica.evaluate.sequential import run_sequential
 from mujica.evaluate.switching import measure, response_delays

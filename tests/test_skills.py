@@ -10,16 +10,17 @@ from mujica import robot
 from mujica.config import ConfigError
 from mujica.env import EnvConfig, MujicaEnv
 from mujica.env import rewards as terms
-from mujica.env.skills import CLIMB, SKILLS
-from mujica.env.success import on_platform, standing
+from mujica.skills import CLIMB, SKILLS
+from mujica.skills.climb import on_platform
+from mujica.skills.recover import standing
 from mujica.rotations import from_yaw
 
 
 def mixed_grid(cfg: EnvConfig, num_envs: int = 9) -> EnvConfig:
     """One row per skill (moving on stairs, recovery on stairs, a pit), two levels: 3 robots each."""
     for key, value in (("ground", "'grid'"), ("num_envs", num_envs), ("terrain.num_levels", 2),
-                       ("terrain.move_rows", (1, 0, 0, 0, 0, 0)), ("terrain.recover_rows", (1, 0, 0, 0, 0, 0)),
-                       ("terrain.climb_rows", 1)):
+                       ("skills.move.rows", (1, 0, 0, 0, 0, 0)), ("skills.recover.rows", (1, 0, 0, 0, 0, 0)),
+                       ("skills.climb.rows", 1)):
         cfg = cfg.override(f"{key}={value}")
     return cfg
 
@@ -84,7 +85,7 @@ def test_rewards_and_costs_reach_only_their_skills(mixed):
     env.passive[:] = False
     assert not bool(env.diverged.any())
     values = {name: fn(env) for name, fn in terms.REWARDS.items()}
-    weights = {s: env.cfg.rewards.to_dict()[s] for s in SKILLS}
+    weights = {s: env.cfg.skills[s].rewards.to_dict() for s in SKILLS}
     before = {k: v.clone() for k, v in sums.items()}
     reward = env._rewards()
     for i in range(env.num_envs):
@@ -145,7 +146,7 @@ def test_climbing_command_points_to_a_fixed_world_direction(mixed):
     assert torch.all(speed >= lo - 1e-5) and torch.all(speed <= hi + 1e-5)
     assert torch.all(env.commands[ids, 2] == 0)
     assert torch.all(env.commands[env.is_skill["recover"]] == 0)
-    world_before = env.climb_velocity_w[ids].clone()
+    world_before = env.skill_states["climb"].velocity_w[ids].clone()
     turned = torch.tensor([0.7, -1.2, 2.5])
     env.sim.reset(ids, _standing_state(env, ids, turned))
     env._read_state()
@@ -325,3 +326,15 @@ def test_success_reported_in_extras_at_episode_end(small_cfg):
     assert torch.all(dones == 1) and extras["success"].dtype == torch.bool
     assert extras["success"].tolist() == [False] * 4 + [True] * 4
     assert extras["log"]["/success/move"] == 0.5
+
+
+def test_a_checkpoint_from_when_skill_state_lived_on_the_env_loads(mixed):
+    """env.climb_velocity_w, env.pit_depth, env.move_* are now the skills' own state: old keys still load."""
+    env = mixed
+    state = env.state_dict()
+    climb = env.skill_states["climb"]
+    former = {f"env.{old}": state["tensors"].pop(f"skill:climb.{new}") for old, new in climb.FORMER.items()}
+    state["tensors"].update({k: v + 1.0 for k, v in former.items()})
+    env.load_state_dict(state)
+    assert torch.equal(climb.velocity_w, former["env.climb_velocity_w"] + 1.0)
+    assert torch.equal(climb.pit_depth, former["env.pit_depth"] + 1.0)

@@ -87,13 +87,19 @@ def test_spawn_area_flat(cfg):
         assert np.ptp(spawn) == pytest.approx(0.0, abs=1e-6), kind
 
 
-def test_row_layout_and_validation(cfg):
-    layout = cfg.row_layout()
-    assert len(layout) == cfg.num_rows == 33
+def test_row_layout_and_validation():
+    from mujica.skills import default_skills, grid_rows
+    from mujica.skills.move import MoveConfig
+
+    layout = grid_rows(default_skills())
+    assert len(layout) == 33
     assert sum(skill == "climb" for skill, _ in layout) == 9
     assert all(t == "pit" for s, t in layout if s == "climb")
-    with pytest.raises(ConfigError, match="TerrainConfig.move_rows"):
-        T.TerrainConfig(move_rows=(1, 2))
+    assert [s for s, _ in layout] == ["move"] * 16 + ["recover"] * 8 + ["climb"] * 9  # the grid's blocks
+    with pytest.raises(ConfigError, match="MoveConfig.rows"):
+        MoveConfig(rows=(1, 2))
+    with pytest.raises(ConfigError, match="no rows"):
+        T.TerrainGrid(T.TerrainConfig(num_levels=1), [])
 
 
 def test_eval_levels_double_the_gaps():
@@ -111,11 +117,14 @@ def test_height_queries_batched():
 
 
 def small_grid_cfg():
-    return T.TerrainConfig(move_rows=(1, 0, 0, 0, 0, 1), recover_rows=(0,) * 6, climb_rows=1, num_levels=3)
+    return T.TerrainConfig(num_levels=3)
+
+
+SMALL_ROWS = [("move", "stairs_up"), ("move", "rough"), ("climb", "pit")]
 
 
 def test_grid_places_tiles_where_tile_origin_says():
-    grid = T.TerrainGrid(small_grid_cfg())
+    grid = T.TerrainGrid(small_grid_cfg(), SMALL_ROWS)
     assert [k for _, k in grid.rows] == ["stairs_up", "rough", "pit"]
     centres = grid.tile_origin(torch.tensor([0, 0, 2, 2]), torch.tensor([0, 2, 0, 2]))
     h = grid.height(centres)
@@ -127,7 +136,9 @@ def test_grid_places_tiles_where_tile_origin_says():
 
 
 def test_full_grid_is_the_papers_33_by_20(cfg):
-    grid = T.TerrainGrid(cfg)
+    from mujica.skills import default_skills, grid_rows
+
+    grid = T.TerrainGrid(cfg, grid_rows(default_skills()))
     assert len(grid.rows) == 33 and len(grid.levels) == 20
     assert grid.ground.size == pytest.approx((20 * 8 + 8, 33 * 8 + 8))
 
@@ -136,13 +147,13 @@ def test_preview_writes_png(tmp_path):
     from mujica import cli
 
     out = tmp_path / "terrain.png"
-    cli.main(["terrain", "preview", "--out", str(out), "--set", "num_levels=3", "--set", "climb_rows=1",
-              "--set", "move_rows=(1, 0, 0, 0, 0, 1)", "--set", "recover_rows=(0, 0, 0, 0, 0, 0)"])
+    cli.main(["terrain", "preview", "--out", str(out), "--set", "terrain.num_levels=3", "--set", "skills.climb.rows=1",
+              "--set", "skills.move.rows=(1, 0, 0, 0, 0, 1)", "--set", "skills.recover.rows=(0, 0, 0, 0, 0, 0)"])
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 20_000
 
 
 def test_evaluation_grid_uses_the_doubled_levels():
-    grid = T.TerrainGrid(small_grid_cfg(), levels=T.eval_levels(3))
+    grid = T.TerrainGrid(small_grid_cfg(), SMALL_ROWS, levels=T.eval_levels(3))
     assert grid.levels == [2, 4, 6]
     pit_row = len(grid.rows) - 1
     centres = grid.tile_origin(torch.tensor([pit_row] * 3), torch.arange(3))

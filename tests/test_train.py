@@ -22,8 +22,8 @@ def tiny(tmp_path, **over) -> TrainConfig:
         "env.num_envs=16", "env.num_threads=1", "num_steps_per_env=8", "iterations=3", "save_interval=2",
         f"log_root={str(tmp_path)!r}", "device='cpu'",
         # the presets train on the grid: a small one, one row per skill
-        "env.terrain.num_levels=2", "env.terrain.move_rows=(1, 0, 0, 0, 0, 0)",
-        "env.terrain.recover_rows=(1, 0, 0, 0, 0, 0)", "env.terrain.climb_rows=1",
+        "env.terrain.num_levels=2", "env.skills.move.rows=(1, 0, 0, 0, 0, 0)",
+        "env.skills.recover.rows=(1, 0, 0, 0, 0, 0)", "env.skills.climb.rows=1",
     ):
         cfg = cfg.override(item)
     for k, v in over.items():
@@ -160,7 +160,7 @@ def test_bench_env_on_grid_compares_with_flat():
     from mujica import bench
     from mujica.terrain import TerrainConfig
 
-    small = TerrainConfig(move_rows=(1, 0, 0, 0, 0, 0), recover_rows=(0,) * 6, climb_rows=1, num_levels=2)
+    small = TerrainConfig(num_levels=2)
     result = bench.bench_env(8, seconds=0.3, terrain="grid", terrain_cfg=small)
     assert result["terrain"] == "grid" and result["grid_vs_flat"] > 0 and result["flat_env_steps_per_s"] > 0
 

@@ -10,7 +10,7 @@ import torch
 from mujica import robot
 from mujica.env import EnvConfig, MujicaEnv
 from mujica.env.curriculum import Curriculum, CurriculumConfig, commanded_displacement
-from mujica.env.skills import CLIMB, SKILLS
+from mujica.skills import CLIMB, SKILLS
 from mujica.config import ConfigError
 from mujica.learn.p3o import P3O, P3OConfig, p3o_loss
 
@@ -64,7 +64,7 @@ def _ideal_tracker_paths(n: int, steps: int, dt: float, generator: torch.Generat
 def test_an_ideal_tracker_is_never_demoted_and_a_standing_robot_is():
     n, g = 2000, torch.Generator().manual_seed(0)
     distance, path, ideal = _ideal_tracker_paths(n, 1000, 0.02, g)
-    cur = Curriculum(CurriculumConfig(), ["move"], ["flat"], n, 10, g, [False])
+    cur = Curriculum(CurriculumConfig(), ["move"], ["flat"], n, 10, g, [False], [True])
     start = torch.full((n,), 5)
     cur.levels[:] = start
     survived = torch.ones(n)
@@ -81,9 +81,9 @@ def test_an_ideal_tracker_is_never_demoted_and_a_standing_robot_is():
 
 def _heading_law_episodes(n: int, generator: torch.Generator, episode_s: float = 20.0, dt: float = 0.02):
     """(displacement, ideal displacement) of ideal trackers of training's moving commands (the heading
-    law, mujica.env.skills), a draw at the start and every resample_time_s, as the env draws them."""
+    law, mujica/skills/move.py), a draw at the start and every resample_time_s, as the env draws them."""
     from mujica.env.config import CommandConfig
-    from mujica.env.skills import heading_commands, heading_draw
+    from mujica.skills.move import heading_commands, heading_draw
 
     c = CommandConfig()
     yaw = torch.pi * (2.0 * torch.rand(n, generator=generator) - 1.0)
@@ -115,7 +115,7 @@ def test_under_trainings_commands_an_ideal_tracker_is_promoted_and_a_standing_ro
         d = climb if skill == "climb" else distance
         shares = {}
         for name, covered in (("ideal", d), ("standing", torch.zeros(n))):
-            cur = Curriculum(CurriculumConfig(), [skill], [terrain], n, 20, g, [False])
+            cur = Curriculum(CurriculumConfig(), [skill], [terrain], n, 20, g, [False], [skill == "move"])
             cur.levels[:] = 5
             cur.update(torch.arange(n), covered, d, torch.ones(n), 8.0, torch.zeros(n, dtype=torch.bool))
             shares[name] = ((cur.levels > 5).float().mean().item(), (cur.levels < 5).float().mean().item())
@@ -126,7 +126,7 @@ def test_under_trainings_commands_an_ideal_tracker_is_promoted_and_a_standing_ro
 def test_the_heading_law_asks_for_every_direction_and_stand_still():
     """Forward, sideways and backwards in the body frame, steering and spinning, and exact zeros."""
     from mujica.env.config import CommandConfig
-    from mujica.env.skills import heading_commands, heading_draw
+    from mujica.skills.move import heading_commands, heading_draw
 
     c, n, g = CommandConfig(), 20000, torch.Generator().manual_seed(1)
     draw = heading_draw(c, n, g, torch.ones(n, dtype=torch.bool), torch.zeros(n))
@@ -162,12 +162,12 @@ def test_the_env_sums_the_ideal_trackers_displacement(small_cfg):
 def test_climbing_keeps_its_direction_past_the_moving_resample_time(small_cfg):
     env = MujicaEnv(mixed_grid(small_cfg.override("commands.resample_time_s=0.1")))
     climb, move = env.is_skill["climb"], env.is_skill["move"]
-    world, moving = env.climb_velocity_w[climb].clone(), env.commands[move].clone()
+    world, moving = env.skill_states["climb"].velocity_w[climb].clone(), env.commands[move].clone()
     for _ in range(10):  # 0.2 s: two moving resamples
         env.step(torch.zeros(env.num_envs, 16))
     fresh = env.episode_length_buf[climb] == 10  # no climbing episode restarted meanwhile
     assert fresh.all()
-    assert torch.equal(env.climb_velocity_w[climb], world)
+    assert torch.equal(env.skill_states["climb"].velocity_w[climb], world)
     assert not torch.equal(env.commands[move], moving)  # while moving's commands were redrawn
 
 
@@ -176,15 +176,15 @@ def test_climbing_clock_starts_where_the_evaluation_starts_its_robots(small_cfg)
     env = MujicaEnv(mixed_grid(small_cfg))
     ids = env.is_skill["climb"].nonzero().flatten()
     cfg = env.cfg.skills.climb
-    speed = env.climb_velocity_w[ids].norm(dim=1)
-    direction = env.climb_velocity_w[ids] / speed[:, None]
+    speed = env.skill_states["climb"].velocity_w[ids].norm(dim=1)
+    direction = env.skill_states["climb"].velocity_w[ids] / speed[:, None]
     delay = env.success.delay_s[ids]
     # walk from each robot along its command: where the ground rises is its wall
     for i, robot_id in enumerate(ids):
         d = torch.arange(1, 400) * 0.02
         points = env.base_pos[robot_id, :2] + d[:, None] * direction[i]
         rise = env.terrain.height(points) - env.start_ground[robot_id]
-        wall = float(d[(rise > 0.5 * env.pit_depth[robot_id]).nonzero()[0]])
+        wall = float(d[(rise > 0.5 * env.skill_states["climb"].pit_depth[robot_id]).nonzero()[0]])
         expected = max(0.0, wall - cfg.clock_start_distance) / float(speed[i])
         assert float(delay[i]) == pytest.approx(expected, abs=0.05 / float(speed[i]) + 1e-4)
     assert bool((env.success.delay_s[~env.is_skill["climb"]] == 0).all())
@@ -392,7 +392,7 @@ def test_only_the_held_constraints_wait():
 def test_a_robot_standing_on_the_default_targets_meets_the_standing_test(small_cfg):
     """PD at Kp 40 sags under the robot's weight: the default pose's targets leave the legs 0.57 rad
     (norm) off the pose. The success test must call that standing, or recovery can never succeed."""
-    from mujica.env.success import standing
+    from mujica.skills.recover import standing
 
     env = MujicaEnv(small_cfg.override("num_envs=32").override("commands.lin_vel_x=(0.0, 0.0)")
                     .override("commands.lin_vel_y=(0.0, 0.0)").override("commands.ang_vel_z=(0.0, 0.0)"))
@@ -406,7 +406,7 @@ def test_a_robot_standing_on_the_default_targets_meets_the_standing_test(small_c
 
 
 def test_the_recovery_curriculum_does_not_ask_for_steadiness(small_cfg):
-    from mujica.env.success import in_standing_pose, standing
+    from mujica.skills.recover import in_standing_pose, standing
 
     env = MujicaEnv(mixed_grid(small_cfg))
     env.projected_gravity = torch.tensor([[0.0, 0.0, -1.0]]).repeat(env.num_envs, 1)

@@ -33,11 +33,11 @@ from mujica.terrain import TerrainConfig, TerrainGrid  # noqa: E402
 
 N = 3
 # one moving row of slope_up tiles (a pyramid, one mesh), 4 m tiles
-SMALL_GRID = TerrainConfig(tile_size=4.0, num_levels=1, move_rows=(0, 0, 1, 0, 0, 0), recover_rows=(0,) * 6,
-                           climb_rows=0, border=1.0)
+SMALL_GRID = TerrainConfig(tile_size=4.0, num_levels=1, border=1.0)
+SMALL_ROWS = [("move", "slope_up")]
 # box stairs and a pit: every tread, wall and floor a box of each world's pool
-BOX_GRID = TerrainConfig(tile_size=4.0, num_levels=1, move_rows=(1, 0, 0, 0, 0, 0), recover_rows=(0,) * 6,
-                         climb_rows=1, border=1.0)
+BOX_GRID = TerrainConfig(tile_size=4.0, num_levels=1, border=1.0)
+BOX_ROWS = [("move", "stairs_up"), ("climb", "pit")]
 
 
 def standing(n: int, xy=(0.0, 0.0), z: float = 0.42) -> ResetState:
@@ -133,7 +133,7 @@ def test_flat_stance_and_roll_agree(flat_model):
 
 def test_terrain_slope_agrees():
     """On the pyramid: standing on its flat top, rolling down its faces."""
-    grid = TerrainGrid(SMALL_GRID, levels=[10.0])  # a 25 % slope around a 2 m flat square
+    grid = TerrainGrid(SMALL_GRID, SMALL_ROWS, levels=[10.0])  # a 25 % slope around a 2 m flat square
     model = build_model(grid.ground)
     centre = grid.tile_origin(torch.tensor([0]), torch.tensor([0]))[0].tolist()
     ground = float(grid.height(torch.tensor(centre)))
@@ -158,7 +158,7 @@ def test_drops_and_drives_on_box_stairs_and_in_a_pit_agree():
     pit's wall. 200 substeps each."""
     from mujica.motor import configure_actuators
 
-    grid = TerrainGrid(BOX_GRID, levels=[10.0])
+    grid = TerrainGrid(BOX_GRID, BOX_ROWS, levels=[10.0])
     model = build_model(grid.ground)
     configure_actuators(model, MotorConfig())  # as MujicaEnv does
     assert model.nhfield == 0 and model.nmesh == 0  # boxes and the floor plane only

@@ -9,7 +9,7 @@ DDS): only the `RobotInterface` differs. Every number it uses comes from the ONN
 Commands come from a `Script` (time-stamped segments), or in `mujica deploy` from single keys or a
 gamepad. The skill indicator zeta comes from the stage-2 selector (`OnnxSelector`) when one is given,
 every policy step; an explicit skill from the operator (a script segment's, a key's, a button's)
-wins over it; with neither, the skill is move.
+wins over it; with neither, the skill is the policy's first (moving).
 """
 
 from __future__ import annotations
@@ -30,7 +30,6 @@ from mujica.deploy.types import LowCmd, LowState, RobotInterface
 from mujica.env import observations
 from mujica.env.config import CommandConfig, ObsConfig
 
-SKILL_NAMES = ("move", "climb", "recover")
 
 
 def check_layout(spec: dict) -> None:
@@ -47,7 +46,7 @@ def check_layout(spec: dict) -> None:
 class Segment:
     start_s: float  # from the moment the policy is engaged
     command: tuple[float, float, float]  # vx, vy (m/s), wz (rad/s), body frame
-    skill: str | None = None  # the operator's explicit skill; None: the selector's choice (move without one)
+    skill: str | None = None  # the operator's explicit skill; None: the selector's choice (the first skill without one)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -81,16 +80,20 @@ class Script:
     def __init__(self, segments: list[Segment]):
         if not segments:
             raise ConfigError("a command script needs at least one segment")
-        unknown = [s.skill for s in segments if s.skill is not None and s.skill not in SKILL_NAMES]
-        if unknown:
-            raise ConfigError(f"unknown skill '{unknown[0]}' in the command script (skills: {', '.join(SKILL_NAMES)})")
         self.segments = sorted(segments, key=lambda s: s.start_s)
 
+    def check_skills(self, skills) -> None:
+        """Refuse a segment's skill that is none of `skills` (the policy's), in one line."""
+        unknown = [s.skill for s in self.segments if s.skill is not None and s.skill not in skills]
+        if unknown:
+            raise ConfigError(f"unknown skill '{unknown[0]}' in the command script (skills: {', '.join(skills)})")
+
     @classmethod
-    def parse(cls, text: str, limits: CommandLimits | None = None) -> "Script":
+    def parse(cls, text: str, limits: CommandLimits | None = None, skills=None) -> "Script":
         """'T:vx,vy,wz[:skill];...', e.g. '0:0,0,0;1:0.5,0,0;6:0.5,0,0.5:climb' (a segment without a
-        skill leaves it to the selector, or to move without one). T: seconds, finite and >= 0; the
-        commands within `limits` (default: training's command ranges)."""
+        skill leaves it to the selector, or to the policy's first skill without one). T: seconds, finite
+        and >= 0; the commands within `limits` (default: training's command ranges); the skills among
+        `skills` (the policy's: `DeployLoop` checks them when not given here)."""
         limits = limits or command_limits({})
         segments = []
         for part in filter(None, (p.strip() for p in text.split(";"))):
@@ -107,7 +110,10 @@ class Script:
                    else limits.why_not(command))
             if why:
                 raise ConfigError(f"command script segment '{part}': {why}")
-        return cls(segments)
+        script = cls(segments)
+        if skills is not None:
+            script.check_skills(skills)
+        return script
 
     def at(self, t: float) -> Segment:
         current = self.segments[0]
@@ -123,7 +129,7 @@ class DeployLoop:
     `selector` (an `OnnxSelector` paired with `policy`, checked here): every policy step it reads the
     observation and chooses the skill whose zeta the policy observes. The rule: an explicit skill from
     the operator (the script segment's, the key's or button's) wins; else the selector's choice; else
-    move. The selector reads every step even while overridden, so its window is current when the
+    the policy's first skill (`skills`, the order of its spec's skill_indicators). The selector reads every step even while overridden, so its window is current when the
     operator hands the choice back. Each step's skill counts in `skill_steps`; a change of skill is
     logged as one line "t=... skill FROM -> TO (by whom)" and kept in `skill_switches`."""
 
@@ -146,6 +152,9 @@ class DeployLoop:
         self.is_leg = np.arange(n) < legs
         self.clip = float(action["clip"])
         self.indicators = spec["skill_indicators"]
+        self.skills = tuple(self.indicators)  # the policy's skills, in training's order
+        if isinstance(script, Script):
+            script.check_skills(self.skills)
         self.last_action = np.zeros(n)
         self.policy_since: float | None = None
         self.steps = 0
@@ -180,7 +189,7 @@ class DeployLoop:
         elif chosen is not None:
             skill, by = self.selector.skills[chosen], "selector"
         else:
-            skill, by = "move", "default"
+            skill, by = self.skills[0], "default"
         t = now - self.epoch
         if self.skill is None:
             self._log(f"t={t:.2f} skill {skill} ({by})")
@@ -200,7 +209,7 @@ class DeployLoop:
     def skill_summary(self) -> dict:
         """The fraction of policy steps run with each skill and the switches between them."""
         total = sum(self.skill_steps.values())
-        return {"skills": {s: round(self.skill_steps[s] / total, 4) for s in SKILL_NAMES if self.skill_steps[s]},
+        return {"skills": {s: round(self.skill_steps[s] / total, 4) for s in self.skills if self.skill_steps[s]},
                 "skill_switches": [f"t={t:.2f} {a} -> {b} ({by})" for t, a, b, by in self.skill_switches]}
 
     # --- the loop --------------------------------------------------------------------------------------
@@ -292,11 +301,12 @@ class DeployLoop:
 
 class Keyboard:
     """Single keys from the terminal, read in a thread, turned into a live script segment and safety
-    calls: w/s vx +-0.1 m/s, a/d vy +-0.1, q/e wz +-0.2 rad/s, 0 all commands to zero, 1/2/3 skill move /
-    climb / recover (the operator's, over the selector's), 4 the skill back to the selector (move without
-    one), space stop (damping), x emergency stop, Ctrl-C quits (damping first)."""
+    calls: w/s vx +-0.1 m/s, a/d vy +-0.1, q/e wz +-0.2 rad/s, 0 all commands to zero, 1/2/3 the policy's
+    first, second, third skill (move / climb / recover; the operator's, over the selector's), 4 the skill
+    back to the selector (the first skill without one), space stop (damping), x emergency stop, Ctrl-C
+    quits (damping first)."""
 
-    KEYS = "w/s vx, a/d vy, q/e wz, 0 zero, 1/2/3 move/climb/recover, 4 selector's skill, space damping, x e-stop"
+    KEYS = "w/s vx, a/d vy, q/e wz, 0 zero, 1/2/3 skill 1/2/3, 4 selector's skill, space damping, x e-stop"
     LIMITS = (1.0, 1.0, 1.0)  # m/s, m/s, rad/s: training's command ranges
 
     def __init__(self, loop: DeployLoop):
@@ -336,8 +346,8 @@ class Keyboard:
                     self.command[axis] = round(min(max(self.command[axis] + delta, -limit), limit), 3)
                 elif key == "0":
                     self.command = [0.0, 0.0, 0.0]
-                elif key in "123":
-                    self.skill = SKILL_NAMES["123".index(key)]
+                elif key in "123" and "123".index(key) < len(self.loop.skills):
+                    self.skill = self.loop.skills["123".index(key)]
                 elif key == "4":
                     self.skill = None
                 elif key == " ":
@@ -357,13 +367,13 @@ class Keyboard:
 class Gamepad:
     """A gamepad through Linux's joystick device (/dev/input/js*: 8-byte events, time u32 ms, value
     s16, type u8 (1 button, 2 axis, 0x80 initial state), number u8), read in a thread: left stick
-    vx (up +) and vy (left +), right stick wz (left +), buttons 0 / 1 / 2 pick move / climb / recover
-    (the operator's skill, over the selector's), button 3 stops (damping); `max_speed` m/s and
+    vx (up +) and vy (left +), right stick wz (left +), buttons 0 / 1 / 2 pick the policy's first,
+    second, third skill (move / climb / recover; the operator's, over the selector's), button 3 stops (damping); `max_speed` m/s and
     `max_yaw` rad/s at full deflection. Axis and button numbers are those of common XInput pads
     (Logitech F710, Xbox); change AXES / BUTTONS for others."""
 
     AXES = {1: (0, -1.0), 0: (1, -1.0), 3: (2, -1.0)}  # axis number -> (command index, sign)
-    BUTTONS = {0: "move", 1: "climb", 2: "recover"}
+    BUTTONS = {0: 0, 1: 1, 2: 2}  # button number -> the policy's skill of that index
     STOP_BUTTON = 3
     EVENT = "IhBB"
 
@@ -390,8 +400,8 @@ class Gamepad:
             axis, sign = self.AXES[number]
             self.command[axis] = round(sign * value / 32767.0 * self.limits[axis], 3)
         elif kind == 1 and value == 1:
-            if number in self.BUTTONS:
-                self.skill = self.BUTTONS[number]
+            if number in self.BUTTONS and self.BUTTONS[number] < len(self.loop.skills):
+                self.skill = self.loop.skills[self.BUTTONS[number]]
             elif number == self.STOP_BUTTON:
                 self.loop.safety.stop(time.monotonic())
 

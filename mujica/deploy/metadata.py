@@ -28,7 +28,6 @@ RANGES = {
     "wheel_action_scale": (0.0, max(robot.NO_LOAD_SPEED), False),  # rad/s per unit action: up to the no-load speed
     "clip": (0.0, 100.0, False),  # actions: trained 10
 }
-SKILLS = ("move", "climb", "recover")
 
 
 @functools.lru_cache(maxsize=1)
@@ -93,10 +92,12 @@ def check_policy_metadata(meta: dict, plain: dict[str, str], path: str, error: t
         if name in motor:
             same(f"spec.motor.{name}", motor[name], expected, f"the Go2-W's (mujica.robot.{name.upper()})")
     indicators = spec.get("skill_indicators")
-    if not isinstance(indicators, dict) or set(indicators) != set(SKILLS):
-        bad("spec.skill_indicators", indicators, f"not one value per skill {list(SKILLS)}")
-    for skill in SKILLS:
+    if not isinstance(indicators, dict) or not indicators or not all(isinstance(s, str) for s in indicators):
+        bad("spec.skill_indicators", indicators, "not one value per skill name")
+    for skill in indicators:
         number(f"spec.skill_indicators.{skill}", indicators[skill], -10.0, 10.0)
+    if len(set(indicators.values())) != len(indicators):
+        bad("spec.skill_indicators", indicators, "two skills share a value: the policy cannot tell them apart")
     terms = observation.get("terms")
     sizes = [t[1] for t in terms if isinstance(t, list) and len(t) == 2] if isinstance(terms, list) else []
     if not sizes or len(sizes) != len(terms) or observation.get("size") != sum(sizes):

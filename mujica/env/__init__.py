@@ -1,10 +1,14 @@
-"""The Go2-W task. `MujicaEnv` is imported on first use only, so that configs and observation
-functions (mujica.env.config, mujica.env.observations) load without the simulator."""
-
-from mujica.env.config import EnvConfig
+"""The Go2-W task. `EnvConfig` and `MujicaEnv` are imported on first use only: configs and observation
+functions (mujica.env.config, mujica.env.observations) load without the simulator, and the skills
+(mujica/skills/, which mujica.env.config reads) can use the env's reward terms and success rules
+whichever is imported first."""
 
 
 def __getattr__(name: str):
+    if name == "EnvConfig":
+        from mujica.env.config import EnvConfig
+
+        return EnvConfig
     if name == "MujicaEnv":
         from mujica.env.env import MujicaEnv
 

@@ -11,10 +11,10 @@ command) moves it neither way. Promotion and demotion thus compare like with lik
 is promoted whatever its command, a robot standing still demoted (rule "displacement"). The former
 rule ("tile") promoted at the half tile whatever the command, which under the yaw-rate law an ideal
 tracker could not reach in ~48 % of episodes.
-Rows whose skill is promoted by its goal (recovery: mujica/env/skills.py `standing`, upright near the
-standing posture) go up when the episode ended at the goal, and down otherwise. Past the top level a robot goes to a random level, as Isaac Lab does, so the hardest
-tiles stay populated without everything piling up there. A fraction `rehearse_fraction` of the moving
-robots' episode ends sends the robot to a random level at or below its new one, so the easy tiles the
+Rows whose skill is promoted by its goal (recovery: mujica/skills/recover.py `standing`, upright near
+the standing posture) go up when the episode ended at the goal, and down otherwise. Past the top level a robot goes to a random level, as Isaac Lab does, so the hardest
+tiles stay populated without everything piling up there. A fraction `rehearse_fraction` of the episode
+ends of robots on rehearsing rows (their skill's `rehearses`: moving's) sends the robot to a random level at or below its new one, so the easy tiles the
 evaluation's level 1 is cut from keep being driven at full speed.
 """
 
@@ -40,7 +40,7 @@ class CurriculumConfig(Config):
                               "leaves the spawn area's 1 m half-width untested)")
     promote_time: float = param(0.8, gt=0, le=1, doc="fraction of the episode survived")
     demote_ratio: float = param(0.5, gt=0, le=1, doc="legged_gym: below half the commanded distance")
-    rehearse_fraction: float = param(0.0, ge=0, le=1, doc="moving rows: the share of episode ends sent to a random "
+    rehearse_fraction: float = param(0.0, ge=0, le=1, doc="rehearsing rows (moving's): the share of episode ends sent to a random "
                                      "level at or below the robot's own, so the easy tiles keep being driven at full "
                                      "speed. 0: tried at 0.25 and 0.5 against moving's overshoot on level 1, it did "
                                      "not remove it in 290 iterations (docs/decisions.md, session 9)")
@@ -56,7 +56,7 @@ def commanded_displacement(yaw: torch.Tensor, commands: torch.Tensor, dt: float)
 
 class Curriculum:
     def __init__(self, cfg: CurriculumConfig, row_skills: list[str], row_terrains: list[str], num_envs: int,
-                 num_levels: int, generator: torch.Generator, row_by_goal: list[bool]):
+                 num_levels: int, generator: torch.Generator, row_by_goal: list[bool], row_rehearses: list[bool]):
         self.cfg = cfg
         self.num_levels = num_levels
         self.generator = generator
@@ -66,7 +66,7 @@ class Curriculum:
         top = min(cfg.max_init_level, num_levels) if cfg.enabled else num_levels
         self.levels = torch.randint(0, top, (num_envs,), generator=generator)
         self.by_goal = torch.tensor(row_by_goal)[self.rows]  # promoted by ending at the goal, not by distance
-        self.rehearses = torch.tensor([s == "move" for s in row_skills])[self.rows]
+        self.rehearses = torch.tensor(row_rehearses)[self.rows]
 
     def update(self, env_ids: torch.Tensor, distance: torch.Tensor, commanded_distance: torch.Tensor,
                survived_fraction: torch.Tensor, tile_size: float, at_goal: torch.Tensor) -> None:

@@ -4,9 +4,10 @@ One step: clip the action, turn it into PD targets, then for each of the 4 physi
 the PD torque, clip it to the DC-motor envelope and step the physics; then read the state once,
 compute rewards, costs and terminations, reset finished environments and build observations.
 
-Every robot has one of the three skills (mujica/env/skills.py), fixed by its terrain row (or
+Every robot has one of the registered skills (mujica/skills/), fixed by its terrain row (or
 `EnvConfig.flat_skill` on flat ground): its indicator zeta, its commands, its episode length, its
-reward terms, its costs, its termination rule and its success detector.
+reward terms, its costs, its termination rule, its success detector and its own per-robot state
+(`skill_states`).
 """
 
 from __future__ import annotations
@@ -25,11 +26,11 @@ from mujica.env.config import EnvConfig
 from mujica.env import observations
 from mujica.env.curriculum import Curriculum, commanded_displacement
 from mujica.env.randomization import DomainRandomizer
-from mujica.env.skills import BY_NAME, REGISTRY, SKILLS, per_robot
 from mujica.env.success import SuccessTracker, episode_record
 from mujica.motor import Motor, configure_actuators
 from mujica.sim import ResetState, make_simulator
 from mujica.sim.scene import build_model
+from mujica.skills import REGISTRY, by_name, grid_rows, per_robot
 from mujica.terrain import FlatGround, Ground, Layout, TerrainGrid
 
 # Where a recovery robot is dropped, the ground is sampled over a leg's reach (0.6 m) around it.
@@ -54,7 +55,7 @@ class MujicaEnv(VecEnv):
         if layout is not None:
             self.terrain = layout
         elif cfg.ground == "grid":
-            self.terrain = TerrainGrid(cfg.terrain)
+            self.terrain = TerrainGrid(cfg.terrain, grid_rows(cfg.skills))
         else:
             self.terrain = FlatGround()
         ground = getattr(self.terrain, "ground", None)  # None on the MJCF's plane
@@ -79,28 +80,31 @@ class MujicaEnv(VecEnv):
         return contextlib.nullcontext() if self.device.type == "cpu" else torch.device(self.device)
 
     def _build(self, cfg: EnvConfig) -> None:
+        self.skills = tuple(REGISTRY)  # the skills registered now: a robot's skill is an index into these
+        names = self.skill_names = tuple(s.name for s in self.skills)
         self.generator = torch.Generator(device=self.device).manual_seed(cfg.seed)
         if hasattr(self.terrain, "ground"):
             self.terrain.ground.to(self.device)
         if isinstance(self.terrain, TerrainGrid):
             skills, kinds = zip(*self.terrain.rows)
-            by_goal = [BY_NAME[s].curriculum == "goal" for s in skills]
+            by_goal = [by_name(s).curriculum == "goal" for s in skills]
+            rehearses = [by_name(s).rehearses for s in skills]
             self.curriculum = Curriculum(cfg.curriculum, list(skills), list(kinds), cfg.num_envs,
-                                         len(self.terrain.levels), self.generator, by_goal)
-            row_skill = torch.tensor([SKILLS.index(s) for s in skills])
+                                         len(self.terrain.levels), self.generator, by_goal, rehearses)
+            row_skill = torch.tensor([names.index(s) for s in skills])
             skill = row_skill[self.curriculum.rows]  # training: a robot's skill is its terrain row's
         else:
             self.curriculum = None
-            skill = torch.full((cfg.num_envs,), SKILLS.index(cfg.flat_skill))
+            skill = torch.full((cfg.num_envs,), names.index(cfg.flat_skill))
         self._drop_offsets = DROP_CLEARANCE_POINTS.to(self.device)
         self._down = torch.tensor([0.0, 0.0, -1.0]).expand(cfg.num_envs, 3)
         self.dt = self.sim.dt * cfg.decimation  # policy period, 0.02 s
         self.motor = Motor(cfg.motor, cfg.num_envs, self.device)
         self.randomizer = DomainRandomizer(cfg.randomization, self.sim, self.dt, self.generator)
-        self.success = SuccessTracker(cfg.skills, REGISTRY, skill, self.dt)
+        self.success = SuccessTracker(cfg.skills, self.skills, skill, self.dt)
         self.default_joint_pos = torch.tensor(robot.DEFAULT_JOINT_POS)
         self._trunk = [robot.SEGMENTS.index(s) for s in cfg.terminate_on_contact]
-        self.skill_rewards = {s.name: s.reward_weights(cfg.rewards) for s in REGISTRY}
+        self.skill_rewards = {s.name: s.reward_weights(cfg.skills) for s in self.skills}
         self.cost_names = tuple(terms.COSTS)
         self.assign_skills(skill)
 
@@ -110,11 +114,7 @@ class MujicaEnv(VecEnv):
         self.full_episode = torch.ones(n, dtype=torch.bool)  # runs its skill's whole length from its start
         self.commands = torch.zeros(n, 3)
         self.command_timer = torch.zeros(n)
-        self.climb_velocity_w = torch.zeros(n, 2)  # climbing: the command, fixed in the world frame
-        self.move_direction = torch.zeros(n)  # moving's heading law: the episode's direction of travel in the world
-        self.move_travel = torch.zeros(n, 2)  # ... the world velocity of its travel
-        self.move_heading = torch.full((n,), torch.nan)  # ... the target heading (NaN: a constant yaw rate)
-        self.move_spin = torch.zeros(n)  # ... and that rate
+        self.skill_states = {s.name: s.new_state(n) for s in self.skills if s.new_state is not None}
         self.actions = torch.zeros(n, self.num_actions)
         self.last_actions = torch.zeros_like(self.actions)
         self.at_torque_limit = torch.zeros(n, robot.NUM_JOINTS, dtype=torch.bool)
@@ -127,17 +127,17 @@ class MujicaEnv(VecEnv):
         self.wheel_first_contact = torch.zeros(n, 4, dtype=torch.bool)
         self.episode_start_xy = torch.zeros(n, 2)
         self.start_ground = torch.zeros(n)  # ground height under the spawn point
-        self.pit_depth = torch.zeros(n)  # climbing robots: their pit's depth
         self.commanded_xy = torch.zeros(n, 2)  # world displacement an ideal tracker of the commands would make
         self.at_limit_joint_steps = torch.zeros(n)  # this episode's joint-steps at the DC-motor limit
         self.active_joint_steps = torch.zeros(n)  # ... and with the motors on
-        # without a curriculum: where each robot starts (set_starts) and a command script, if any
+        # without a curriculum: where each robot starts (set_starts), the height of the platform a goal
+        # may need, and a command script, if any
         self.start_xy = torch.zeros(n, 2)
         self.start_yaw = torch.full((n,), torch.nan)  # NaN: a random heading
         self.platform_height = torch.zeros(n)
         self.command_script = None
         self.episode_sums = {
-            f"{s}/{name}": torch.zeros(n) for s in SKILLS for name in (*self.skill_rewards[s], *self.cost_names)
+            f"{s}/{name}": torch.zeros(n) for s in names for name in (*self.skill_rewards[s], *self.cost_names)
         }
         self._read_state()
         self.last_joint_vel = self.joint_vel
@@ -146,27 +146,36 @@ class MujicaEnv(VecEnv):
 
     # --- skill assignment ------------------------------------------------------------------
     def assign_skills(self, skill: torch.Tensor) -> None:
-        """Give every robot a skill (indices into skills.REGISTRY): its episodes, commands, rewards,
+        """Give every robot a skill (indices into `self.skills`): its episodes, commands, rewards,
         costs, termination and success follow it from its next reset on. Training assigns by terrain
         row; evaluation by its task. The indicator zeta is reset to each skill's own value."""
         with self._on_device():
             self._assign_skills(skill)
 
     def _assign_skills(self, skill: torch.Tensor) -> None:
-        cfg = self.cfg
+        cfg, skills = self.cfg, self.skills
         self.skill = skill.to(self.device).long()
-        self.is_skill = {s.name: self.skill == i for i, s in enumerate(REGISTRY)}
-        self.zeta = per_robot(self.skill, [s.config(cfg.skills).indicator for s in REGISTRY])[:, None]
+        self.is_skill = {s.name: self.skill == i for i, s in enumerate(skills)}
+        self.zeta = per_robot(self.skill, [s.config(cfg.skills).indicator for s in skills])[:, None]
         self.max_episode_steps = per_robot(self.skill, [round(s.config(cfg.skills).episode_length_s / self.dt)
-                                                        for s in REGISTRY])
+                                                        for s in skills])
         self.max_episode_length = int(self.max_episode_steps.max())
-        self.passive_steps = per_robot(self.skill, [round(s.passive_s(cfg.skills) / self.dt) for s in REGISTRY])
-        self.terminates_on_trunk = per_robot(self.skill, [s.terminates_on_trunk_contact for s in REGISTRY])
-        self.starts_in_air = per_robot(self.skill, [s.start == "drop" for s in REGISTRY])
-        self.resamples_commands = per_robot(self.skill, [s.resamples_commands for s in REGISTRY])
+        self.passive_steps = per_robot(self.skill, [round(s.passive_s(cfg.skills) / self.dt) for s in skills])
+        self.terminates_on_trunk = per_robot(self.skill, [s.terminates_on_trunk_contact for s in skills])
+        self.starts_in_air = per_robot(self.skill, [s.start == "drop" for s in skills])
+        self.resamples_commands = per_robot(self.skill, [s.resamples_commands for s in skills])
+        # a dropped robot's height above the ground (low, span) and its spread around the tile centre
+        # come from its skill's config (drop_height, spawn_spread); standing robots spread spawn_noise
+        self._drop = per_robot(self.skill, [self._drop_settings(s.config(cfg.skills)) if s.start == "drop"
+                                            else (0.0, 0.0, cfg.init.spawn_noise) for s in skills])
         self._cost_mask = torch.stack(
-            [per_robot(self.skill, [c in s.costs for s in REGISTRY]) for c in self.cost_names], 1).float()
+            [per_robot(self.skill, [c in s.costs for s in skills]) for c in self.cost_names], 1).float()
         self.success.assign(self.skill)
+
+    @staticmethod
+    def _drop_settings(cfg) -> tuple[float, float, float]:
+        low, high = cfg.drop_height
+        return low, high - low, cfg.spawn_spread
 
     def set_starts(self, xy: torch.Tensor, yaw: torch.Tensor | None = None,
                    platform_height: torch.Tensor | None = None) -> None:
@@ -259,7 +268,7 @@ class MujicaEnv(VecEnv):
         # simulation's state means nothing
         cost_applies = (self._cost_mask > 0) & (active & ~diverged)[:, None]
         costs = torch.stack([terms.COSTS[name](self) for name in self.cost_names], 1) * cost_applies
-        for s in SKILLS:
+        for s in self.skill_names:
             for i, name in enumerate(self.cost_names):
                 self.episode_sums[f"{s}/{name}"] += costs[:, i] * self.is_skill[s]
         self.success.update(self)
@@ -294,7 +303,7 @@ class MujicaEnv(VecEnv):
         none for a failed simulation (its state may not even be finite)."""
         values = {}
         reward = torch.zeros(self.num_envs)
-        for s in SKILLS:
+        for s in self.skill_names:
             mask = self.is_skill[s] & ~self.passive & ~self.diverged
             for name, weight in self.skill_rewards[s].items():
                 if name not in values:
@@ -332,7 +341,7 @@ class MujicaEnv(VecEnv):
     def reset_envs(self, env_ids: torch.Tensor) -> None:
         """Start new episodes for env_ids, as each robot's skill starts: "standing" on the ground,
         random yaw, posture near the default, small velocities; "drop" in the air, any orientation,
-        any leg posture (the drop's heights and spread are in the recovery skill's config)."""
+        any leg posture (the drop's heights and spread are in the dropping skill's config)."""
         with self._on_device():
             self._reset_envs(env_ids.to(self.device))
 
@@ -340,36 +349,36 @@ class MujicaEnv(VecEnv):
         n = len(env_ids)
         if n == 0:
             return
-        init, rec = self.cfg.init, self.cfg.skills.recover
+        init = self.cfg.init
         u = lambda *shape: 2.0 * torch.rand(*shape, generator=self.generator) - 1.0  # noqa: E731
         # every draw is made for all n robots, whatever their start: the random stream stays the same
-        recover = self.starts_in_air[env_ids]
+        dropped = self.starts_in_air[env_ids]
         joint_pos = self.default_joint_pos.expand(n, -1) + init.joint_pos_noise * u(n, robot.NUM_JOINTS)
         fallen = self._random_leg_posture(n)
-        joint_pos[:, : robot.NUM_LEG_JOINTS] = torch.where(recover[:, None], fallen, joint_pos[:, : robot.NUM_LEG_JOINTS])
+        joint_pos[:, : robot.NUM_LEG_JOINTS] = torch.where(dropped[:, None], fallen, joint_pos[:, : robot.NUM_LEG_JOINTS])
         joint_pos[:, list(robot.WHEEL_IDS)] = 0.0
         base_pos = torch.zeros(n, 3)
         if self.curriculum is not None:
             rows, levels = self.curriculum.rows[env_ids], self.curriculum.levels[env_ids]
             # dropped robots land anywhere on the tile, on its terrain, not only the flat centre
-            spread = torch.where(recover, rec.spawn_spread, init.spawn_noise)[:, None]
+            spread = self._drop[env_ids, 2:3]
             base_pos[:, :2] = self.terrain.tile_origin(rows, levels) + spread * u(n, 2)
         else:
             base_pos[:, :2] = self.start_xy[env_ids]
-        for i, skill in enumerate(REGISTRY):
+        for i, skill in enumerate(self.skills):
             if skill.on_reset is not None:
                 skill.on_reset(self, env_ids, self.skill[env_ids] == i)
         ground = self.terrain.height(base_pos[:, :2])
-        # recovery: clear of the highest ground within a leg's reach, whatever the orientation
+        # dropped: clear of the highest ground within a leg's reach, whatever the orientation
         reach = self.terrain.height(base_pos[:, None, :2] + self._drop_offsets).amax(1)
-        drop = rec.drop_height[0] + (rec.drop_height[1] - rec.drop_height[0]) * torch.rand(n, generator=self.generator)
-        base_pos[:, 2] = torch.where(recover, reach + drop, ground + init.base_height)
+        drop = self._drop[env_ids, 0] + self._drop[env_ids, 1] * torch.rand(n, generator=self.generator)
+        base_pos[:, 2] = torch.where(dropped, reach + drop, ground + init.base_height)
         tumbled = rotations.random_quat(n, self.generator)
         yaw = torch.pi * u(n)
         if self.curriculum is None:
             yaw = torch.where(torch.isnan(self.start_yaw[env_ids]), yaw, self.start_yaw[env_ids])
-        quat = torch.where(recover[:, None], tumbled, rotations.from_yaw(yaw))
-        velocity = torch.where(recover[:, None], 0.0, init.base_vel_noise)
+        quat = torch.where(dropped[:, None], tumbled, rotations.from_yaw(yaw))
+        velocity = torch.where(dropped[:, None], 0.0, init.base_vel_noise)
         state = ResetState(
             base_pos=base_pos,
             base_quat=quat,
@@ -379,7 +388,7 @@ class MujicaEnv(VecEnv):
             base_ang_vel=velocity * u(n, 3),
         )
         self.sim.reset(env_ids, state)
-        self._untangle(env_ids, recover, state)
+        self._untangle(env_ids, dropped, state)
         self.randomizer.reset(env_ids)
         self.success.reset(env_ids)
         self.episode_start_xy[env_ids] = base_pos[:, :2]
@@ -415,7 +424,7 @@ class MujicaEnv(VecEnv):
             self.sim.reset(env_ids[rows], ResetState(*(getattr(state, f.name)[rows] for f in dataclasses.fields(state))))
 
     def _resample_commands(self, env_ids: torch.Tensor) -> None:
-        """New commands for env_ids from each robot's skill's sampler (skills.REGISTRY), or from the
+        """New commands for env_ids from each robot's skill's sampler, or from the
         command script when one is set."""
         n = len(env_ids)
         if n == 0:
@@ -425,7 +434,7 @@ class MujicaEnv(VecEnv):
             return
         skill = self.skill[env_ids]
         commands = torch.zeros(n, 3)
-        for i, s in enumerate(REGISTRY):
+        for i, s in enumerate(self.skills):
             mine = skill == i
             commands = torch.where(mine[:, None], s.commands(self, env_ids, mine), commands)
         self.commands[env_ids] = commands
@@ -439,7 +448,7 @@ class MujicaEnv(VecEnv):
         if self.command_script is not None:
             self.command_script(self)
             return
-        for i, s in enumerate(REGISTRY):
+        for i, s in enumerate(self.skills):
             if s.follow_commands is not None:
                 ids = (self.skill == i).nonzero().flatten()
                 if len(ids):
@@ -462,7 +471,7 @@ class MujicaEnv(VecEnv):
         """(N,) bool: each robot at its skill's curriculum goal now (its success goal unless the skill
         names another: recovery's leaves out the steadiness that exploration noise rules out)."""
         at_goal = self.success.at_goal
-        for i, s in enumerate(REGISTRY):
+        for i, s in enumerate(self.skills):
             if s.curriculum_goal is not None:
                 at_goal = torch.where(self.skill == i, s.curriculum_goal(self), at_goal)
         return at_goal
@@ -497,6 +506,16 @@ class MujicaEnv(VecEnv):
         for name in self._PARTS:
             if getattr(self, name) is not None:
                 yield name, getattr(self, name)
+        for name, state in self.skill_states.items():
+            yield f"skill:{name}", state
+
+    def _former_key(self, key: str) -> str:
+        """A checkpoint key of the time skills' state lived on the env ('env.climb_velocity_w') -> today's."""
+        part, name = key.split(".", 1)
+        for skill, state in self.skill_states.items():
+            if part == "env" and name in getattr(state, "FORMER", {}):
+                return f"skill:{skill}.{state.FORMER[name]}"
+        return key
 
     def state_dict(self) -> dict:
         """Everything that evolves, so training continues exactly: the simulation, every tensor (and
@@ -515,7 +534,7 @@ class MujicaEnv(VecEnv):
     def load_state_dict(self, state: dict) -> None:
         parts = dict(self._stateful())
         for key, value in state["tensors"].items():
-            part, name = key.split(".", 1)
+            part, name = self._former_key(key).split(".", 1)
             if part not in parts or not hasattr(parts[part], name):
                 raise ValueError(f"environment checkpoint holds '{key}', which this environment does not have")
             setattr(parts[part], name, {k: v.clone() for k, v in value.items()} if isinstance(value, dict) else value.clone())
@@ -535,7 +554,7 @@ class MujicaEnv(VecEnv):
         if len(done_ids) == 0:
             return log
         steps = self.episode_length_buf.float().clamp(min=1.0)
-        for i, s in enumerate(SKILLS):
+        for i, s in enumerate(self.skill_names):
             mine = episodes["skill"] == i
             ids = done_ids[mine]
             if len(ids) == 0:

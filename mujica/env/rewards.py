@@ -1,13 +1,16 @@
 """Reward terms and constraint costs: small named functions of the environment's state.
 
-Each reward takes the env and returns (N,) per-step values for every robot; a skill's reward config
-(`RewardConfig.move`, `.climb`, `.recover`) holds a weight of the same name for each term that skill
-uses, and the environment applies it to that skill's robots only. Costs are the paper's constraints
-(Table I), per step, unweighted: P3O uses them; each skill (mujica/env/skills.py) lists the costs it pays.
+Each reward takes the env and returns (N,) per-step values for every robot; `REWARDS` registers it
+by name with its sign, and every skill's config (`EnvConfig.skills.<skill>.rewards`) has a weight of
+that name, applied to that skill's robots only. A new term is one function and one `register` call
+(and a weight in the skills that use it). Costs are the paper's constraints (Table I), per step,
+unweighted: P3O uses them; each skill (mujica/skills/) lists the costs it pays.
 """
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import torch
@@ -103,14 +106,31 @@ def base_lin_vel_xy(env: "MujicaEnv") -> torch.Tensor:
     return env.base_lin_vel_b[:, :2].square().sum(1)
 
 
-REWARDS = {
-    f.__name__: f
-    for f in (
-        track_lin_vel, track_ang_vel, lin_vel_z, ang_vel_xy, flat_orientation,
-        joint_torques, joint_acc, action_rate, leg_pose, wheel_air_time, termination,
-        upright, stand_pose, base_lin_vel_xy, torque_excess,
-    )
-}
+@dataclasses.dataclass(frozen=True)
+class Term:
+    fn: Callable[["MujicaEnv"], torch.Tensor]
+    sign: int  # +1: a reward, its weights >= 0; -1: a penalty, its weights <= 0
+
+    def __call__(self, env: "MujicaEnv") -> torch.Tensor:
+        return self.fn(env)
+
+
+REWARDS: dict[str, Term] = {}  # by name, in the order every skill's terms are summed
+
+
+def register(fn: Callable[["MujicaEnv"], torch.Tensor], sign: int) -> Callable:
+    """Add a reward term named as its function (summed after those registered before)."""
+    if fn.__name__ in REWARDS or sign not in (1, -1):
+        raise ValueError(f"reward term '{fn.__name__}': registered already, or a sign other than +1 / -1")
+    REWARDS[fn.__name__] = Term(fn, sign)
+    return fn
+
+
+for _fn, _sign in ((track_lin_vel, 1), (track_ang_vel, 1), (lin_vel_z, -1), (ang_vel_xy, -1),
+                   (flat_orientation, -1), (upright, 1), (stand_pose, 1), (joint_torques, -1), (joint_acc, -1),
+                   (action_rate, -1), (leg_pose, -1), (wheel_air_time, 1), (termination, -1),
+                   (base_lin_vel_xy, -1), (torque_excess, -1)):
+    register(_fn, _sign)
 
 
 def dc_motor(env: "MujicaEnv") -> torch.Tensor:
@@ -127,4 +147,4 @@ def collision(env: "MujicaEnv") -> torch.Tensor:
     return env.contact[:, ids].sum(1).float()
 
 
-COSTS = {f.__name__: f for f in (dc_motor, collision)}  # which skills pay which: skills.REGISTRY (paper Table I)
+COSTS = {f.__name__: f for f in (dc_motor, collision)}  # which skills pay which: each skill's `costs` (paper Table I)

@@ -1,14 +1,14 @@
 """Success as the paper defines it (Sec. V-B), written once: training's logs, the curriculum's goal
 test and `mujica eval` all read it from here.
 
-Goals are pure functions of named state tensors (tests build the states by hand); `standing(env)` and
-`on_platform(env)` feed them from the environment. `SuccessTracker` follows the goals through an
+Goals are pure functions of named state tensors (tests build the states by hand); each skill feeds its
+own from the environment (mujica/skills/: recovery's `standing`, climbing's `on_platform`). `SuccessTracker` follows the goals through an
 episode and says at its end whether it succeeded:
 
-- moving ("maintaining a 1 m/s target velocity for 20 s"): the episode runs its full length with no
-  base collision, and "holds" the velocity: the mean planar speed error |v_cmd - v| over the steps
-  after the first `MoveSkill.success_settle_s` (1 s: the start from rest) is at most
-  `MoveSkill.success_tolerance` (0.25 m/s, a quarter of the command);
+- moving ("maintaining a 1 m/s target velocity for 20 s"), or any skill without a goal: the episode
+  runs its full length with no base collision, and "holds" the velocity: the mean planar speed error
+  |v_cmd - v| over the steps after the first `success_settle_s` (moving's 1 s: the start from rest) is
+  at most its `success_tolerance` (0.25 m/s, a quarter of the command);
 - climbing ("onto the platform within 3 s and maintaining stability"): on the platform - the ground
   under the base at the rim's height, upright, trunk clear - for `success_hold_s` without a break,
   that stretch begun within `success_within_s` of the episode start (in training, of the moment
@@ -27,13 +27,11 @@ from typing import TYPE_CHECKING
 
 import torch
 
-from mujica import robot
 from mujica.env.rewards import tilt
 
 if TYPE_CHECKING:
-    from mujica.env.config import SkillsConfig
     from mujica.env.env import MujicaEnv
-    from mujica.env.skills import Skill
+    from mujica.skills import Skill, SkillsConfig
 
 
 # --- goals as functions of the state -----------------------------------------------------------------
@@ -50,28 +48,6 @@ def is_on_platform(ground_under_base: torch.Tensor, rim_height: torch.Tensor, pr
     """(N,) bool: the ground under the base is at least rim_height (the platform's top less a margin),
     the base is upright and the trunk touches nothing. rim_height NaN: no platform, never."""
     return (ground_under_base >= rim_height) & (tilt(projected_gravity) < upright_angle) & ~trunk_contact
-
-
-def standing(env: "MujicaEnv", steady: bool = True) -> torch.Tensor:
-    """Recovery's goal; `steady=False` leaves out the |w| test: the recovery curriculum's "within a
-    certain range of the standard standing posture" (paper Sec. V-A), fair to training's sampled actions."""
-    rec = env.cfg.skills.recover
-    legs = robot.NUM_LEG_JOINTS
-    return is_standing(env.projected_gravity, env.joint_pos[:, :legs] - env.default_joint_pos[:legs],
-                       env.base_ang_vel_b, upright_angle=env.cfg.rewards.upright_angle,
-                       pose_tolerance=rec.pose_tolerance, max_ang_vel=rec.max_ang_vel if steady else torch.inf)
-
-
-def in_standing_pose(env: "MujicaEnv") -> torch.Tensor:
-    return standing(env, steady=False)
-
-
-def on_platform(env: "MujicaEnv") -> torch.Tensor:
-    """Out of the pit: the platform's top is the spawn ground plus the pit depth (its wall height)."""
-    rim = env.start_ground + env.pit_depth - env.cfg.skills.climb.platform_margin
-    rim = torch.where(env.pit_depth > 0, rim, torch.nan)
-    return is_on_platform(env.terrain.height(env.base_pos[:, :2]), rim, env.projected_gravity, env.trunk_contact,
-                          upright_angle=env.cfg.rewards.upright_angle)
 
 
 # --- the tracker ---------------------------------------------------------------------------------------
@@ -96,7 +72,9 @@ class SuccessTracker:
         self.speed_error_steps = torch.zeros(n)
         self.delay_s = torch.zeros(n)  # per episode: when its success window opens (climbing: near the wall)
         self.at_goal = torch.zeros(n, dtype=torch.bool)
-        self.settle_steps = round(cfg.move.success_settle_s / dt)
+        # every robot's tracking error skips the velocity-tracking skill's settling: one clock for all records
+        trackers = [s.config(cfg) for s in registry if s.goal is None]
+        self.settle_steps = round(trackers[0].success_settle_s / dt) if trackers else 0
         self.assign(skill)
 
     def assign(self, skill: torch.Tensor) -> None:
@@ -106,6 +84,8 @@ class SuccessTracker:
         self.hold_steps = torch.round(torch.tensor(hold) / self.dt).long().clamp(min=1)[skill]
         self.start_by_s = torch.tensor(start_by)[skill]
         self.tracks_velocity = torch.tensor([s.goal is None for s in self.registry])[skill]
+        self.tolerance = torch.tensor([s.config(self.cfg).success_tolerance if s.goal is None else 0.0
+                                       for s in self.registry])[skill]
 
     def reset(self, env_ids: torch.Tensor) -> None:
         self.streak[env_ids] = 0
@@ -161,7 +141,7 @@ class SuccessTracker:
         """Whether the episodes of env_ids, ending now, succeeded. ran_full_length: each reached its
         last step with no base collision (moving's first condition)."""
         error = self.tracking_error(env_ids)
-        moved = ran_full_length & (error <= self.cfg.move.success_tolerance)  # NaN compares False
+        moved = ran_full_length & (error <= self.tolerance[env_ids])  # NaN compares False
         return torch.where(self.tracks_velocity[env_ids], moved, self.reached[env_ids])
 
 

@@ -14,7 +14,7 @@ import dataclasses
 import time
 
 from mujica.config import ConfigError, check_output_file
-from mujica.env.skills import SKILLS
+from mujica.skills import SKILLS
 from mujica.evaluate.run import EvalConfig, check_selector, make_task_env
 from mujica.evaluate.switching import ChoiceLog
 from mujica.evaluate.tasks import TASK, check_tasks, training_level
@@ -67,7 +67,7 @@ def _episode(policy_path: str, task: str, level: int, out: str | None = None, vi
     choices = ChoiceLog()
     every = frame_every(env.dt, fps)
     steps = env.max_episode_length if seconds is None else round(seconds / env.dt)
-    skill_of = {round(getattr(env.cfg.skills, s).indicator, 6): s for s in SKILLS}
+    skill_of = {round(cfg.indicator, 6): s for s, cfg in env.cfg.skills.items()}
     view = env.view_model()  # the task's every box, coloured by height: its edges show
     recorder = VideoRecorder(view, out, width=width, height=height, fps=fps) if out else None
     handle = data = None
@@ -87,7 +87,7 @@ def _episode(policy_path: str, task: str, level: int, out: str | None = None, vi
                 chosen = chooser.indicator(skill)
                 if not result:  # the episode the result is of, motors on
                     on = env.episode_length_buf >= env.passive_steps
-                    choices.add(skill, on, fallen(env), on if TASK[task].skill == "climb" else None)
+                    choices.add(skill, on, fallen(env), on if TASK[task].climbing_command else None)
             zeta = float(env.zeta[0, 0] if chosen is None else chosen[0])
             c = env.commands[0].tolist()
             lines = [f"{task}  level {level} (training {training_level(level)})",

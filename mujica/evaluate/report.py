@@ -22,6 +22,7 @@ from mujica.config import ConfigError, check_output_dir
 from mujica.evaluate import torque_speed
 from mujica.evaluate.folder import same_policy
 from mujica.output import staged_set
+from mujica.skills import SKILLS
 
 FORMAT, SCHEMA = "mujica-eval", 1
 LEVELS = range(1, 11)
@@ -433,7 +434,7 @@ def _response(r: dict | None) -> str:
 
 
 def _chosen(choice: dict | None) -> str:
-    return DASH if not choice else " / ".join(_pct(choice.get(s)) for s in ("move", "climb", "recover"))
+    return DASH if not choice else " / ".join(_pct(choice.get(s)) for s in SKILLS)
 
 
 def _selector_name(record: dict) -> str:
@@ -464,14 +465,14 @@ def _selector_section(evals: list[Evaluation]) -> str | None:
     if not rows:
         return None
     note = ("Counted over the robot-steps with the motors on, in each robot's measured episode. *Chosen*: "
-            "share of them choosing move / climb / recover. *Switches*: changes of the chosen skill from one "
+            f"share of them choosing {' / '.join(SKILLS)}. *Switches*: changes of the chosen skill from one "
             "step to the next, per episode and per second (the choice is not smoothed). *Falls → recover*: "
             "for each fall onset (tilt over 1 rad or the base on the ground, after a step upright; or still "
             "down when a dropped robot's passive fall ends), the share answered by choosing recover within "
             "the time, and the median delay (never: not chosen before the robot was up again or its "
             "episode ended, in half the falls or more). *Climbing command → climb*: the same from the start "
             "of a climbing command at the wall.")
-    header = ["Policy", "Selector", "Where", "Chosen (move / climb / recover)", "Switches / episode", "Switches / s",
+    header = ["Policy", "Selector", "Where", f"Chosen ({' / '.join(SKILLS)})", "Switches / episode", "Switches / s",
               "Falls → recover", "Climbing command → climb"]
     return "## Skill selector: choices, switching and responses\n\n" + note + "\n\n" + _table(header, rows)
 

@@ -40,6 +40,7 @@ from mujica.evaluate.switching import ChoiceLog
 from mujica.learn.policy import SIM_DT, Policy, load_policy, policy_env_config, policy_fingerprint
 from mujica.learn.selector import Selector, check_pairing, fallen, load_selector
 from mujica.output import staged_set
+from mujica.skills import SKILLS, by_name
 
 RESULTS_FORMAT, RESULTS_SCHEMA = "mujica-eval", 1
 EVAL_SEED_BASE = 1000  # evaluation seed s runs environment seed 1000 + s: apart from training's seeds
@@ -81,14 +82,14 @@ def env_config(spec: dict, cfg: EvalConfig, task, num_envs: int, seed: int) -> E
     """The environment a policy was trained for, from its specification; training's randomization."""
     env = policy_env_config(spec, EnvConfig(num_envs=num_envs, seed=EVAL_SEED_BASE + seed, backend=cfg.backend,
                                             num_threads=cfg.num_threads))
-    if task.skill == "climb":
-        env = env.override(f"skills.climb.episode_length_s={cfg.task.climb_episode_s}")
+    if task.episode_s is not None:
+        env = env.override(f"skills.{task.skill}.episode_length_s={task.episode_s(cfg.task)}")
     return env
 
 
 def episode_steps(spec: dict, cfg: EvalConfig, task) -> int:
     env = env_config(spec, cfg, task, 1, 0)
-    return round(getattr(env.skills, task.skill).episode_length_s / (env.decimation * SIM_DT))
+    return round(env.skills[task.skill].episode_length_s / (env.decimation * SIM_DT))
 
 
 class _Estimates:
@@ -117,7 +118,6 @@ def make_task_env(spec: dict, task, cfg: EvalConfig, seed: int):
     """(env, lane of each robot, first observations): cfg.robots robots per level of cfg on the
     task's layout, placed, given the task's skill and command script."""
     from mujica.env import MujicaEnv
-    from mujica.env.skills import SKILLS
 
     levels = task.levels(cfg.levels)
     n = cfg.robots * len(levels)
@@ -154,7 +154,7 @@ def run_task(policy_path: str, spec: dict, task, cfg: EvalConfig, seed: int, pro
         if selector is not None:
             skill = selector(obs)
             zeta = selector.indicator(skill)
-            choices.add(skill, motors_on, fallen(env), motors_on if task.skill == "climb" else None)
+            choices.add(skill, motors_on, fallen(env), motors_on if task.climbing_command else None)
         actions = policy(obs, skill_indicator=zeta)
         if estimates is not None:
             estimates.add(policy.last_estimate, env, motors_on.cpu())
@@ -220,7 +220,7 @@ def summarize_cells(task: str, levels: list[int], runs: list[dict]) -> list[dict
                 for name in ("velocity", "correct", "wheel", "count"):
                     est[name] += float(getattr(e, name)[mine].sum())
         pooled = {key: torch.cat(v) for key, v in pooled.items()}
-        moving = TASK[task].skill == "move"
+        moving = by_name(TASK[task].skill).goal is None  # the velocity tracking rule: its error is reported
         cells.append({
             "task": task, "level": level,
             "success": round(float(np.mean(per_seed)), 6),

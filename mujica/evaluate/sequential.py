@@ -34,12 +34,12 @@ from tqdm import tqdm
 from mujica import robot
 from mujica.config import ConfigError, check_output_dir
 from mujica.env.rewards import tilt
-from mujica.env.skills import SKILLS
+from mujica.skills import SKILLS
 from mujica.env.success import is_on_platform, is_standing
 from mujica.evaluate.folder import check_out
 from mujica.evaluate.run import EvalConfig, check_selector, env_config, policy_record, selector_record
 from mujica.evaluate.switching import ChoiceLog, choice_shares
-from mujica.evaluate.tasks import LEAD, TASK, climb_commands, move_commands, training_level
+from mujica.evaluate.tasks import LEAD, TASK, training_level
 from mujica.learn.policy import load_policy
 from mujica.learn.selector import fallen, load_selector
 from mujica.output import staged_set
@@ -158,7 +158,7 @@ def run_sequential(policy_path: str, out_dir: str, episodes: int = 100, indicato
 
     def script(env) -> None:
         s = clock.stage.clamp(0, 2).to(env.device)[:, None]
-        move, climb = move_commands(env, t), climb_commands(env, t)
+        move, climb = TASK["stairs_moving"].commands(env, t), TASK["platform_climbing"].commands(env, t)
         env.commands[:] = torch.where(s == 1, move, torch.where(s == 2, climb, 0.0))
 
     env.command_script = script

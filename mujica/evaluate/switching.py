@@ -26,10 +26,9 @@ import math
 
 import torch
 
-from mujica.env.skills import SKILLS
+from mujica.skills import CLIMB, RECOVER, SKILLS  # the selector answers falls with recovery, the wall with climbing
 
 RESPONSE_S = 0.5  # s: the "within half a second"
-RECOVER, CLIMB = SKILLS.index("recover"), SKILLS.index("climb")
 
 
 def onsets(mask: torch.Tensor) -> torch.Tensor:

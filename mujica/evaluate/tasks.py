@@ -1,55 +1,54 @@
-"""The paper's five evaluation tasks (Sec. V-B) as layouts, starts and command scripts.
+"""The evaluation tasks (the paper's five, Sec. V-B, and flat tracking) as layouts, starts and
+command scripts. Each skill contributes its own (mujica/skills/task.py `Task`, in its module):
 
-Evaluation level L in 1..10 is training level 2 L (the paper: "level gaps doubled relative to
-training"). One environment runs one task at every requested level: one lane per level, all robots
-of a level on its lane (robots in a batch never touch each other, so they can share it).
-
-- stairs moving: a lane of flights 8 treads up, a 1.5 m landing, 8 treads down, a landing, ... for
-  more than the 20 m a 1 m/s robot covers in 20 s. Up and down both: training has both rows, and 20 m
-  of stairs one way would be a 15 m tower.
-- slope moving: 6 m up, a 1.5 m top, 6 m down, a 1.5 m bottom, ... (grade 5 % to 50 %).
-- stairs recovery / slope recovery: the robot dropped (random orientation and leg posture, motors off
-  for the 2 s fall) over a 12-tread flight / a 4 m slope, at a random point along it.
-- platform climbing: a flat floor, then a wall as high as the training pit of that level
-  (pit_depth: 0.15 m to 1.05 m) and the platform; the robot starts facing the wall, its base
-  `climb_start_distance` from it, so the 3 s measure the climb, not the approach.
-
+- stairs moving / slope moving: lanes of stairs or slopes up and down, the robot commanded along
+  them (`move_speed`, fixed in the world, with a heading hold on the lane's direction);
+- stairs recovery / slope recovery: the robot dropped over a flight / a slope;
+- platform climbing: a wall as high as the training pit of that level, the robot starting
+  `climb_start_distance` from it, commanded at it (`climb_speed`);
 - flat tracking (not the paper's; what a user asks of a moving robot): flat ground, each robot one
-  constant body-frame command of FLAT_COMMANDS for 20 s - stand still, 1 m/s forward and backwards,
-  0.5 m/s forward, 0.5 m/s to either side, 1 rad/s yaw either way, and one combined - under moving's
-  success rule, the planar error and the yaw-rate error reported per command; under the zero command
-  the planar error is the robot's drift. One level: the ground has none.
+  constant body-frame command of FLAT_COMMANDS for 20 s under moving's success rule, the planar and
+  yaw-rate errors reported per command; one level: the ground has none.
 
-Commands are a fixed script: moving, `move_speed` along the lane, fixed in the world, with a heading
-hold on the lane's direction (wz = heading_gain * heading error, legged_gym's heading command);
-climbing, `climb_speed` towards the wall, fixed in the world as in training; recovery, none; flat
-tracking, its table, as a joystick gives them.
+One environment runs one task at every requested level: one lane per level, all robots of a level on
+its lane (robots in a batch never touch each other, so they can share it). Evaluation level L is
+training level 2 L.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 
 import torch
 
-from mujica import rotations
 from mujica.config import Config, ConfigError, param
-from mujica.terrain import EDGES, STEP_WIDTH, Feature, Layout, pit_depth
+from mujica.skills import REGISTRY
+from mujica.skills.move import FLAT_COMMANDS, flat_command_index  # noqa: F401 - flat tracking's table, reported by run
+from mujica.skills.task import LEAD, Task, training_level  # noqa: F401
+from mujica.terrain import EDGES, Layout
 
-TASKS = ("stairs_moving", "slope_moving", "stairs_recovery", "slope_recovery", "platform_climbing", "flat_tracking")
-# flat tracking's commands, (vx, vy, wz) in the body frame: robot k of a level gets command k % 9
-FLAT_COMMANDS = (("stand", (0.0, 0.0, 0.0)), ("forward", (1.0, 0.0, 0.0)), ("backwards", (-1.0, 0.0, 0.0)),
-                 ("forward_slow", (0.5, 0.0, 0.0)), ("left", (0.0, 0.5, 0.0)), ("right", (0.0, -0.5, 0.0)),
-                 ("yaw_left", (0.0, 0.0, 1.0)), ("yaw_right", (0.0, 0.0, -1.0)), ("combined", (0.5, 0.3, 0.5)))
-FLAT_LANE = (40.0, 24.0)  # m: 20 m of 1 m/s either way from the middle, 10 m of 0.5 m/s sideways
+
+class _Tasks(Mapping):
+    """{name: Task} of the registered skills' tasks, in the evaluation's order: a live view."""
+
+    def _now(self) -> dict[str, Task]:
+        return {t.name: t for t in sorted((t for s in REGISTRY for t in s.tasks), key=lambda t: t.order)}
+
+    def __getitem__(self, name: str) -> Task:
+        return self._now()[name]
+
+    def __iter__(self):
+        return iter(self._now())
+
+    def __len__(self) -> int:
+        return len(self._now())
+
+
+TASK: Mapping[str, Task] = _Tasks()
+TASKS = tuple(TASK)  # the evaluation's default tasks: the built-in skills', the paper's Fig. 6 order first
 EVAL_LEVELS = tuple(range(1, 11))
-LEAD = 1.5  # m of flat ground before a lane's first feature
 LAYOUT_CELL = 0.1  # m, the layouts' cells (mujica.terrain.Layout's horizontal_scale)
-
-
-def training_level(eval_level: int) -> int:
-    """The training level of an evaluation level: the gaps doubled."""
-    return 2 * eval_level
 
 
 @dataclasses.dataclass
@@ -77,65 +76,11 @@ class TaskConfig(Config):
                               f"layout's {LAYOUT_CELL} m cells (a lane's walls stand on cell edges)")
 
 
-@dataclasses.dataclass(frozen=True)
-class Task:
-    name: str
-    skill: str  # the skill registry's name of the skill this task tests
-    terrain: str  # the training terrain it resembles (report labels)
-
-    def lane(self, level: int) -> list[Feature]:
-        """The lane of evaluation level `level`."""
-        t = training_level(level)
-        if self.name == "stairs_moving":
-            flight = 8 * STEP_WIDTH
-            cycle = [Feature("stairs_up", flight, t), Feature("flat", 1.5),
-                     Feature("stairs_down", flight, t), Feature("flat", 1.5)]
-            return [Feature("flat", LEAD), *cycle * 3]
-        if self.name == "slope_moving":
-            cycle = [Feature("slope_up", 6.0, t), Feature("flat", 1.5), Feature("slope_down", 6.0, t), Feature("flat", 1.5)]
-            return [Feature("flat", LEAD), *cycle * 2]
-        if self.name == "stairs_recovery":
-            return [Feature("flat", LEAD), Feature("stairs_up", 12 * STEP_WIDTH, t), Feature("flat", 1.5)]
-        if self.name == "slope_recovery":
-            return [Feature("flat", LEAD), Feature("slope_up", 4.0, t), Feature("flat", 1.5)]
-        if self.name == "flat_tracking":
-            return [Feature("flat", FLAT_LANE[0])]
-        return [Feature("flat", 3.0), Feature("step", height=self.platform_height(level)), Feature("flat", 3.0)]
-
-    def levels(self, requested) -> list[int]:
-        """The evaluation levels this task runs of those requested: flat tracking has one."""
-        return [1] if self.name == "flat_tracking" else list(requested)
-
-    def lane_width(self, cfg: TaskConfig) -> float:
-        return FLAT_LANE[1] if self.name == "flat_tracking" else cfg.lane_width
-
-    def platform_height(self, level: int) -> float:
-        """m; 0 for a task without a platform."""
-        return pit_depth(training_level(level)) if self.name == "platform_climbing" else 0.0
-
-    def start_distance(self, level: int, n: int, cfg: TaskConfig, generator: torch.Generator) -> torch.Tensor:
-        """(n,) distances along the lane where robots start (dropped robots: over the feature)."""
-        u = torch.rand(n, generator=generator)
-        if self.name.endswith("_moving"):
-            return LEAD - 1.0 + 0.5 * u  # on the lead, the first feature 0.5-1 m ahead
-        if self.name.endswith("_recovery"):
-            length = self.lane(level)[1].length
-            return LEAD + 0.5 + (length - 1.0) * u  # over the flight or slope, half a metre from its ends
-        if self.name == "flat_tracking":
-            return torch.full((n,), FLAT_LANE[0] / 2)
-        return torch.full((n,), 3.0 - cfg.climb_start_distance)
-
-
-TASK = {name: Task(name, skill, terrain) for name, skill, terrain in (
-    ("stairs_moving", "move", "stairs"), ("slope_moving", "move", "slope"), ("stairs_recovery", "recover", "stairs"),
-    ("slope_recovery", "recover", "slope"), ("platform_climbing", "climb", "pit"), ("flat_tracking", "move", "flat"))}
-
-
 def check_tasks(tasks, levels) -> None:
     """One line naming what is wrong with the requested tasks and levels."""
     unknown = [t for t in tasks if t not in TASK]
     if unknown:
-        raise ConfigError(f"unknown task '{unknown[0]}' (tasks: {', '.join(TASKS)})")
+        raise ConfigError(f"unknown task '{unknown[0]}' (tasks: {', '.join(TASK)})")
     odd = [lv for lv in levels if lv not in EVAL_LEVELS]
     if odd:
         raise ConfigError(f"evaluation level {odd[0]} is outside 1-10")
@@ -158,49 +103,18 @@ def place_robots(task: Task, levels: list[int], robots: int, layout: Layout, cfg
     lane = torch.arange(len(levels)).repeat_interleave(robots)
     distance = torch.cat([task.start_distance(level, robots, cfg, generator) for level in levels])
     xy = layout.point(lane, distance)
-    if task.skill == "recover":
+    if task.drop_lateral:
         xy[:, 1] += cfg.drop_lateral * (2.0 * torch.rand(len(xy), generator=generator) - 1.0)
     platform = torch.tensor([task.platform_height(level) for level in levels]).repeat_interleave(robots)
     return {"xy": xy, "yaw": torch.zeros(len(xy)), "platform_height": platform, "lane": lane}
 
 
-def _towards_x(env, speed: float) -> torch.Tensor:
-    """(N, 3): `speed` along world +x (the lanes' direction) in each robot's body frame, wz = 0."""
-    heading = rotations.yaw(env.base_quat)
-    v = torch.full_like(heading, speed)
-    return torch.stack([torch.cos(heading) * v, -torch.sin(heading) * v, torch.zeros_like(heading)], 1)
-
-
-def move_commands(env, cfg: TaskConfig) -> torch.Tensor:
-    """(N, 3): move_speed along the lane (+x) whatever the heading (moving is omnidirectional), and
-    the heading held towards it."""
-    commands = _towards_x(env, cfg.move_speed)
-    heading = rotations.yaw(env.base_quat)
-    commands[:, 2] = (cfg.heading_gain * torch.atan2(torch.sin(-heading), torch.cos(-heading))).clamp(-1.0, 1.0)
-    return commands
-
-
-def climb_commands(env, cfg: TaskConfig) -> torch.Tensor:
-    """(N, 3): climb_speed towards +x (the wall) fixed in the world, as training's climbing commands."""
-    return _towards_x(env, cfg.climb_speed)
-
-
-def flat_command_index(robots: int, levels: int) -> torch.Tensor:
-    """(robots x levels,) which of FLAT_COMMANDS each robot of a flat-tracking run gets (level-major)."""
-    return (torch.arange(robots) % len(FLAT_COMMANDS)).repeat(levels)
-
-
 def command_script(task: Task, cfg: TaskConfig, robots: int = 0, levels: int = 1):
-    """The env's command script for `task` (env.command_script): sets every robot's commands. Flat
-    tracking's needs the robots per level and the levels (its commands are by robot)."""
-    if task.name == "flat_tracking":
-        table = torch.tensor([c for _, c in FLAT_COMMANDS])[flat_command_index(robots, levels)]
-
-        def constant(env) -> None:
-            env.commands[:] = table.to(env.commands.device)
-        return constant
-    commands = {"move": move_commands, "climb": climb_commands}.get(task.skill)
+    """The env's command script for `task` (env.command_script): sets every robot's commands. A task
+    whose commands are by robot (flat tracking's) needs the robots per level and the levels."""
+    if task.script is not None:
+        return task.script(cfg, robots, levels)
 
     def script(env) -> None:
-        env.commands[:] = 0.0 if commands is None else commands(env, cfg)
+        env.commands[:] = 0.0 if task.commands is None else task.commands(env, cfg)
     return script

@@ -10,7 +10,7 @@ import torch
 from mujica.config import Config, ConfigError, check_device_name, nested, param
 from mujica.env.config import EnvConfig
 from mujica.env.rewards import COSTS
-from mujica.env.skills import SKILLS
+from mujica.skills import SKILLS
 from mujica.learn.estimator import EstimatorConfig
 from mujica.learn.p3o import P3OConfig, PPOConfig
 

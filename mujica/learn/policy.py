@@ -138,7 +138,7 @@ def policy_spec(env: EnvConfig, *, algo: str, actor_hidden_dims, estimator: Esti
         "control_dt": env.decimation * 0.005,
         "commands": env.commands.to_dict(),  # the range it was trained on: what a deploy script may ask
         "randomization": env.randomization.to_dict(),  # what the evaluation reproduces
-        "skill_indicators": {"move": s.move.indicator, "climb": s.climb.indicator, "recover": s.recover.indicator},
+        "skill_indicators": {name: cfg.indicator for name, cfg in s.items()},
         "actor_hidden_dims": list(actor_hidden_dims),
         "estimator": estimator.to_dict() if estimator else None,
     }

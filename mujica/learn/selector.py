@@ -36,10 +36,10 @@ from tqdm import tqdm
 from mujica import robot
 from mujica.config import Config, ConfigError, JobError, check_device_name, nested, param
 from mujica.env import observations
-from mujica.env.config import ClimbRewards, EnvConfig, MoveRewards, RecoverRewards, SkillRewards
+from mujica.env.config import EnvConfig
 from mujica.env.rewards import tilt
-from mujica.env.skills import MOVE, RECOVER, SKILLS
-from mujica.env.success import standing
+from mujica.skills import MOVE, RECOVER, SKILLS
+from mujica.skills.recover import standing
 from mujica.learn import checkpoint
 from mujica.learn.checkpoint import SELECTOR_ALGO, SELECTOR_FORMAT, CheckpointError, atomic_save
 from mujica.learn.p3o import PPOConfig
@@ -70,12 +70,9 @@ def stage2_env(env: EnvConfig | None = None) -> EnvConfig:
     """Stage 2's environment from a stage-1 one: every skill rewarded by moving's velocity tracking
     terms alone, recovery robots commanded and given moving's 20 s, no episode ended by a fall."""
     env = env or EnvConfig(ground="grid")
-    move = env.rewards.move
-    tracking = {f.name: 0.0 for f in dataclasses.fields(SkillRewards)}
-    tracking.update(track_lin_vel=move.track_lin_vel, track_ang_vel=move.track_ang_vel)
-    rewards = dataclasses.replace(env.rewards, move=MoveRewards(**tracking), climb=ClimbRewards(**tracking),
-                                  recover=RecoverRewards(**tracking))
-    env = dataclasses.replace(env, rewards=rewards, terminate_on_contact=())
+    move = env.skills.move.rewards
+    tracking = {"track_lin_vel": move.track_lin_vel, "track_ang_vel": move.track_ang_vel}
+    env = dataclasses.replace(env, skills=env.skills.with_rewards(tracking), terminate_on_contact=())
     env = env.override("skills.recover.commanded=True")
     return env.override(f"skills.recover.episode_length_s={env.skills.move.episode_length_s}")
 

@@ -1,7 +1,7 @@
 """The training grid of the paper's curriculum terrains (Sec. V-A), and its level formulas.
 
-Square tiles, one column per curriculum level l = 1..20 and one row per (skill, terrain) pair,
-surrounded by a flat border. Every tile has a flat spawn area at its centre. Each tile is made of the
+Square tiles, one column per curriculum level l = 1..20 and one row per (skill, terrain) pair (the
+skills say which rows they have: mujica/skills/), surrounded by a flat border. Every tile has a flat spawn area at its centre. Each tile is made of the
 ground's cell kinds (mujica/terrain/ground.py):
 
   stairs    step width 0.3 m, step height 0.05 + 0.18 l/20 m, up (pyramid) or down (pit of steps);
@@ -68,18 +68,13 @@ def eval_levels(num: int = 10) -> list[int]:
 
 @dataclasses.dataclass
 class TerrainConfig(Config):
-    """The terrain grid. The paper fixes 33 rows x 20 levels; it does not say how rows split among
-    skills and terrains: moving gets 16 rows (3 each on stairs up/down, discrete and rough, which are
-    the hardest to walk; 2 each on the slopes), recovery 8 (getting up hardly depends on the terrain
-    type, so fewer robots suffice), climbing 9 pit rows (its own terrain, and the hardest skill)."""
+    """The terrain grid's tiles and levels; its rows are the skills' (`EnvConfig.skills.<skill>.rows`:
+    the paper fixes 33 rows x 20 levels)."""
 
     REMOVED = ("box_terrains",)  # static boxes by type: every flat-topped cell is a box now (edges)
 
     tile_size: float = param(8.0, gt=0, doc="m; legged_gym's tiles")
     num_levels: int = param(20, ge=1, doc="paper: 20 curriculum levels (columns)")
-    move_rows: tuple[int, ...] = param((3, 3, 2, 2, 3, 3), doc="rows per ORDINARY_TERRAINS type, moving")
-    recover_rows: tuple[int, ...] = param((1, 1, 1, 1, 2, 2), doc="rows per ORDINARY_TERRAINS type, recovery")
-    climb_rows: int = param(9, ge=0, doc="pit rows, climbing")
     horizontal_scale: float = param(0.1, gt=0, doc="m per cell: treads (0.3 m), the spawn area and the pit fall on cell "
                                     "edges; the height queries' tables and rough ground's samples are this fine")
     border: float = param(4.0, ge=0, doc="m of flat ground around the grid")
@@ -95,15 +90,6 @@ class TerrainConfig(Config):
     seed: int = param(0, ge=0)
 
     def validate(self) -> None:
-        for name in ("move_rows", "recover_rows"):
-            rows = getattr(self, name)
-            if len(rows) != len(ORDINARY_TERRAINS) or any(r < 0 for r in rows):
-                raise ConfigError(
-                    f"config field 'TerrainConfig.{name}' needs {len(ORDINARY_TERRAINS)} counts >= 0 "
-                    f"(one per {', '.join(ORDINARY_TERRAINS)}), got {rows}"
-                )
-        if self.num_rows == 0:
-            raise ConfigError("config field 'TerrainConfig.move_rows/recover_rows/climb_rows': the grid has no rows")
         if self.spawn_size >= self.tile_size:
             raise ConfigError("config field 'TerrainConfig.spawn_size' must be smaller than tile_size")
         for name in ("tile_size", "spawn_size", "border"):
@@ -111,18 +97,6 @@ class TerrainConfig(Config):
             if abs(cells - round(cells)) > 1e-6:
                 raise ConfigError(f"config field 'TerrainConfig.{name}' must be a whole number of cells "
                                   f"({'two ' if name == 'spawn_size' else ''}horizontal_scale = {self.horizontal_scale} m)")
-
-    @property
-    def num_rows(self) -> int:
-        return sum(self.move_rows) + sum(self.recover_rows) + self.climb_rows
-
-    def row_layout(self) -> list[tuple[str, str]]:
-        """(skill, terrain) of every row, top to bottom."""
-        rows = []
-        for skill, counts in (("move", self.move_rows), ("recover", self.recover_rows)):
-            for terrain, count in zip(ORDINARY_TERRAINS, counts):
-                rows += [(skill, terrain)] * count
-        return rows + [("climb", "pit")] * self.climb_rows
 
 
 def tile(terrain: str, level: float, cfg: TerrainConfig, rng: np.random.Generator) -> TileParts:
@@ -223,13 +197,16 @@ def tile_heights(terrain: str, level: float, cfg: TerrainConfig, rng: np.random.
 
 class TerrainGrid:
     """The whole grid: tile (row, level) has its centre at `tile_origin(row, level)`; levels run
-    along x (a robot that improves moves to the next column), rows along y. `ground` is what the
-    physics is built from and the height queries read: the Ground, or the former height field
+    along x (a robot that improves moves to the next column), rows along y, `rows` (skill, terrain)
+    of each, top to bottom (the skills' rows: mujica.skills.grid_rows). `ground` is what the physics
+    is built from and the height queries read: the Ground, or the former height field
     (cfg.edges == "ramp")."""
 
-    def __init__(self, cfg: TerrainConfig, levels: list[float] | None = None):
+    def __init__(self, cfg: TerrainConfig, rows: list[tuple[str, str]], levels: list[float] | None = None):
+        if not rows:
+            raise ConfigError("config fields 'EnvConfig.skills.*.rows': the terrain grid has no rows")
         self.cfg = cfg
-        self.rows = cfg.row_layout()
+        self.rows = list(rows)
         self.levels = list(levels) if levels is not None else [float(l + 1) for l in range(cfg.num_levels)]
         n = int(round(cfg.tile_size / cfg.horizontal_scale))
         border = int(round(cfg.border / cfg.horizontal_scale))
