@@ -78,7 +78,7 @@ def test_resume_takes_the_runs_own_configuration(tmp_path):
     cli.main(["train", "--resume", run, "--iterations", "2"])
     path, state, header = checkpoint.latest_checkpoint(run)
     assert header["iteration"] == 2 and path.endswith("model_2.pt")
-    assert header["config"]["env"]["rewards"]["move"]["action_rate"] == -0.02
+    assert header["config"]["env"]["skills"]["move"]["rewards"]["action_rate"] == -0.02
     assert header["config"]["env"]["num_envs"] == 16
 
 
