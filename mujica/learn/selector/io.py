@@ -10,7 +10,7 @@ from rsl_rl.modules import MLP, EmpiricalNormalization
 
 from mujica.config import ConfigError
 from mujica.env.observations import SELECTOR_OBS
-from mujica.env.skills import SKILLS
+from mujica.skills import SKILLS
 from mujica.learn import checkpoint
 from mujica.learn.checkpoint import SELECTOR_ALGO, SELECTOR_FORMAT, CheckpointError, atomic_save
 from mujica.learn.policy import POLICY_FORMAT, Policy, load_policy, policy_fingerprint, resolve_policy

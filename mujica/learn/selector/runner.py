@@ -18,7 +18,7 @@ from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 from mujica.config import JobError
-from mujica.env.skills import SKILLS
+from mujica.skills import SKILLS
 from mujica.learn import checkpoint
 from mujica.learn.checkpoint import SELECTOR_ALGO, CheckpointError
 from mujica.learn.policy import load_policy, policy_env_config, resolve_policy
