@@ -9,7 +9,7 @@ from rsl_rl.modules.distribution import Distribution
 
 from mujica.env import observations
 from mujica.env.observations import SELECTOR_OBS, selector_input
-from mujica.env.skills import SKILLS
+from mujica.skills import SKILLS
 
 NUM_SKILLS = len(SKILLS)
 
