@@ -269,8 +269,8 @@ def run_in_threads(fn, size: int = 2) -> list:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     mujica.train._make_runner = locked
-    for name, fn in patched.items():
-        setattr(torch.distributed, name, fn)
+    for name, replacement in patched.items():
+        setattr(torch.distributed, name, replacement)
     try:
         workers = [threading.Thread(target=target_with_rank, args=(r,)) for r in range(size)]
         for w in workers:
@@ -279,8 +279,8 @@ def run_in_threads(fn, size: int = 2) -> list:
             w.join()
     finally:
         mujica.train._make_runner = make_runner
-        for name, fn in saved.items():
-            setattr(torch.distributed, name, fn)
+        for name, original in saved.items():
+            setattr(torch.distributed, name, original)
         torch.set_num_threads(threads)
     for result in out:
         if isinstance(result, BaseException):
@@ -300,7 +300,8 @@ def test_two_ranks_train_identical_networks_equal_to_averaged_gradients_and_resu
     # the same two ranks as threads of one process whose collectives are plain sums of the two ranks' values
     reference = run_in_threads(functools.partial(_p3o_run, root=str(tmp_path / "threads")))
     assert reference[0]["prints"] == zero["prints"]
-    assert reference[0]["log"] == zero["log"]
+    timing = lambda log: {k: v for k, v in log.items() if not k.startswith("/perf/")}  # noqa: E731
+    assert timing(reference[0]["log"]) == timing(zero["log"])  # every scalar the run logs
 
 
 def test_a_distributed_checkpoint_resumes_only_with_as_many_ranks(tmp_path):
