@@ -89,8 +89,15 @@ def _collectives(world: World):
     return m, t, objects, w
 
 
-def _differ(world: World):
-    distributed.check_identical([torch.tensor([float(world.rank)])], world, "the actor's weights")
+def _primitives(world: World):
+    """The gradient mean, the other collectives, and a refused difference, in one pair of processes."""
+    out = {"gradients": _gradients(world), "collectives": _collectives(world)}
+    try:
+        distributed.check_identical([torch.tensor([float(world.rank)])], world, "the actor's weights")
+        out["differ"] = "accepted"
+    except JobError as error:
+        out["differ"] = str(error)
+    return out
 
 
 def _peer_dies(world: World):
@@ -123,10 +130,15 @@ def test_torchrun_environment_is_checked():
     assert distributed.rank_device(World(1, 1, 2), "cpu") == "cpu"
 
 
-def test_gradients_are_the_mean_over_ranks_bit_identically():
-    results = run_ranks(_gradients)
+@pytest.fixture(scope="module")
+def primitives():
+    results = run_ranks(_primitives)
     assert all(status == "ok" for status, _ in results.values()), results
-    (own0, avg0, unused0), (own1, avg1, unused1) = results[0][1], results[1][1]
+    return results[0][1], results[1][1]
+
+
+def test_gradients_are_the_mean_over_ranks_bit_identically(primitives):
+    (own0, avg0, unused0), (own1, avg1, unused1) = (r["gradients"] for r in primitives)
     for a, b, g0, g1 in zip(avg0, avg1, own0, own1):
         assert torch.equal(a, b)  # identical bits on both ranks
         assert torch.equal(a, (g0 + g1) / 2)  # the mean of the two gradient sets, exactly
@@ -134,20 +146,17 @@ def test_gradients_are_the_mean_over_ranks_bit_identically():
     assert unused0 is None and unused1 is None
 
 
-def test_mean_total_gather_and_broadcast():
-    results = run_ranks(_collectives)
-    assert all(status == "ok" for status, _ in results.values()), results
-    for rank in (0, 1):
-        m, t, objects, w = results[rank][1]
+def test_mean_total_gather_and_broadcast(primitives):
+    for result in primitives:
+        m, t, objects, w = result["collectives"]
         assert m.item() == 1.5 and t.item() == 5
         assert objects == [{"rank": 0}, {"rank": 1}]
         assert torch.equal(w, torch.zeros(4))  # rank 0's values
 
 
-def test_ranks_that_differ_are_refused():
-    results = run_ranks(_differ)
-    for status, message in results.values():
-        assert status == "error" and "the actor's weights differ between ranks" in message
+def test_ranks_that_differ_are_refused(primitives):
+    for result in primitives:
+        assert "the actor's weights differ between ranks" in result["differ"]
 
 
 def test_a_lost_rank_stops_the_other_with_one_clear_line():

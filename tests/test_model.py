@@ -1,4 +1,4 @@
-"""The Go2-W MJCF against GO2W_FACTS.md."""
+"""The Go2-W MJCF against docs/robot_facts.md."""
 
 import math
 

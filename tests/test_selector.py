@@ -65,6 +65,22 @@ def test_commanded_recovery_robots_get_moving_commands(small_cfg):
     assert torch.count_nonzero(env.commands[:, :2].norm(dim=1)) >= 4  # 8 robots, a few below zero_below
 
 
+def test_moving_robots_keep_their_commands_beside_commanded_recovery_robots(small_cfg):
+    """Stage 2 commands recovery with moving's sampler: it must leave the moving robots' commands be
+    (it once zeroed them, so stage 2's moving robots were all told to stand still)."""
+    from mujica.env import MujicaEnv
+    from mujica.skills import MOVE, RECOVER
+
+    env = MujicaEnv(small_cfg.override("num_envs=16").override("skills.recover.commanded=True"))
+    skill = torch.tensor([MOVE, RECOVER] * 8)
+    env.assign_skills(skill)
+    env.restart()
+    env.step(torch.zeros(16, env.num_actions))  # commands follow the heading law every step
+    for s in (MOVE, RECOVER):
+        speeds = env.commands[skill == s, :2].norm(dim=1)
+        assert torch.count_nonzero(speeds) >= 4, (SKILLS[s], speeds)  # 8 robots each, a few stand still
+
+
 def _selector_env(stage1, small_cfg, n=8):
     from mujica.env import MujicaEnv
     from mujica.learn.policy import policy_env_config

@@ -1,5 +1,5 @@
 <!--
-  Unitree Go2-W for mujica, written from ../shared/GO2W_FACTS.md (Unitree's go2w_description URDF):
+  Unitree Go2-W for mujica, written from docs/robot_facts.md (Unitree's go2w_description URDF):
   link masses, COMs, inertias, joint origins, axes, ranges and effort/velocity limits. Total mass 19.52 kg.
 
   Joints and actuators are in the Unitree SDK motor order: legs FR, FL, RR, RL x (hip, thigh, calf),

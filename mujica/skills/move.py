@@ -77,10 +77,12 @@ def move_commands(env: "MujicaEnv", env_ids: torch.Tensor, mine: torch.Tensor) -
     state = SKILL.state(env)
     new_episode = env.episode_length_buf[env_ids] == 0  # the travel's direction is the episode's: drawn at its start
     draw = heading_draw(c, n, env.generator, new_episode, state.direction[env_ids])
-    state.direction[env_ids] = draw["direction"]
-    state.travel[env_ids] = torch.where(mine[:, None], draw["travel"], 0.0)
-    state.heading[env_ids] = torch.where(mine, draw["heading"], torch.nan)
-    state.spin[env_ids] = torch.where(mine, draw["spin"], 0.0)
+    # only this sampler's robots: stage 2 calls it for recovery's robots too, after moving's own
+    ids = env_ids[mine]
+    state.direction[ids] = draw["direction"][mine]
+    state.travel[ids] = draw["travel"][mine]
+    state.heading[ids] = draw["heading"][mine]
+    state.spin[ids] = draw["spin"][mine]
     return torch.zeros(n, 3)  # follow_move_commands fills them in
 
 
