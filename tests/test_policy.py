@@ -48,6 +48,23 @@ def test_a_p3o_checkpoint_loads_as_the_runners_own_policy(runs):
     assert set(loaded.last_estimate) == {"velocity", "collision_logits", "wheel_distance", "latent"}
 
 
+def test_a_checkpoint_whose_learner_settings_have_other_names_still_gives_its_policy(runs, tmp_path):
+    """A policy reads env, networks and estimator of a checkpoint's config, not the learner's settings:
+    a run saved before P3O's hooks were renamed (p3o.kappa_start, ...) is still evaluated and shipped."""
+    from mujica.learn import checkpoint
+    from mujica.learn.config import TrainConfig
+
+    state, header = checkpoint.load_checkpoint(runs["p3o"].last_checkpoint)
+    config = {**header["config"], "p3o": {**header["config"]["p3o"], "kappa_start": 0.1}}  # an old field name
+    with pytest.raises(Exception, match="kappa_start"):
+        TrainConfig.from_dict(config)
+    old = str(tmp_path / "model_2.pt")
+    checkpoint.save_checkpoint(old, {k: v for k, v in state.items() if k != checkpoint.HEADER}, algo="p3o",
+                               config=config, iteration=header["iteration"], budget=header["budget"])
+    obs = torch.randn(4, 58)
+    assert torch.equal(load_policy(old, num_envs=4)(obs), load_policy(runs["p3o"].last_checkpoint, num_envs=4)(obs))
+
+
 def test_a_ppo_checkpoint_loads_as_rsl_rls_own_policy(runs):
     runner = runs["ppo"]
     obs = runner.env.get_observations()

@@ -206,11 +206,16 @@ def _build(spec: dict, actor_state: dict, normalizer_state: dict, estimator_stat
                   noise_std=std.to(device) if std.numel() else None, sampled=sampled, seed=seed, spec=spec)
 
 
+POLICY_FIELDS = ("env", "actor_hidden_dims", "estimator")  # a checkpoint's TrainConfig fields its policy reads
+
+
 def _from_checkpoint(state: dict, header: dict) -> tuple[dict, dict, dict, dict | None, torch.Tensor]:
     """(spec, actor, normalizer, estimator, std) of a training checkpoint of either algorithm."""
     from mujica.learn.config import TrainConfig
 
-    cfg = TrainConfig.from_dict(header["config"])
+    # what a policy is made of, and no more: a checkpoint from before the learner's settings were
+    # renamed (the P3O hooks) still gives its policy
+    cfg = TrainConfig.from_dict({k: v for k, v in header["config"].items() if k in POLICY_FIELDS})
     if header["algo"] == "p3o":
         model = state["p3o"]["model"]
         spec = policy_spec(cfg.env, algo="p3o", actor_hidden_dims=cfg.actor_hidden_dims, estimator=cfg.estimator)
