@@ -186,6 +186,16 @@ def gather_objects(obj, world: World) -> list:
     return _collective(world, "an object all-gather", world.collectives.all_gather_object, obj)
 
 
+def mean_logs(logs: dict[str, float], world: World) -> dict[str, float]:
+    """A run's logged scalars: each the mean over the ranks, of the keys every rank has (a skill whose
+    episodes ended on one rank only is left out); the logs themselves for one process."""
+    if not world.distributed:
+        return logs
+    every = gather_objects(logs, world)
+    shared = [k for k in every[0] if all(k in other for other in every)]
+    return {k: sum(other[k] for other in every) / len(every) for k in shared}
+
+
 def to_cpu(obj):
     """A copy of obj with every tensor on the CPU (through dicts, lists and tuples): what one rank sends
     another, whose GPU it may not have."""

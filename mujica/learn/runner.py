@@ -231,10 +231,7 @@ class P3ORunner:
             "/perf/env_steps_per_s": steps / (collect_s + learn_s),
             "/perf/collection_s": collect_s, "/perf/learning_s": learn_s,
         })
-        if self.world.distributed:  # the run's scalars: means over the ranks (of the keys every rank has)
-            logs = distributed.gather_objects(self.last_log, self.world)
-            shared = [k for k in logs[0] if all(k in other for other in logs)]
-            self.last_log = {k: sum(other[k] for other in logs) / len(logs) for k in shared}
+        self.last_log = distributed.mean_logs(self.last_log, self.world)
         if self.writer is not None:
             for key, value in self.last_log.items():
                 self.writer.add_scalar(key.lstrip("/"), value, self.iteration)
